@@ -1,0 +1,150 @@
+"""Validated configuration of the picking environment, loadable from YAML."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from envs.scene.sampler import MIXES, check_mix
+
+DEG = np.pi / 180
+
+
+def _range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        left = "(" if lo_open else "["
+        raise ValueError(f"config field {name!r} = {value!r}, expected a number in {left}{lo}, {hi}]")
+
+
+@dataclass
+class VisionConfig:
+    """The depth camera's report of the target: per-episode bias, per-step jitter and dropouts."""
+
+    position_noise: float = 0.003  # m, std of the per-episode bias of the cut point
+    axis_noise: float = 2.0 * DEG  # rad, std of the fruit-axis error
+    roll_noise: float = 3.0 * DEG  # rad, std of the stem-direction (roll) error
+    jitter: float = 0.3  # per-step jitter as a fraction of the bias std
+    dropout: float = 0.05  # probability a control step has no detection (last one is held)
+    #: probability that the stem is hidden for the episode and its direction is unknown
+    #: (the paper's 11.25 % failure cause); 0 by default so that success measures reaching.
+    stem_hidden: float = 0.0
+
+    def validate(self) -> None:
+        _range("vision.position_noise", self.position_noise, 0, 0.1)
+        _range("vision.axis_noise", self.axis_noise, 0, 0.5)
+        _range("vision.roll_noise", self.roll_noise, 0, 0.8)
+        _range("vision.jitter", self.jitter, 0, 2)
+        _range("vision.dropout", self.dropout, 0, 0.9)
+        _range("vision.stem_hidden", self.stem_hidden, 0, 1)
+
+    @classmethod
+    def perfect(cls) -> "VisionConfig":
+        """No noise and no dropouts (for tests and hand-built scenes)."""
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass
+class RewardConfig:
+    """Weights of the reward terms; the reward is their plain sum (every term is in info)."""
+
+    progress: float = 5.0  # times the change of the progress potential
+    collision: float = -0.5  # per control step with any arm-branch contact
+    hard_collision: float = -5.0  # once, when a hard collision ends the episode
+    energy: float = -0.01  # per joule of motor work
+    success: float = 10.0
+    time: float = -0.01  # per control step
+
+    def validate(self) -> None:
+        _range("reward.progress", self.progress, 0, 1e3)
+        for name in ("collision", "hard_collision", "energy", "time"):
+            _range(f"reward.{name}", getattr(self, name), -1e3, 0)
+        _range("reward.success", self.success, 0, 1e4)
+
+
+@dataclass
+class PickConfig:
+    """Options of DragonFruitPick-v0. Angles in rad, lengths in m, times in s."""
+
+    control_dt: float = 0.1
+    physics_dt: float = 0.002
+    max_steps: int = 100
+    #: largest change of the joint target per control step (rad, J2 in m); actions in [-1, 1]
+    #: scale it, values outside are clipped.
+    action_step: tuple[float, ...] = (0.1, 0.03, 0.1, 0.1, 0.1, 0.1)
+    mix: dict[str, float] | str = "default"
+    position_tolerance: float = 0.015  # TCP to cut point
+    axis_tolerance: float = 15 * DEG  # tool axis to fruit axis
+    roll_tolerance: float = 20 * DEG  # claws to stem, modulo the claws' 90 deg symmetry
+    hard_contact_force: float = 40.0  # N: a contact pushing harder than this damages the branch
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def validate(self) -> "PickConfig":
+        _range("physics_dt", self.physics_dt, 1e-4, 0.01)
+        _range("control_dt", self.control_dt, self.physics_dt, 1.0)
+        ratio = self.control_dt / self.physics_dt
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(f"config field 'control_dt' = {self.control_dt} must be a whole multiple of physics_dt = {self.physics_dt}")
+        if not isinstance(self.max_steps, int) or isinstance(self.max_steps, bool) or not 1 <= self.max_steps <= 100_000:
+            raise ValueError(f"config field 'max_steps' = {self.max_steps!r}, expected an integer in [1, 100000]")
+        step = np.asarray(self.action_step, dtype=float) if np.ndim(self.action_step) == 1 else None
+        if step is None or step.shape != (6,) or not np.all(np.isfinite(step)) or np.any(step <= 0) or np.any(step > 1):
+            raise ValueError(f"config field 'action_step' = {self.action_step!r}, expected 6 numbers in (0, 1]")
+        self.action_step = tuple(float(x) for x in step)
+        if isinstance(self.mix, str):
+            if self.mix not in MIXES:
+                raise ValueError(f"config field 'mix' = {self.mix!r}, expected one of {sorted(MIXES)} or a dict")
+        else:
+            try:
+                check_mix(self.mix)
+            except ValueError as e:
+                raise ValueError(f"config field 'mix': {e}") from None
+        _range("position_tolerance", self.position_tolerance, 0, 0.2, lo_open=True)
+        _range("axis_tolerance", self.axis_tolerance, 0, np.pi / 2, lo_open=True)
+        _range("roll_tolerance", self.roll_tolerance, 0, np.pi / 4, lo_open=True)
+        _range("hard_contact_force", self.hard_contact_force, 0, 1e5, lo_open=True)
+        self.vision.validate()
+        self.reward.validate()
+        return self
+
+    @property
+    def mix_weights(self) -> dict[str, float]:
+        return dict(MIXES[self.mix]) if isinstance(self.mix, str) else dict(self.mix)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> "PickConfig":
+        """Build and validate from a plain dict (unknown keys are errors)."""
+        if not isinstance(raw, dict):
+            raise ValueError(f"environment config must be a mapping, got {type(raw).__name__}")
+        raw = dict(raw)
+        sub = {"vision": VisionConfig, "reward": RewardConfig}
+        kwargs: dict[str, Any] = {}
+        names = {f.name for f in dataclasses.fields(cls)}
+        for key, value in raw.items():
+            if key not in names:
+                raise ValueError(f"unknown config field {key!r}, expected one of {sorted(names)}")
+            if key in sub:
+                if not isinstance(value, dict):
+                    raise ValueError(f"config field {key!r} must be a mapping")
+                fields = {f.name for f in dataclasses.fields(sub[key])}
+                for k in value:
+                    if k not in fields:
+                        raise ValueError(f"unknown config field '{key}.{k}', expected one of {sorted(fields)}")
+                value = sub[key](**value)
+            kwargs[key] = value
+        return cls(**kwargs).validate()
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "PickConfig":
+        try:
+            raw = yaml.safe_load(Path(path).read_text())
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML: {e}") from None
+        return cls.from_dict(raw or {})

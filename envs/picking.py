@@ -1,0 +1,353 @@
+"""DragonFruitPick-v0: reach the fruit's V-cut pose past randomized occluding branches.
+
+The action moves the joint target by a bounded step each control period; the simulated lower
+controller executes it with the trapezoid motion law, so what is trained is what the STM32 runs.
+The observation holds only what the real robot knows (motor feedback, the camera's target and the
+IK solution for it, clearance from the arm links to the branches the camera sees); privileged
+state for a critic is kept apart in `privileged_observation()`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from envs.config import PickConfig
+from envs.robot import kinematics as K
+from envs.robot import params as P
+from envs.robot.controller import LowerController
+from envs.scene.orchard import SceneHandles, load_scene_model
+from envs.scene.sampler import BASE, Scene, SceneSampler
+
+#: Arm geoms whose clearance to the nearest seen branch is observed (link 3 to the cutter).
+CLEARANCE_GEOMS = ("link3", "upper_arm", "forearm", "motor6", "bucket")
+CLEARANCE_MAX = 0.3  # m: clearances are reported up to this distance
+OBS_DIM = 6 + 6 + 6 + 6 + 3 + 3 + 2 + 2 + 4 * len(CLEARANCE_GEOMS) + 1
+#: Per-joint scale (rad, J2 in m) of the joint-space distance in the progress potential.
+JOINT_WEIGHT = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 0.3])
+
+
+@dataclass
+class Target:
+    """A cut pose in the base frame: point, approach axis, roll reference, and the IK joints."""
+
+    point: np.ndarray
+    approach: np.ndarray
+    roll_ref: np.ndarray
+    q: np.ndarray
+
+
+def pose_errors(g: np.ndarray, target: Target) -> tuple[float, float, float]:
+    """(position [m], axis [rad], roll [rad, mod 90 deg]) errors of TCP pose g against the target."""
+    pos = float(np.linalg.norm(g[:3, 3] - target.point))
+    axis = float(np.arccos(np.clip(g[:3, 2] @ target.approach, -1.0, 1.0)))
+    psi = np.arctan2(target.roll_ref @ g[:3, 1], target.roll_ref @ g[:3, 0])
+    roll = float(abs((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4))
+    return pos, axis, roll
+
+
+def roll_error_signed(g: np.ndarray, roll_ref: np.ndarray) -> float:
+    psi = np.arctan2(roll_ref @ g[:3, 1], roll_ref @ g[:3, 0])
+    return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+
+
+class DragonFruitPickEnv(gym.Env):
+    """Gymnasium environment of the paper's arm in an orchard row (see module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, config: PickConfig | dict | None = None, render_mode: str | None = None):
+        if config is None:
+            config = PickConfig()
+        elif isinstance(config, dict):
+            config = PickConfig.from_dict(config)
+        elif not isinstance(config, PickConfig):
+            raise ValueError(f"config must be a PickConfig or a dict, got {type(config).__name__}")
+        self.config = config.validate()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r}, expected one of {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.model = load_scene_model(self.config.physics_dt)
+        self.data = mujoco.MjData(self.model)
+        self.handles = SceneHandles(self.model)
+        self.sampler = SceneSampler(self.model, self.data, self.handles)
+        self.controller = LowerController(self.model, self.data)
+        self.n_sub = int(round(self.config.control_dt / self.config.physics_dt))
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self.observation_space = gym.spaces.Box(-10.0, 10.0, (OBS_DIM,), np.float32)
+        self._step_size = np.asarray(self.config.action_step)
+        g = lambda n: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
+        self._clear_geoms = np.array([g(n) for n in CLEARANCE_GEOMS])
+        self._renderer = None
+        self._viewer = None
+        self.scene: Scene | None = None
+
+    # -- episode ----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """New scene. options: `scene` (a Scene to replay), `bucket` (force none/partial/heavy)."""
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        scene = options.get("scene")
+        if scene is None:
+            scene = self.sampler.sample(rng, mix=self.config.mix_weights, bucket=options.get("bucket"))
+        else:
+            self.handles.apply(self.data, scene.layout)
+        self.scene = scene
+        mujoco.mj_resetData(self.model, self.data)
+        self.controller.reset(scene.q_start)
+        self.true_target = self._true_target(scene)
+        self._vision_reset(rng)
+        self._visible = self._visible_branches()
+        self.q_cmd = scene.q_start.copy()
+        self.steps = 0
+        self.energy = 0.0
+        self.peak_torque = np.zeros(6)
+        self.contact_steps = 0
+        self._contact = self._hard = False
+        self._potential = self._phi()
+        obs = self._obs()
+        return obs, self._info(False, {})
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float)
+        if a.shape != (6,):
+            raise ValueError(f"action must have shape (6,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            j = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise ValueError(f"action[{j}] ({P.JOINT_NAMES[j]}) is {a[j]}, expected a finite number in [-1, 1]")
+        a = np.clip(a, -1.0, 1.0)  # out-of-range actions are clipped, not rejected
+        self.q_cmd = np.clip(self.q_cmd + a * self._step_size, P.JOINT_LOWER, P.JOINT_UPPER)
+        self.controller.command(self.q_cmd)
+        self._contact, self._hard = False, False
+        stats = self.controller.advance(self.config.control_dt, on_step=self._check_contacts)
+        self.steps += 1
+        step_energy = float(stats.energy.sum())
+        self.energy += step_energy
+        np.maximum(self.peak_torque, stats.peak_torque, out=self.peak_torque)
+        self.contact_steps += int(self._contact)
+        self._vision_step(self.np_random)
+
+        g = self._tcp()
+        pos, axis, roll = pose_errors(g, self.true_target)
+        cfg = self.config
+        success = (
+            pos <= cfg.position_tolerance and axis <= cfg.axis_tolerance and roll <= cfg.roll_tolerance and not self._contact
+        )
+        phi = self._phi()
+        w = cfg.reward
+        terms = {
+            "progress": w.progress * (phi - self._potential),
+            "collision": w.collision if self._contact else 0.0,
+            "hard_collision": w.hard_collision if self._hard else 0.0,
+            "energy": w.energy * step_energy,
+            "success": w.success if success else 0.0,
+            "time": w.time,
+        }
+        self._potential = phi
+        reward = float(sum(terms.values()))
+        terminated = bool(success or self._hard)
+        truncated = bool(not terminated and self.steps >= cfg.max_steps)
+        obs = self._obs()
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, self._info(success, terms)
+
+    # -- pieces -----------------------------------------------------------------------------------
+    def _true_target(self, scene: Scene) -> Target:
+        return Target(scene.cut_point, scene.approach, scene.roll_ref, scene.q_goal.copy())
+
+    def _tcp(self) -> np.ndarray:
+        return K.fk_unchecked(self.controller.q)
+
+    def _phi(self) -> float:
+        """Progress potential: minus a weighted distance to the true cut pose (Cartesian and joint)."""
+        g = self._tcp()
+        pos, axis, roll = pose_errors(g, self.true_target)
+        joint = np.linalg.norm((self.controller.q - self.true_target.q) * JOINT_WEIGHT)
+        return -(2.0 * pos + 0.3 * axis + 0.3 * roll + 0.5 * joint)
+
+    def _check_contacts(self) -> bool:
+        d = self.data
+        if d.ncon == 0:
+            return False
+        arm = self.handles.is_arm_geom
+        force = np.zeros(6)
+        hit = False
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if arm[c.geom1] != arm[c.geom2]:  # the arm touches the world (branch, ground, stake)
+                hit = True
+                mujoco.mj_contactForce(self.model, d, i, force)
+                if force[0] > self.config.hard_contact_force:
+                    self._hard = True
+        self._contact |= hit
+        return hit
+
+    # -- vision -----------------------------------------------------------------------------------
+    def _vision_reset(self, rng: np.random.Generator) -> None:
+        v = self.config.vision
+        self._bias = np.concatenate([rng.normal(0, v.position_noise, 3), rng.normal(0, v.axis_noise, 2), rng.normal(0, v.roll_noise, 1)])
+        if rng.random() < v.stem_hidden:
+            self._bias[5] += rng.uniform(-np.pi / 4, np.pi / 4)
+        self._jac_goal = K.tcp_jacobian(self.true_target.q, limits=False)
+        self._cam = self._measure(rng, jitter=True)
+        self._cam_valid = 1.0
+        self._cam_age = 0
+
+    def _measure(self, rng: np.random.Generator, jitter: bool) -> Target:
+        """What the camera pipeline reports: the true target plus bias (and jitter), with the IK
+        joints for it to first order (J^-1 of the pose error, exact for the noise levels used)."""
+        v = self.config.vision
+        err = self._bias.copy()
+        if jitter and v.jitter > 0:
+            err += rng.normal(0, 1, 6) * np.array([v.position_noise] * 3 + [v.axis_noise] * 2 + [v.roll_noise]) * v.jitter
+        t = self.true_target
+        R = K.tool_rotation(t.approach, 0.0)
+        # axis error as small rotations about the tool x and y axes, roll about the tool axis
+        rotvec = R[:, 0] * err[3] + R[:, 1] * err[4] + t.approach * err[5]
+        Rerr = _rodrigues(rotvec)
+        approach = Rerr @ t.approach
+        roll_ref = Rerr @ t.roll_ref
+        point = t.point + err[:3]
+        dq = np.linalg.lstsq(self._jac_goal, np.concatenate([err[:3], rotvec]), rcond=None)[0]
+        q = np.clip(t.q + dq, P.JOINT_LOWER, P.JOINT_UPPER)
+        return Target(point, approach, roll_ref, q)
+
+    def _vision_step(self, rng: np.random.Generator) -> None:
+        v = self.config.vision
+        p_drop = min(0.95, v.dropout * (1.0 + 2.0 * self.scene.occlusion.view))
+        if rng.random() < p_drop:
+            self._cam_valid = 0.0
+            self._cam_age += 1
+        else:
+            self._cam = self._measure(rng, jitter=True)
+            self._cam_valid = 1.0
+            self._cam_age = 0
+
+    def _visible_branches(self) -> np.ndarray:
+        """Wing geoms of the branches the camera sees (a ray to the branch centre or either end hits it)."""
+        m, d = self.model, self.data
+        cam = d.cam_xpos[self.sampler.cam_id].copy()
+        out = []
+        geomid = np.zeros(1, dtype=np.int32)
+        group = np.zeros(6, dtype=np.uint8)
+        group[2] = 1
+        for b, br in enumerate(self.scene.layout.branches):
+            wings = set(self.handles.branch_geoms[b])
+            for t in (0.15, 0.5, 0.85):
+                p = br.start + br.direction * br.length * t
+                if mujoco.mj_ray(m, d, cam, p - cam, group, 1, -1, geomid) >= 0 and int(geomid[0]) in wings:
+                    out.extend(self.handles.branch_geoms[b])
+                    break
+        return np.array(out, dtype=int)
+
+    def _clearances(self) -> np.ndarray:
+        """Per arm link: distance to the nearest seen branch (capped) and the unit direction to it."""
+        m, d = self.model, self.data
+        out = np.zeros((len(self._clear_geoms), 4))
+        out[:, 0] = CLEARANCE_MAX
+        fromto = np.zeros(6)
+        for i, ga in enumerate(self._clear_geoms):
+            best = CLEARANCE_MAX
+            for gb in self._visible:
+                dist = mujoco.mj_geomDistance(m, d, int(ga), int(gb), best, fromto)
+                if dist < best:
+                    best = dist
+                    vec = fromto[3:] - fromto[:3]
+                    n = np.linalg.norm(vec)
+                    out[i] = (dist, *(vec / n if n > 1e-9 else np.zeros(3)))
+        return out.ravel()
+
+    # -- observation ------------------------------------------------------------------------------
+    def _obs(self) -> np.ndarray:
+        c = self.controller
+        q, qd = c.q, c.qd
+        g = self._tcp()
+        cam = self._cam
+        T = self.config.max_steps
+        obs = np.concatenate(
+            [
+                q,
+                qd / P.V_MAX,
+                self.q_cmd - q,
+                cam.q - q,
+                cam.point - g[:3, 3],
+                cam.approach - g[:3, 2],
+                [np.sin(4 * roll_error_signed(g, cam.roll_ref)), np.cos(4 * roll_error_signed(g, cam.roll_ref))],
+                [self._cam_valid, min(self._cam_age, 10) / 10],
+                self._clearances() * np.tile([1 / CLEARANCE_MAX, 1, 1, 1], len(self._clear_geoms)),
+                [1.0 - self.steps / T],
+            ]
+        )
+        return np.clip(obs, -10, 10).astype(np.float32)
+
+    def privileged_observation(self) -> np.ndarray:
+        """State a real robot cannot know, for an asymmetric critic: true target and all branches."""
+        t = self.true_target
+        br = np.zeros((len(self.handles.branch_mocap), 7))
+        for i, b in enumerate(self.scene.layout.branches):
+            br[i] = (*(b.start - BASE), *b.direction, b.length)
+        return np.concatenate([t.point, t.approach, t.roll_ref, t.q, br.ravel()]).astype(np.float32)
+
+    def _info(self, success: bool, terms: dict) -> dict[str, Any]:
+        g = self._tcp()
+        pos, axis, roll = pose_errors(g, self.true_target)
+        occ = self.scene.occlusion
+        return {
+            "is_success": bool(success),
+            "occlusion": float(occ.value),
+            "occlusion_view": float(occ.view),
+            "occlusion_path": float(occ.path),
+            "occlusion_bucket": occ.bucket,
+            "collision": bool(self._contact),
+            "hard_collision": bool(self._hard),
+            "position_error": pos,
+            "axis_error": axis,
+            "roll_error": roll,
+            "energy": float(self.energy),
+            "peak_torque": self.peak_torque.copy(),
+            "contact_steps": int(self.contact_steps),
+            "camera_valid": bool(self._cam_valid),
+            "reward_terms": dict(terms),
+            "time": self.steps * self.config.control_dt,
+        }
+
+    # -- rendering --------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode == "rgb_array":
+            if self._renderer is None:
+                self._renderer = mujoco.Renderer(self.model, 480, 640)
+                self._cam_view = mujoco.MjvCamera()
+                self._cam_view.lookat[:] = (-0.75, 0.0, 0.95)
+                self._cam_view.distance, self._cam_view.azimuth, self._cam_view.elevation = 2.6, 135, -15
+            self._renderer.update_scene(self.data, self._cam_view)
+            return self._renderer.render()
+        if self.render_mode == "human":
+            if self._viewer is None:
+                import mujoco.viewer
+
+                self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+            self._viewer.sync()
+        return None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(w)
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx

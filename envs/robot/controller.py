@@ -1,0 +1,203 @@
+"""The simulated STM32 lower controller: runs trapezoid segments on the MuJoCo arm through the
+position servos at the physics rate and reads back q, qd, torque and power like the HCA motors.
+
+The same class serves the environment, the paper's experiment and the serial emulator, so what is
+trained is what the real controller runs.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from envs.robot import params as P
+from envs.robot.model import joint_ids
+from envs.robot.trapezoid import Segment, plan
+
+
+@dataclass
+class Record:
+    """Per-physics-step feedback, appended while `recording` is on."""
+
+    t: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+    qd: list = field(default_factory=list)
+    tau: list = field(default_factory=list)
+    q_set: list = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Stacked arrays, plus joint power tau * qd [W]."""
+        out = {k: np.asarray(getattr(self, k)) for k in ("t", "q", "qd", "tau", "q_set")}
+        out["power"] = out["tau"] * out["qd"]
+        return out
+
+
+@dataclass
+class StepStats:
+    """What one `advance` call saw: energy [J] per joint, peak |torque|, and the step callback's flag."""
+
+    energy: np.ndarray
+    peak_torque: np.ndarray
+    flagged: bool = False
+
+
+class LowerController:
+    """Trajectory mode (segments, re-planned from the moving setpoint) and a step mode (the servo
+    target jumps, as in the paper's non-trajectory comparison)."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        v_max: np.ndarray = P.V_MAX,
+        a_max: np.ndarray = P.A_MAX,
+        tick: float = P.CONTROL_TICK,
+    ):
+        self.model, self.data = model, data
+        self.v_max, self.a_max, self.tick = np.asarray(v_max, float), np.asarray(a_max, float), tick
+        self.qadr, self.dadr = joint_ids(model)
+        self.dt = model.opt.timestep
+        self.queue: deque[Segment] = deque()
+        self.segment: Segment | None = None
+        self.t_seg = 0.0
+        self.hold = P.Q_PRE_PICK.copy()
+        self.step_mode = False
+        self.recording = False
+        self.record = Record()
+        self.time = 0.0
+
+    # -- state ----------------------------------------------------------------------------------
+    def reset(self, q: np.ndarray) -> None:
+        """Put the arm at rest at q with the servos holding it."""
+        q = np.asarray(q, dtype=float)
+        self.data.qpos[self.qadr] = q
+        self.data.qvel[self.dadr] = 0.0
+        self.data.ctrl[:6] = q
+        self.queue.clear()
+        self.segment, self.t_seg, self.hold, self.time = None, 0.0, q.copy(), 0.0
+        self.record = Record()
+        mujoco.mj_forward(self.model, self.data)
+
+    def setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current servo setpoint position and velocity (what a re-plan continues from)."""
+        if self.segment is None:
+            return self.hold.copy(), np.zeros(6)
+        q, qd, _ = self.segment.sample(self.t_seg)
+        return q, qd
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self.qadr].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.data.qvel[self.dadr].copy()
+
+    @property
+    def torque(self) -> np.ndarray:
+        """Joint torque the motors apply (servo + gravity feed-forward) [N m; N for J2]."""
+        return self.data.qfrc_actuator[self.dadr].copy()
+
+    @property
+    def idle(self) -> bool:
+        return self.segment is None and not self.queue
+
+    # -- commands -------------------------------------------------------------------------------
+    def command(self, q_target: np.ndarray) -> Segment:
+        """Newest wins: drop the queue and re-plan from the moving setpoint to q_target."""
+        q0, v0 = self.setpoint()
+        seg = plan(q0, q_target, self.v_max, self.a_max, v0=v0, tick=self.tick)
+        self.queue.clear()
+        self.step_mode = False
+        self._start(seg)
+        return seg
+
+    def enqueue(self, seg: Segment) -> None:
+        """Queue a segment to run after the current one (the serial link's queued start)."""
+        self.step_mode = False
+        if self.segment is None:
+            self._start(seg)
+        else:
+            self.queue.append(seg)
+
+    def step_to(self, q_target: np.ndarray) -> None:
+        """Non-trajectory mode: the servo target jumps straight to q_target."""
+        self.queue.clear()
+        self.segment = None
+        self.hold = np.clip(np.asarray(q_target, float), P.JOINT_LOWER, P.JOINT_UPPER)
+        self.step_mode = True
+
+    def stop(self) -> None:
+        """Controlled stop: decelerate along the current path at the acceleration limit."""
+        q0, v0 = self.setpoint()
+        if not np.any(v0):
+            self.queue.clear()
+            self.segment, self.hold = None, q0
+            return
+        stop_dist = v0 * np.abs(v0) / (2 * self.a_max)
+        target = np.clip(q0 + stop_dist, P.JOINT_LOWER, P.JOINT_UPPER)
+        self.queue.clear()
+        self._start(plan(q0, target, self.v_max, self.a_max, v0=v0, tick=self.tick))
+
+    def _start(self, seg: Segment) -> None:
+        self.segment, self.t_seg = seg, 0.0
+
+    # -- running --------------------------------------------------------------------------------
+    def advance(self, duration: float, on_step: Callable[[], bool] | None = None) -> StepStats:
+        """Run the physics for `duration` seconds (whole physics steps), following the setpoints.
+
+        `on_step`, if given, is called after every physics step; the result is flagged if it ever
+        returns True (the environment uses it to watch for contacts)."""
+        n = max(1, int(round(duration / self.dt)))
+        energy = np.zeros(6)
+        peak = np.zeros(6)
+        flagged = False
+        m, d = self.model, self.data
+        setpoints = self._setpoints(n)
+        for k in range(n):
+            q_set = setpoints[k] if setpoints is not None else self._next_setpoint()
+            d.ctrl[:6] = q_set
+            mujoco.mj_step(m, d)
+            self.time += self.dt
+            tau = d.qfrc_actuator[self.dadr]
+            qd = d.qvel[self.dadr]
+            energy += np.abs(tau * qd) * self.dt
+            np.maximum(peak, np.abs(tau), out=peak)
+            if on_step is not None and on_step():
+                flagged = True
+            if self.recording:
+                r = self.record
+                r.t.append(self.time)
+                r.q.append(d.qpos[self.qadr].copy())
+                r.qd.append(qd.copy())
+                r.tau.append(tau.copy())
+                r.q_set.append(np.array(q_set, copy=True))
+        if setpoints is not None and self.segment is not None:
+            self.t_seg += n * self.dt
+            if self.t_seg >= self.segment.duration:
+                self.hold, self.segment, self.t_seg = self.segment.q1.copy(), None, 0.0
+        return StepStats(energy, peak, flagged)
+
+    def _setpoints(self, n: int) -> np.ndarray | None:
+        """All n setpoints at once when no queued segment can start meanwhile (the fast path)."""
+        if self.queue:
+            return None
+        if self.segment is None:
+            return np.broadcast_to(self.hold, (n, 6))
+        return self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1))[0]
+
+    def _next_setpoint(self) -> np.ndarray:
+        """One physics step along the active segment, moving on to the queue at its end."""
+        self.t_seg += self.dt
+        if self.segment is None:
+            return self.hold
+        q_set = self.segment.sample(self.t_seg)[0]
+        if self.t_seg >= self.segment.duration - 1e-12:
+            self.hold = self.segment.q1.copy()
+            self.segment = self.queue.popleft() if self.queue else None
+            self.t_seg = 0.0
+        return q_set

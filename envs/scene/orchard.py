@@ -1,0 +1,170 @@
+"""The orchard row of Sec. 2.1 as MJCF: stakes and cable, a fixed pool of three-winged cladode
+branches, and the fruit with its stem. Everything that changes per episode is a mocap body or a
+geom size, so a reset moves bodies and never recompiles the model."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from envs.robot import params as P
+from envs.robot.model import WORLD_CONAFFINITY, WORLD_CONTYPE, load_model
+
+#: Pool size: one parent branch carrying the fruit plus occluding / background branches.
+N_BRANCHES = 8
+WINGS = 3  # dragon-fruit cladodes are three-winged (Sec. 2.1)
+WING_THICKNESS = 0.018
+#: Geom groups, so that ray casts can select what they see.
+GROUP_WORLD, GROUP_ARM, GROUP_BRANCH, GROUP_FRUIT = 0, 1, 2, 3
+HIDDEN_POS = np.array([0.0, 0.0, -20.0])
+STAKE_Y = 1.8  # stakes at both ends of the modelled stretch of row
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A straight cladode: centre line from `start` along unit `direction` for `length` [m] (world)."""
+
+    start: np.ndarray
+    direction: np.ndarray
+    length: float
+    wing_width: float
+    #: unit vector normal to `direction` along which wing 0 points
+    wing0: np.ndarray
+
+    def end(self) -> np.ndarray:
+        return self.start + self.direction * self.length
+
+
+@dataclass(frozen=True)
+class Fruit:
+    """Fruit with its base at the cut point; `axis` points from the base to the tip (world)."""
+
+    cut_point: np.ndarray
+    axis: np.ndarray
+    #: direction of the parent branch at the stem: the blades must straddle it (roll reference)
+    stem_ref: np.ndarray
+    length: float = 0.11
+    radius: float = 0.045
+    stem_length: float = 0.02
+    embed: float = 0.008
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Every random choice of one episode's world."""
+
+    fruit: Fruit
+    row_x: float
+    branches: tuple[Branch, ...] = field(default_factory=tuple)
+
+
+def frame_from_z(z: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
+    """Rotation matrix with columns (x, y, z), z along `z` and x as close to `x_hint` as possible."""
+    z = z / np.linalg.norm(z)
+    x = x_hint - z * (x_hint @ z)
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def mat2quat(R: np.ndarray) -> np.ndarray:
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
+    return q
+
+
+def scene_xml() -> str:
+    """World bodies of the row: the row frame (stakes, cable), the branch pool and the fruit."""
+    w = f'contype="{WORLD_CONTYPE}" conaffinity="{WORLD_CONAFFINITY}"'
+    branches = []
+    for b in range(N_BRANCHES):
+        wings = "".join(
+            f'<geom name="branch{b}_wing{k}" type="box" size="0.03 {WING_THICKNESS / 2} 0.3" group="{GROUP_BRANCH}" '
+            f'{w} rgba=".28 .55 .25 1"/>'
+            for k in range(WINGS)
+        )
+        branches.append(f'<body name="branch{b}" mocap="true" pos="{_v(HIDDEN_POS)}">{wings}</body>')
+    return f"""
+<body name="row" mocap="true" pos="-1.2 0 0">
+  <geom name="cable" type="capsule" size="0.004" fromto="0 {-STAKE_Y} {P.CABLE_HEIGHT} 0 {STAKE_Y} {P.CABLE_HEIGHT}" {w} group="{GROUP_WORLD}" rgba=".6 .6 .6 1"/>
+  <geom name="stake_a" type="cylinder" size="0.05 {P.CABLE_HEIGHT / 2 + 0.05}" pos="0 {-STAKE_Y} {P.CABLE_HEIGHT / 2 + 0.05}" {w} group="{GROUP_WORLD}" rgba=".5 .45 .4 1"/>
+  <geom name="stake_b" type="cylinder" size="0.05 {P.CABLE_HEIGHT / 2 + 0.05}" pos="0 {STAKE_Y} {P.CABLE_HEIGHT / 2 + 0.05}" {w} group="{GROUP_WORLD}" rgba=".5 .45 .4 1"/>
+</body>
+{''.join(branches)}
+<body name="fruit" mocap="true" pos="{_v(HIDDEN_POS)}">
+  <geom name="fruit" type="ellipsoid" size="0.045 0.045 0.055" pos="0 0 0.05" contype="0" conaffinity="0" group="{GROUP_FRUIT}" rgba=".85 .15 .45 1"/>
+  <geom name="stem" type="cylinder" size="0.012 0.01" pos="0 0 -0.01" contype="0" conaffinity="0" group="{GROUP_FRUIT}" rgba=".35 .6 .25 1"/>
+  <site name="cut_point" size="0.008" rgba="1 1 0 1"/>
+</body>"""
+
+
+def _v(x) -> str:
+    return " ".join(f"{float(a):.6g}" for a in x)
+
+
+def load_scene_model(timestep: float = 0.002) -> mujoco.MjModel:
+    """The arm in the orchard row (compiled once per environment)."""
+    return load_model(scene_xml(), timestep=timestep)
+
+
+class SceneHandles:
+    """Ids of the scene's bodies and geoms in a compiled model, and in-place layout application."""
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        body = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
+        geom = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
+        self.branch_mocap = np.array([model.body_mocapid[body(f"branch{b}")] for b in range(N_BRANCHES)])
+        self.branch_geoms = np.array([[geom(f"branch{b}_wing{k}") for k in range(WINGS)] for b in range(N_BRANCHES)])
+        self.fruit_mocap = model.body_mocapid[body("fruit")]
+        self.row_mocap = model.body_mocapid[body("row")]
+        self.fruit_geom, self.stem_geom = geom("fruit"), geom("stem")
+        self.cut_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "cut_point")
+        arm_bodies = {body(f"link{i}") for i in range(1, 7)}
+        self.arm_geoms = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in arm_bodies])
+        self.is_branch_geom = np.zeros(model.ngeom, bool)
+        self.is_branch_geom[self.branch_geoms.ravel()] = True
+        self.is_arm_geom = np.zeros(model.ngeom, bool)
+        self.is_arm_geom[self.arm_geoms] = True
+
+    def _set_box(self, g: int, half: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
+        m = self.model
+        m.geom_size[g] = half
+        m.geom_pos[g] = pos
+        m.geom_quat[g] = quat
+        m.geom_rbound[g] = np.linalg.norm(half)  # compile-time bounds must follow the new size
+        m.geom_aabb[g] = np.concatenate([np.zeros(3), half])
+
+    def apply(self, data: mujoco.MjData, layout: Layout) -> None:
+        """Move the pool's bodies to `layout` (unused branches are hidden far below the ground)."""
+        m = self.model
+        data.mocap_pos[self.row_mocap] = (layout.row_x, 0.0, 0.0)
+        for b in range(N_BRANCHES):
+            mid = self.branch_mocap[b]
+            if b >= len(layout.branches):
+                data.mocap_pos[mid] = HIDDEN_POS
+                continue
+            br = layout.branches[b]
+            R = frame_from_z(br.direction, br.wing0)
+            data.mocap_pos[mid] = br.start + br.direction * (br.length / 2)
+            data.mocap_quat[mid] = mat2quat(R)
+            half = np.array([br.wing_width / 2, WING_THICKNESS / 2, br.length / 2])
+            for k in range(WINGS):
+                phi = 2 * np.pi * k / WINGS
+                pos = (br.wing_width / 2) * np.array([np.cos(phi), np.sin(phi), 0.0])
+                self._set_box(self.branch_geoms[b, k], half, pos, np.array([np.cos(phi / 2), 0, 0, np.sin(phi / 2)]))
+        f = layout.fruit
+        R = frame_from_z(f.axis, f.stem_ref)
+        data.mocap_pos[self.fruit_mocap] = f.cut_point
+        data.mocap_quat[self.fruit_mocap] = mat2quat(R)
+        m.geom_size[self.fruit_geom] = (f.radius, f.radius, f.length / 2)
+        m.geom_pos[self.fruit_geom] = (0.0, 0.0, f.length / 2 - f.embed)
+        m.geom_rbound[self.fruit_geom] = max(f.radius, f.length / 2)
+        m.geom_aabb[self.fruit_geom] = (0, 0, 0, f.radius, f.radius, f.length / 2)
+        m.geom_size[self.stem_geom] = (0.012, f.stem_length / 2, 0)
+        m.geom_pos[self.stem_geom] = (0.0, 0.0, -f.stem_length / 2)
+        m.geom_rbound[self.stem_geom] = np.hypot(0.012, f.stem_length / 2)
+        m.geom_aabb[self.stem_geom] = (0, 0, 0, 0.012, 0.012, f.stem_length / 2)

@@ -1,0 +1,207 @@
+"""Random orchard scenes that hit a requested occlusion mix.
+
+A scene starts from a reachable cut pose (sampled in joint space, so no IK is needed at reset), hangs
+the fruit there on its parent cladode, and adds occluding and background branches placed for the
+requested bucket; the measured bucket decides, and the sampler retries until it matches.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from envs.robot import kinematics as K
+from envs.robot import params as P
+from envs.scene import occlusion as O
+from envs.scene.orchard import Branch, Fruit, Layout, SceneHandles
+
+BASE = np.array([0.0, 0.0, P.BASE_HEIGHT])
+#: The paper's field mix (Sec. 6.5): 75 % of fruit unobstructed, 25 % obstructed by stems.
+DEFAULT_MIX = {"none": 1 - P.FIELD_OBSTRUCTED_FRACTION, "partial": P.FIELD_OBSTRUCTED_FRACTION / 2, "heavy": P.FIELD_OBSTRUCTED_FRACTION / 2}
+MIXES = {"default": DEFAULT_MIX, "clear": {"none": 1.0}, "heavy": {"heavy": 1.0}, "obstructed": {"partial": 0.5, "heavy": 0.5}}
+#: Joint box in which cut poses are drawn (around the paper's picking pose of Table 3).
+GOAL_LOW = np.array([-0.45, 0.10, -0.7, 0.05, -1.9, 0.0])
+GOAL_HIGH = np.array([0.45, 0.62, 0.7, 1.25, -0.05, 0.0])
+START_NOISE = np.array([0.03, 0.01, 0.03, 0.03, 0.03, 0.03])  # around the pre-picking pose
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One episode's world and task: the layout, start and cut-pose joints, and its occlusion."""
+
+    layout: Layout
+    q_start: np.ndarray
+    q_goal: np.ndarray
+    occlusion: O.Occlusion
+    requested: str
+    tries: int
+
+    @property
+    def cut_point(self) -> np.ndarray:
+        """Cut point in the base frame [m]."""
+        return self.layout.fruit.cut_point - BASE
+
+    @property
+    def approach(self) -> np.ndarray:
+        """Required tool approach axis (base frame): from the fruit tip towards its base."""
+        return -self.layout.fruit.axis
+
+    @property
+    def roll_ref(self) -> np.ndarray:
+        """Direction the claws must line up with (mod 90 deg) to straddle the stem."""
+        return self.layout.fruit.stem_ref
+
+
+def check_mix(mix: dict[str, float]) -> dict[str, float]:
+    """Validate a bucket mix: known buckets, non-negative weights summing to 1."""
+    if not isinstance(mix, dict) or not mix:
+        raise ValueError(f"occlusion mix must be a non-empty dict of bucket -> weight, got {mix!r}")
+    for k, w in mix.items():
+        if k not in O.BUCKETS:
+            raise ValueError(f"occlusion mix: unknown bucket {k!r}, expected one of {O.BUCKETS}")
+        if not (np.isfinite(w) and w >= 0):
+            raise ValueError(f"occlusion mix: weight of {k!r} is {w}, expected >= 0")
+    total = sum(mix.values())
+    if abs(total - 1) > 1e-6:
+        raise ValueError(f"occlusion mix weights sum to {total}, expected 1")
+    return dict(mix)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _perp(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    p = np.cross(v, rng.normal(size=3))
+    return _unit(p)
+
+
+class SceneSampler:
+    """Draws scenes into the pool of a compiled scene model (mutates model geoms and data mocaps)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, max_tries: int = 40):
+        self.model, self.data, self.h = model, data, handles
+        self.max_tries = max_tries
+        self.qadr = np.arange(6)
+        self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "depth_camera")
+
+    # -- pieces ---------------------------------------------------------------------------------
+    def _goal(self, rng: np.random.Generator) -> np.ndarray:
+        """A joint cut pose whose fruit hangs plausibly: pointing out of the row and not down."""
+        for _ in range(50):
+            q = rng.uniform(GOAL_LOW, GOAL_HIGH, size=(32, 6))
+            g = K.fk_unchecked(q)
+            fruit_axis = -g[:, :3, 2]
+            p = g[:, :3, 3] + BASE
+            ok = (fruit_axis[:, 0] > 0.3) & (fruit_axis[:, 2] > -0.2) & (p[:, 2] > P.FRUIT_HEIGHT_MIN + 0.1)
+            ok &= (p[:, 2] < P.CABLE_HEIGHT - 0.12) & (p[:, 0] < -0.6) & (np.abs(p[:, 1]) < 0.6)
+            idx = np.flatnonzero(ok)
+            if len(idx):
+                return q[idx[0]]
+        raise RuntimeError("could not draw a cut pose: GOAL_LOW/GOAL_HIGH leave no plausible fruit")
+
+    def _fruit_and_parent(self, q: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, Fruit, Branch]:
+        g = K.fk_unchecked(q)
+        a = g[:3, 2]
+        # Parent cladode direction at the stem: roughly vertical, tilted about the fruit axis.
+        ref = K.tool_rotation(a, rng.uniform(-0.35, 0.35))[:, 0]
+        # J6 so that the claws (x axis, 4-fold symmetric) line up with ref: the smallest such turn.
+        x0, y0 = g[:3, 0], g[:3, 1]
+        psi = np.arctan2(ref @ y0, ref @ x0)
+        q = q.copy()
+        q[5] = (psi + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        cut = g[:3, 3] + BASE
+        fruit = Fruit(
+            cut_point=cut,
+            axis=-a,
+            stem_ref=ref,
+            length=rng.uniform(0.09, 0.13),
+            radius=rng.uniform(0.035, 0.05),
+            stem_length=rng.uniform(0.015, 0.03),
+        )
+        width = rng.uniform(0.04, 0.07)
+        centre = cut + a * (fruit.stem_length + width)
+        up = ref if ref[2] > 0 else -ref
+        t_up = min((P.CABLE_HEIGHT - centre[2]) / max(up[2], 0.3), 0.9)
+        top = centre + up * t_up
+        parent = Branch(start=top, direction=-up, length=t_up + rng.uniform(0.15, 0.35), wing_width=width, wing0=-a)
+        return q, fruit, parent
+
+    def _hanging(self, through: np.ndarray, row_x: float, rng: np.random.Generator, extra=(0.1, 0.35)) -> Branch:
+        """A cladode hanging from the cable and passing through `through` (world)."""
+        top = np.array([row_x + rng.uniform(-0.05, 0.05), through[1] + rng.uniform(-0.25, 0.25), P.CABLE_HEIGHT])
+        if through[2] > top[2] - 0.1:
+            top[2] = through[2] + 0.3
+        d = _unit(through - top)
+        length = np.linalg.norm(through - top) + rng.uniform(*extra)
+        return Branch(start=top, direction=d, length=length, wing_width=rng.uniform(0.04, 0.08), wing0=_perp(d, rng))
+
+    def _occluders(self, bucket: str, fruit: Fruit, q_start, q_goal, row_x, camera, rng) -> list[Branch]:
+        out = []
+        if bucket == "heavy":
+            for _ in range(rng.integers(1, 3)):
+                u = rng.uniform(0.3, 0.8)
+                line = O.arm_polylines(q_start + u * (q_goal - q_start)) + BASE
+                k = rng.integers(1, 4)
+                p = line[k] + rng.uniform(0.2, 0.8) * (line[k + 1] - line[k])
+                out.append(self._hanging(p, row_x, rng))
+        elif bucket == "partial":
+            centre = fruit.cut_point + fruit.axis * fruit.length / 2
+            view = centre - camera
+            p = camera + view * rng.uniform(0.75, 0.92)
+            p += _perp(view, rng) * rng.uniform(0.02, 0.08)
+            out.append(self._hanging(p, row_x, rng))
+        for _ in range(rng.integers(1, 4)):  # background branches along the row, clear of the fruit
+            side = rng.choice([-1.0, 1.0])
+            y = fruit.cut_point[1] + side * rng.uniform(0.45, 1.3)
+            p = np.array([row_x + rng.uniform(-0.1, 0.05), y, rng.uniform(0.4, 1.1)])
+            out.append(self._hanging(p, row_x, rng))
+        return out
+
+    def arm_hits_branch(self, q: np.ndarray) -> bool:
+        """True when the arm at joint configuration q touches a branch of the current layout."""
+        d = self.data
+        d.qpos[self.qadr] = q
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_collision(self.model, d)
+        for c in d.contact[: d.ncon]:
+            g1, g2 = c.geom1, c.geom2
+            if (self.h.is_arm_geom[g1] and self.h.is_branch_geom[g2]) or (self.h.is_arm_geom[g2] and self.h.is_branch_geom[g1]):
+                return True
+        return False
+
+    # -- public ---------------------------------------------------------------------------------
+    def sample(self, rng: np.random.Generator, mix: dict[str, float] | None = None, bucket: str | None = None) -> Scene:
+        """Draw the bucket from `mix` (or take `bucket`), then draw scenes until one measures so."""
+        if bucket is None:
+            mix = mix or DEFAULT_MIX
+            names = list(mix)
+            bucket = names[rng.choice(len(names), p=np.array([mix[n] for n in names]))]
+        if bucket not in O.BUCKETS:
+            raise ValueError(f"unknown occlusion bucket {bucket!r}, expected one of {O.BUCKETS}")
+        best = None
+        for tries in range(1, self.max_tries + 1):
+            q_start = np.clip(P.Q_PRE_PICK + rng.normal(0, START_NOISE), P.JOINT_LOWER, P.JOINT_UPPER)
+            q_goal, fruit, parent = self._fruit_and_parent(self._goal(rng), rng)
+            row_x = parent.start[0]
+            camera = self._camera_pos(q_start)
+            branches = [parent, *self._occluders(bucket, fruit, q_start, q_goal, row_x, camera, rng)]
+            layout = Layout(fruit=fruit, row_x=row_x, branches=tuple(branches[: len(self.h.branch_mocap)]))
+            self.h.apply(self.data, layout)
+            if self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start):
+                continue
+            occ = O.measure(self.model, self.data, camera, fruit, q_start, q_goal)
+            best = Scene(layout, q_start, q_goal, occ, bucket, tries)
+            if occ.bucket == bucket:
+                return best
+        if best is None:
+            raise RuntimeError(f"no collision-free scene in {self.max_tries} tries")
+        self.h.apply(self.data, best.layout)
+        return best
+
+    def _camera_pos(self, q: np.ndarray) -> np.ndarray:
+        self.data.qpos[self.qadr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.cam_xpos[self.cam_id].copy()
