@@ -103,6 +103,7 @@ class NackReason(IntEnum):
     ESTOP_LATCHED = 7
     FAULT_ACTIVE = 8
     BAD_VALUE = 9  # fields well formed but not acceptable (for example a tick the MCU cannot run)
+    DISCONTINUOUS = 10  # IMMEDIATE segment whose q0/v0 are too far from the current setpoint
 
 
 _INT_RANGES = {"B": 0xFF, "H": 0xFFFF, "I": 0xFFFFFFFF}
@@ -379,6 +380,12 @@ class SegmentCmd(Message):
         out["duration"] = self.duration
         return out
 
+    def to_segment(self) -> Any:
+        """The envs.robot.trapezoid.Segment this command carries (float32 values, as sent)."""
+        from envs.robot.trapezoid import Segment
+
+        return Segment(**self.arrays())
+
 
 @dataclass(frozen=True)
 class Stop(Message):
@@ -564,6 +571,8 @@ class Decoder:
             del self._buf[: i + 1]
             if self._discarding:
                 self._discarding = False
+            elif len(chunk) > self.max_encoded:
+                self.stats["overflow"] += 1
             elif chunk:
                 frame = self._decode(chunk)
                 if frame is not None:
