@@ -1,0 +1,1 @@
+"""Benchmarks: each prints its rates beside a reference measured in the same run."""
