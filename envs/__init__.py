@@ -3,7 +3,14 @@
 `import envs` registers DragonFruitPick-v0 with Gymnasium.
 """
 
-import gymnasium as gym
+import os
+
+# Headless machines render through EGL; MuJoCo reads this when it is first imported.
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import gymnasium as gym  # noqa: E402
 
 ENV_ID = "DragonFruitPick-v0"
 

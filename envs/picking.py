@@ -92,13 +92,13 @@ class DragonFruitPickEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         rng = self.np_random
+        mujoco.mj_resetData(self.model, self.data)  # before the scene: it resets the mocap bodies
         scene = options.get("scene")
         if scene is None:
             scene = self.sampler.sample(rng, mix=self.config.mix_weights, bucket=options.get("bucket"))
         else:
             self.handles.apply(self.data, scene.layout)
         self.scene = scene
-        mujoco.mj_resetData(self.model, self.data)
         self.controller.reset(scene.q_start)
         self.true_target = self._true_target(scene)
         self._vision_reset(rng)
@@ -329,9 +329,9 @@ class DragonFruitPickEnv(gym.Env):
             return self._renderer.render()
         if self.render_mode == "human":
             if self._viewer is None:
-                import mujoco.viewer
+                from mujoco import viewer  # needs a display; imported only for human mode
 
-                self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+                self._viewer = viewer.launch_passive(self.model, self.data)
             self._viewer.sync()
         return None
 

@@ -17,7 +17,8 @@ WORLD_CONTYPE, WORLD_CONAFFINITY = 2, 1
 
 #: Link radii for the collision capsules and the central inertia estimate (ASSUMED, docs/model.md).
 LINK_RADIUS = np.array([0.06, 0.055, 0.045, 0.04, 0.035, 0.06])
-LINK_LENGTH = np.array([0.80, P.L11, P.L12, P.L2, P.L31, P.L32])
+#: Link 3 runs from the carriage (l11) to the J4 axis (l1), so it is l1 - l11 long.
+LINK_LENGTH = np.array([0.80, P.L11, P.L1 - P.L11, P.L2, P.L31, P.L32])
 #: Column (link 1) centre of mass height above the base frame, from Table 2 read about the CAD
 #: origin (docs/model.md): I_xx ~ m z^2 gives z = 0.35 m.
 COLUMN_COM_Z = 0.35
@@ -59,7 +60,7 @@ def check_inertia(mass: float, diag: np.ndarray, name: str) -> None:
 
 
 def _fmt(v) -> str:
-    return " ".join(f"{float(x):.9g}" for x in np.atleast_1d(v))
+    return " ".join(f"{float(x):.17g}" for x in np.atleast_1d(v))
 
 
 def arm_body_xml() -> str:
@@ -69,7 +70,7 @@ def arm_body_xml() -> str:
         check_inertia(m[i], inertia[i], f"link{i + 1}")
 
     def inertial(i: int) -> str:
-        return f'<inertial pos="{_fmt(com[i])}" mass="{m[i]:.9g}" diaginertia="{_fmt(inertia[i])}"/>'
+        return f'<inertial pos="{_fmt(com[i])}" mass="{m[i]:.17g}" diaginertia="{_fmt(inertia[i])}"/>'
 
     lo, hi = P.JOINT_LOWER, P.JOINT_UPPER
     r = LINK_RADIUS
@@ -91,27 +92,27 @@ def arm_body_xml() -> str:
   <camera name="depth_camera" pos="0.05 0 1.05" xyaxes="0 -1 0 0.45 0 1" fovy="70"/>
   <body name="link1" gravcomp="1">
     {inertial(0)}
-    <joint name="j1" armature="{P.ARMATURE[0]:.9g}" type="hinge" axis="0 0 1" range="{lo[0]:.9g} {hi[0]:.9g}"/>
-    <geom name="column" {arm} type="cylinder" size="{r[0]} 0.40" pos="0.09 0 0.40" rgba=".55 .57 .6 1"/>
+    <joint name="j1" armature="{P.ARMATURE[0]:.17g}" actuatorfrcrange="{-P.TORQUE_LIMIT[0]:.17g} {P.TORQUE_LIMIT[0]:.17g}" type="hinge" axis="0 0 1" range="{lo[0]:.9g} {hi[0]:.9g}"/>
+    <geom name="column" {arm} type="cylinder" size="{r[0]} 0.40" pos="0 0 0.40" rgba=".55 .57 .6 1"/>
     <body name="link2" gravcomp="1">
       {inertial(1)}
-      <joint name="j2" armature="{P.ARMATURE[1]:.9g}" type="slide" axis="0 0 1" range="{lo[1]:.9g} {hi[1]:.9g}"/>
+      <joint name="j2" armature="{P.ARMATURE[1]:.17g}" actuatorfrcrange="{-P.TORQUE_LIMIT[1]:.17g} {P.TORQUE_LIMIT[1]:.17g}" type="slide" axis="0 0 1" range="{lo[1]:.9g} {hi[1]:.9g}"/>
       <geom name="carriage" {arm} type="box" size="{P.L11 / 2:.4f} 0.05 0.06" pos="{-P.L11 / 2 + 0.02:.4f} 0 {P.D1}" rgba=".9 .5 .1 1"/>
       <body name="link3" gravcomp="1" pos="0 0 {P.D1}">
         {inertial(2)}
-        <joint name="j3" armature="{P.ARMATURE[2]:.9g}" type="hinge" axis="-1 0 0" range="{lo[2]:.9g} {hi[2]:.9g}"/>
+        <joint name="j3" armature="{P.ARMATURE[2]:.17g}" actuatorfrcrange="{-P.TORQUE_LIMIT[2]:.17g} {P.TORQUE_LIMIT[2]:.17g}" type="hinge" axis="-1 0 0" range="{lo[2]:.9g} {hi[2]:.9g}"/>
         <geom name="link3" {arm} type="capsule" size="{r[2]}" fromto="{-P.L11:.4f} 0 0 {-P.L1 + 0.03:.4f} 0 0" rgba=".9 .5 .1 1"/>
         <body name="link4" gravcomp="1" pos="{-P.L1:.9g} 0 0">
           {inertial(3)}
-          <joint name="j4" armature="{P.ARMATURE[3]:.9g}" type="hinge" axis="0 1 0" range="{lo[3]:.9g} {hi[3]:.9g}"/>
+          <joint name="j4" armature="{P.ARMATURE[3]:.17g}" actuatorfrcrange="{-P.TORQUE_LIMIT[3]:.17g} {P.TORQUE_LIMIT[3]:.17g}" type="hinge" axis="0 1 0" range="{lo[3]:.9g} {hi[3]:.9g}"/>
           <geom name="upper_arm" {arm} type="capsule" size="{r[3]}" fromto="-0.02 0 0 {-P.L2 + 0.02:.4f} 0 0" rgba=".85 .85 .85 1"/>
           <body name="link5" gravcomp="1" pos="{-P.L2:.9g} 0 0">
             {inertial(4)}
-            <joint name="j5" armature="{P.ARMATURE[4]:.9g}" type="hinge" axis="0 1 0" range="{lo[4]:.9g} {hi[4]:.9g}"/>
+            <joint name="j5" armature="{P.ARMATURE[4]:.17g}" actuatorfrcrange="{-P.TORQUE_LIMIT[4]:.17g} {P.TORQUE_LIMIT[4]:.17g}" type="hinge" axis="0 1 0" range="{lo[4]:.9g} {hi[4]:.9g}"/>
             <geom name="forearm" {arm} type="capsule" size="{r[4]}" fromto="-0.02 0 0 {-P.L31 + 0.01:.4f} 0 0" rgba=".9 .5 .1 1"/>
             <body name="link6" gravcomp="1" pos="{-P.L31:.9g} 0 0">
               {inertial(5)}
-              <joint name="j6" armature="{P.ARMATURE[5]:.9g}" type="hinge" axis="-1 0 0" range="{lo[5]:.9g} {hi[5]:.9g}"/>
+              <joint name="j6" armature="{P.ARMATURE[5]:.17g}" actuatorfrcrange="{-P.TORQUE_LIMIT[5]:.17g} {P.TORQUE_LIMIT[5]:.17g}" type="hinge" axis="-1 0 0" range="{lo[5]:.9g} {hi[5]:.9g}"/>
               <geom name="motor6" {arm} type="cylinder" size="0.04 0.04" pos="-0.04 0 0" euler="0 90 0" rgba=".3 .3 .35 1"/>
               <geom name="bucket" {arm} type="cylinder" size="{r[5]} 0.09" pos="{-P.L32 + 0.19:.4f} 0 0" euler="0 90 0" rgba=".2 .5 .25 1"/>
               {claws_xml}

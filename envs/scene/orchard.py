@@ -129,6 +129,10 @@ class SceneHandles:
         self.is_branch_geom[self.branch_geoms.ravel()] = True
         self.is_arm_geom = np.zeros(model.ngeom, bool)
         self.is_arm_geom[self.arm_geoms] = True
+        # The compiler marks geoms at their body's origin as "same frame" and then ignores geom_pos;
+        # these geoms are moved inside their bodies at reset, so clear the flag.
+        model.geom_sameframe[self.branch_geoms.ravel()] = 0
+        model.geom_sameframe[[self.fruit_geom, self.stem_geom]] = 0
 
     def _set_box(self, g: int, half: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
         m = self.model

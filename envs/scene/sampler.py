@@ -201,6 +201,19 @@ class SceneSampler:
         self.h.apply(self.data, best.layout)
         return best
 
+    def compose(self, q_start: np.ndarray, q_goal: np.ndarray, occluders: list[Branch], rng: np.random.Generator) -> Scene:
+        """A hand-built scene: the fruit at q_goal's cut pose on its parent branch, plus `occluders`."""
+        q_goal, fruit, parent = self._fruit_and_parent(np.asarray(q_goal, float), rng)
+        layout = Layout(fruit=fruit, row_x=parent.start[0], branches=(parent, *occluders))
+        self.h.apply(self.data, layout)
+        q_start = np.asarray(q_start, float)
+        occ = O.measure(self.model, self.data, self._camera_pos(q_start), fruit, q_start, q_goal)
+        return Scene(layout, q_start, q_goal, occ, occ.bucket, 1)
+
+    def branch_through(self, point: np.ndarray, row_x: float, rng: np.random.Generator) -> Branch:
+        """A cladode hanging from the cable through `point` (world), e.g. across the approach corridor."""
+        return self._hanging(np.asarray(point, float), row_x, rng)
+
     def _camera_pos(self, q: np.ndarray) -> np.ndarray:
         self.data.qpos[self.qadr] = q
         mujoco.mj_kinematics(self.model, self.data)

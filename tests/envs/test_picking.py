@@ -1,0 +1,214 @@
+"""DragonFruitPick-v0 on the real MuJoCo scene: API conformance, determinism, task semantics."""
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import envs  # noqa: F401  (registers the id)
+from envs.config import PickConfig, VisionConfig
+from envs.picking import DragonFruitPickEnv
+from envs.robot import kinematics as K
+from envs.robot import params as P
+from envs.scene.occlusion import arm_polylines
+from envs.scene.sampler import BASE
+
+# A cut pose in front of the robot, slightly to the side: the fruit points back at the robot.
+Q_GOAL = np.array([0.15, 0.35, 0.2, 0.7, -0.9, 0.0])
+
+
+def perfect_env(**kw) -> DragonFruitPickEnv:
+    return DragonFruitPickEnv(PickConfig(vision=VisionConfig.perfect(), **kw))
+
+
+def scripted_action(env: DragonFruitPickEnv) -> np.ndarray:
+    """Straight line in joint space toward the camera's IK goal, all joints in proportion."""
+    delta = env._cam.q - env.q_cmd
+    scale = np.max(np.abs(delta) / env._step_size)
+    return delta / env._step_size / max(scale, 1.0)
+
+
+def run(env, scene, policy=scripted_action, max_steps=200):
+    env.reset(seed=0, options={"scene": scene})
+    infos = []
+    for _ in range(max_steps):
+        _, r, term, trunc, info = env.step(policy(env))
+        infos.append((r, info))
+        if term or trunc:
+            break
+    return infos
+
+
+def clear_scene(env):
+    return env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [], np.random.default_rng(0))
+
+
+def corridor_scene(env):
+    """A branch across the middle of the straight approach, through the forearm."""
+    line = arm_polylines(P.Q_PRE_PICK + 0.5 * (Q_GOAL - P.Q_PRE_PICK)) + BASE
+    point = 0.5 * (line[2] + line[3])
+    row_x = clear_scene(env).layout.row_x
+    branch = env.sampler.branch_through(point, row_x, np.random.default_rng(1))
+    return env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [branch], np.random.default_rng(0))
+
+
+def test_gymnasium_check_env():
+    env = gym.make("DragonFruitPick-v0")
+    gym_check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_sb3_check_env():
+    sb3_check_env(DragonFruitPickEnv(), warn=True)
+
+
+def test_same_seed_same_episode_bitwise_and_seeds_differ():
+    def rollout(seed):
+        env = DragonFruitPickEnv()
+        env.action_space.seed(seed)
+        out = []
+        for k in range(3):
+            obs, _ = env.reset(seed=seed + k)
+            out.append(obs)
+            for _ in range(50 if k == 0 else 5):
+                obs, *_ = env.step(env.action_space.sample())
+                out.append(obs)
+        return np.stack(out)
+
+    a, b, c = rollout(7), rollout(7), rollout(8)
+    assert a.tobytes() == b.tobytes()
+    assert not np.array_equal(a, c)
+
+
+def test_hand_built_scenes_buckets():
+    env = perfect_env()
+    assert clear_scene(env).occlusion.bucket == "none"
+    scene = corridor_scene(env)
+    assert scene.occlusion.bucket == "heavy" and scene.occlusion.path > 0
+
+
+def test_straight_scripted_approach_succeeds_on_clear_scene():
+    env = perfect_env()
+    infos = run(env, clear_scene(env))
+    r, info = infos[-1]
+    assert info["is_success"], info
+    assert info["position_error"] <= env.config.position_tolerance
+    assert not any(i["collision"] for _, i in infos)
+    assert info["energy"] > 0 and np.all(info["peak_torque"] > 0)
+
+
+def test_branch_on_the_corridor_is_touched():
+    env = perfect_env()
+    infos = run(env, corridor_scene(env))
+    assert any(i["collision"] for _, i in infos)
+    assert not infos[-1][1]["is_success"]
+
+
+def test_reward_is_sum_of_terms_and_every_key_is_there():
+    env = DragonFruitPickEnv()
+    env.reset(seed=3)
+    for _ in range(20):
+        _, r, term, trunc, info = env.step(env.action_space.sample())
+        assert isinstance(r, float)
+        assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
+        for key in ("is_success", "occlusion", "occlusion_bucket", "collision", "position_error", "axis_error", "roll_error", "energy", "peak_torque"):
+            assert key in info
+        assert isinstance(info["is_success"], bool) and isinstance(info["occlusion_bucket"], str)
+        if term or trunc:
+            break
+
+
+def test_reward_higher_at_cut_pose_than_5cm_away():
+    env = perfect_env()
+    scene = clear_scene(env)
+    g = K.fk(scene.q_goal)
+    off = K.solve_ik(g[:3, 3] - 0.05 * g[:3, 2], g[:3, :3]).closest(scene.q_goal)
+
+    def first_reward(q_start):
+        env.reset(seed=0, options={"scene": dataclasses.replace(scene, q_start=q_start)})
+        return env.step(np.zeros(6))[1]
+
+    at, away = first_reward(scene.q_goal), first_reward(off)
+    assert at > away
+    # and the potential alone (without the success bonus) also prefers the cut pose
+    env.reset(seed=0, options={"scene": dataclasses.replace(scene, q_start=scene.q_goal)})
+    phi_at = env._phi()
+    env.reset(seed=0, options={"scene": dataclasses.replace(scene, q_start=off)})
+    assert phi_at > env._phi()
+
+
+def test_default_mix_gives_25_percent_obstructed():
+    env = DragonFruitPickEnv()
+    buckets = []
+    for i in range(1000):
+        _, info = env.reset(seed=10_000 + i)
+        buckets.append(info["occlusion_bucket"])
+        assert 0.0 <= info["occlusion"] <= 1.0
+    obstructed = np.mean([b != "none" for b in buckets])
+    assert 0.21 <= obstructed <= 0.29, obstructed
+
+
+def test_requested_heavy_mix():
+    env = DragonFruitPickEnv(PickConfig(mix="heavy"))
+    buckets = [env.reset(seed=i)[1]["occlusion_bucket"] for i in range(60)]
+    assert np.mean([b == "heavy" for b in buckets]) > 0.9
+
+
+def test_nan_action_raises_and_out_of_range_is_clipped():
+    env = perfect_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action\[2\] \(j3\) is nan"):
+        env.step(np.array([0, 0, np.nan, 0, 0, 0]))
+    env.reset(seed=1)
+    env.step(np.full(6, 50.0))
+    q_big = env.q_cmd.copy()
+    env.reset(seed=1)
+    env.step(np.ones(6))
+    assert np.array_equal(q_big, env.q_cmd)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"control_dt": 0.0}, "control_dt"),
+        ({"control_dt": 0.105}, "whole multiple"),
+        ({"max_steps": 0}, r"max_steps.*\[1, 100000\]"),
+        ({"position_tolerance": -1}, r"position_tolerance.*\(0, 0.2\]"),
+        ({"mix": "foggy"}, "mix"),
+        ({"mix": {"none": 0.5, "heavy": 0.2}}, "sum to 0.7"),
+        ({"action_step": (0.1,) * 5}, "action_step"),
+        ({"vision": {"dropout": 2.0}}, r"vision.dropout.*\[0, 0.9\]"),
+        ({"speed": 3}, "unknown config field 'speed'"),
+    ],
+)
+def test_invalid_config_names_field_and_range(kw, match):
+    with pytest.raises(ValueError, match=match):
+        PickConfig.from_dict(kw)
+
+
+def test_config_from_yaml(tmp_path):
+    path = tmp_path / "env.yaml"
+    path.write_text("max_steps: 40\nvision:\n  dropout: 0.0\nmix: heavy\n")
+    cfg = PickConfig.from_yaml(path)
+    assert cfg.max_steps == 40 and cfg.vision.dropout == 0.0 and cfg.mix_weights == {"heavy": 1.0}
+    path.write_text("max_steps: [1, 2\n")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        PickConfig.from_yaml(path)
+
+
+def test_privileged_state_is_kept_apart():
+    env = DragonFruitPickEnv()
+    obs, _ = env.reset(seed=0)
+    priv = env.privileged_observation()
+    assert env.observation_space.contains(obs)
+    assert np.allclose(priv[:3], env.scene.cut_point, atol=1e-6)
+
+
+def test_rgb_array_render_headless():
+    env = DragonFruitPickEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    env.close()
+    assert img.shape == (480, 640, 3) and img.dtype == np.uint8 and img.std() > 5
