@@ -9,7 +9,6 @@ state for a critic is kept apart in `privileged_observation()`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -19,40 +18,13 @@ import numpy as np
 from envs.config import PickConfig
 from envs.robot import kinematics as K
 from envs.robot import params as P
+from envs.observation import OBS_DIM, Observer, Target, pose_errors
 from envs.robot.controller import LowerController
 from envs.scene.orchard import SceneHandles, load_scene_model
 from envs.scene.sampler import BASE, Scene, SceneSampler
 
-#: Arm geoms whose clearance to the nearest seen branch is observed (link 3 to the cutter).
-CLEARANCE_GEOMS = ("link3", "upper_arm", "forearm", "motor6", "bucket")
-CLEARANCE_MAX = 0.3  # m: clearances are reported up to this distance
-OBS_DIM = 6 + 6 + 6 + 6 + 3 + 3 + 2 + 2 + 4 * len(CLEARANCE_GEOMS) + 1
 #: Per-joint scale (rad, J2 in m) of the joint-space distance in the progress potential.
 JOINT_WEIGHT = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 0.3])
-
-
-@dataclass
-class Target:
-    """A cut pose in the base frame: point, approach axis, roll reference, and the IK joints."""
-
-    point: np.ndarray
-    approach: np.ndarray
-    roll_ref: np.ndarray
-    q: np.ndarray
-
-
-def pose_errors(g: np.ndarray, target: Target) -> tuple[float, float, float]:
-    """(position [m], axis [rad], roll [rad, mod 90 deg]) errors of TCP pose g against the target."""
-    pos = float(np.linalg.norm(g[:3, 3] - target.point))
-    axis = float(np.arccos(np.clip(g[:3, 2] @ target.approach, -1.0, 1.0)))
-    psi = np.arctan2(target.roll_ref @ g[:3, 1], target.roll_ref @ g[:3, 0])
-    roll = float(abs((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4))
-    return pos, axis, roll
-
-
-def roll_error_signed(g: np.ndarray, roll_ref: np.ndarray) -> float:
-    psi = np.arctan2(roll_ref @ g[:3, 1], roll_ref @ g[:3, 0])
-    return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)
 
 
 class DragonFruitPickEnv(gym.Env):
@@ -80,8 +52,7 @@ class DragonFruitPickEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
         self.observation_space = gym.spaces.Box(-10.0, 10.0, (OBS_DIM,), np.float32)
         self._step_size = np.asarray(self.config.action_step)
-        g = lambda n: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
-        self._clear_geoms = np.array([g(n) for n in CLEARANCE_GEOMS])
+        self.observer = Observer(self.model, self.data, self.handles)
         self._renderer = None
         self._viewer = None
         self.scene: Scene | None = None
@@ -102,7 +73,7 @@ class DragonFruitPickEnv(gym.Env):
         self.controller.reset(scene.q_start)
         self.true_target = self._true_target(scene)
         self._vision_reset(rng)
-        self._visible = self._visible_branches()
+        self._visible = self.observer.visible_branches(self.scene.layout)
         self.q_cmd = scene.q_start.copy()
         self.steps = 0
         self.energy = 0.0
@@ -229,62 +200,11 @@ class DragonFruitPickEnv(gym.Env):
             self._cam_valid = 1.0
             self._cam_age = 0
 
-    def _visible_branches(self) -> np.ndarray:
-        """Wing geoms of the branches the camera sees (a ray to the branch centre or either end hits it)."""
-        m, d = self.model, self.data
-        cam = d.cam_xpos[self.sampler.cam_id].copy()
-        out = []
-        geomid = np.zeros(1, dtype=np.int32)
-        group = np.zeros(6, dtype=np.uint8)
-        group[2] = 1
-        for b, br in enumerate(self.scene.layout.branches):
-            wings = set(self.handles.branch_geoms[b])
-            for t in (0.15, 0.5, 0.85):
-                p = br.start + br.direction * br.length * t
-                if mujoco.mj_ray(m, d, cam, p - cam, group, 1, -1, geomid) >= 0 and int(geomid[0]) in wings:
-                    out.extend(self.handles.branch_geoms[b])
-                    break
-        return np.array(out, dtype=int)
-
-    def _clearances(self) -> np.ndarray:
-        """Per arm link: distance to the nearest seen branch (capped) and the unit direction to it."""
-        m, d = self.model, self.data
-        out = np.zeros((len(self._clear_geoms), 4))
-        out[:, 0] = CLEARANCE_MAX
-        fromto = np.zeros(6)
-        for i, ga in enumerate(self._clear_geoms):
-            best = CLEARANCE_MAX
-            for gb in self._visible:
-                dist = mujoco.mj_geomDistance(m, d, int(ga), int(gb), best, fromto)
-                if dist < best:
-                    best = dist
-                    vec = fromto[3:] - fromto[:3]
-                    n = np.linalg.norm(vec)
-                    out[i] = (dist, *(vec / n if n > 1e-9 else np.zeros(3)))
-        return out.ravel()
-
-    # -- observation ------------------------------------------------------------------------------
     def _obs(self) -> np.ndarray:
         c = self.controller
-        q, qd = c.q, c.qd
-        g = self._tcp()
-        cam = self._cam
-        T = self.config.max_steps
-        obs = np.concatenate(
-            [
-                q,
-                qd / P.V_MAX,
-                self.q_cmd - q,
-                cam.q - q,
-                cam.point - g[:3, 3],
-                cam.approach - g[:3, 2],
-                [np.sin(4 * roll_error_signed(g, cam.roll_ref)), np.cos(4 * roll_error_signed(g, cam.roll_ref))],
-                [self._cam_valid, min(self._cam_age, 10) / 10],
-                self._clearances() * np.tile([1 / CLEARANCE_MAX, 1, 1, 1], len(self._clear_geoms)),
-                [1.0 - self.steps / T],
-            ]
+        return self.observer.build(
+            c.q, c.qd, self.q_cmd, self._cam, self._cam_valid, self._cam_age, self._visible, 1.0 - self.steps / self.config.max_steps
         )
-        return np.clip(obs, -10, 10).astype(np.float32)
 
     def privileged_observation(self) -> np.ndarray:
         """State a real robot cannot know, for an asymmetric critic: true target and all branches."""
