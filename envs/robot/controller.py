@@ -110,6 +110,7 @@ class LowerController:
     def command(self, q_target: np.ndarray) -> Segment:
         """Newest wins: drop the queue and re-plan from the moving setpoint to q_target."""
         q0, v0 = self.setpoint()
+        q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)  # sampling round-off at a limit
         seg = plan(q0, q_target, self.v_max, self.a_max, v0=v0, tick=self.tick)
         self.queue.clear()
         self.step_mode = False
