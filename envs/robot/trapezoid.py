@@ -1,0 +1,375 @@
+"""The lower controller's motion law (paper Sec. 5.2.2): synchronized trapezoidal joint segments.
+
+Uniform acceleration, cruise, uniform deceleration; all joints start and arrive together. Written once
+and used by the simulator, the baselines and the serial deployment, so the same segment means the same
+motion everywhere.
+
+Every joint follows three phases: constant acceleration ``a_acc`` on ``[0, t_acc]`` (from ``v0`` to
+``v_cruise``), constant velocity ``v_cruise`` on ``[t_acc, t_dec]`` and constant acceleration ``a_dec``
+on ``[t_dec, duration]`` (from ``v_cruise`` to rest at ``q1``).
+
+From rest the segment is a straight line in joint space: ``q(t) = q0 + (q1 - q0) s(t)`` with one
+trapezoidal (or triangular) time law ``s`` for all joints. Its duration is the least one at which every
+joint keeps its own velocity and acceleration limits, rounded up to whole controller ticks. That is the
+largest of the joints' own minimum times whenever one joint binds both limits (always so when all joints
+have the same limits); when the joint that binds the velocity is not the one that binds the
+acceleration, a straight line needs a little longer than the slowest joint alone, and the line wins.
+The duration is stretched by lowering the cruise speed at full acceleration of the binding joint.
+
+From a moving state (re-planning while streaming targets) each joint runs its own three-phase profile at
+full acceleration ``A`` whose cruise speed is solved so that it arrives at the common duration
+``T = max_i T_min,i`` (tick-rounded). Feasibility for every ``T >= T_min,i``: mirror so that the joint
+must end up moving in the +direction (``R = D - v0|v0|/(2A) > 0``, D the distance, ``v0|v0|/(2A)`` the
+stopping distance) and write the duration as a function of the cruise speed ``c`` in ``(0, c_max]``::
+
+    T(c) = (c - v0)/A + (A D + v0^2/2)/(A c)    if c >= v0   (phase 1 accelerates)
+    T(c) = v0/A + R/c                           if c <  v0   (phase 1 brakes to the cruise)
+
+Both pieces meet at ``c = v0``, both decrease strictly in ``c`` below the triangle peak, and
+``T -> inf`` as ``c -> 0``: every ``T >= T(c_max) = T_min`` has exactly one cruise speed, the smaller
+root of ``c^2 - (v0 + A T) c + (A D + v0^2/2) = 0`` or ``c = R / (T - v0/A)``. With ``R == 0`` the joint
+brakes to rest at ``q1`` and waits there (``c = 0``). The excursion past ``q1`` (or backwards) when a
+joint cannot stop in time is its stopping distance at full braking, the least there is; it is not
+checked against the joint range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.robot.params import A_MAX, CONTROL_TICK, JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, N_JOINTS, V_MAX
+
+__all__ = ["Segment", "BatchSegment", "plan", "plan_batch"]
+
+#: |v0| may exceed v_max by this (relative) before it is an error; it is clipped to v_max then.
+_V0_TOL = 1e-9
+#: A time less than this fraction of a tick above a whole tick is rounded down to it (float noise).
+_TICK_TOL = 1e-9
+
+
+def _sample(q0, v0, q1, duration, t_acc, t_dec, a_acc, v_cruise, a_dec, t):
+    """Evaluate the three-phase law; parameters broadcast against ``t`` along the joint axis."""
+    tc = np.minimum(np.maximum(t, 0.0), duration)
+    tau1 = np.minimum(tc, t_acc)  # time spent in phase 1
+    tau23 = np.maximum(tc - t_acc, 0.0)  # ... in phases 2 and 3
+    tau3 = np.maximum(tc - t_dec, 0.0)  # ... in phase 3
+    q = q0 + tau1 * (v0 + (0.5 * a_acc) * tau1) + v_cruise * tau23 + (0.5 * a_dec) * tau3 * tau3
+    qd = v0 + a_acc * tau1 + a_dec * tau3
+    qdd = np.where(tc < t_acc, a_acc, np.where(tc >= t_dec, a_dec, 0.0))
+    after = t > duration
+    if np.any(after):
+        q = np.where(after, q1, q)
+        qd = np.where(after, 0.0, qd)
+        qdd = np.where(after, 0.0, qdd)
+    return q, qd, qdd
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One synchronized segment of n joints; see the module docstring for the phases."""
+
+    q0: np.ndarray
+    v0: np.ndarray
+    q1: np.ndarray
+    duration: float
+    t_acc: np.ndarray
+    t_dec: np.ndarray
+    a_acc: np.ndarray
+    v_cruise: np.ndarray
+    a_dec: np.ndarray
+
+    def sample(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) at time(s) ``t``: (n,) arrays for a scalar, (k, n) for ``t`` of shape (k,).
+
+        Before 0 the start state is held, after ``duration`` the target at rest.
+        """
+        t = np.asarray(t, dtype=float)
+        if t.ndim:
+            t = t[:, None]
+        return _sample(
+            self.q0, self.v0, self.q1, self.duration, self.t_acc, self.t_dec, self.a_acc, self.v_cruise,
+            self.a_dec, t,
+        )
+
+
+@dataclass(frozen=True)
+class BatchSegment:
+    """m segments of n joints at once: the fields of :class:`Segment` with a leading m axis."""
+
+    q0: np.ndarray
+    v0: np.ndarray
+    q1: np.ndarray
+    duration: np.ndarray
+    t_acc: np.ndarray
+    t_dec: np.ndarray
+    a_acc: np.ndarray
+    v_cruise: np.ndarray
+    a_dec: np.ndarray
+
+    def __len__(self) -> int:
+        return self.q0.shape[0]
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd): (m, n) arrays for ``t`` of shape (m,), (m, k, n) for ``t`` of shape (m, k)."""
+        t = np.asarray(t, dtype=float)
+        m = self.q0.shape[0]
+        if t.ndim not in (1, 2) or t.shape[0] != m:
+            raise ValueError(f"t has shape {t.shape}, expected ({m},) or ({m}, k)")
+        f = (self.q0, self.v0, self.q1, self.t_acc, self.t_dec, self.a_acc, self.v_cruise, self.a_dec)
+        if t.ndim == 1:
+            q0, v0, q1, ta, td, aa, vc, ad = f
+            return _sample(q0, v0, q1, self.duration[:, None], ta, td, aa, vc, ad, t[:, None])
+        q0, v0, q1, ta, td, aa, vc, ad = (x[:, None, :] for x in f)
+        return _sample(q0, v0, q1, self.duration[:, None, None], ta, td, aa, vc, ad, t[:, :, None])
+
+    def segment(self, i: int) -> Segment:
+        """The i-th segment on its own."""
+        return Segment(
+            self.q0[i], self.v0[i], self.q1[i], float(self.duration[i]), self.t_acc[i], self.t_dec[i],
+            self.a_acc[i], self.v_cruise[i], self.a_dec[i],
+        )
+
+
+# --- validation --------------------------------------------------------------------------------
+
+
+def _where(idx: tuple[int, ...], n: int) -> str:
+    """'[j3]' for joint 2 of a 6-joint arm, '[4]' otherwise; a batch index goes first."""
+    *lead, j = idx
+    name = JOINT_NAMES[j] if n == N_JOINTS else str(j)
+    return "[" + ", ".join([*map(str, lead), name]) + "]"
+
+
+def _vector(name: str, x, n: int | None, batch: bool) -> np.ndarray:
+    a = np.array(x, dtype=float)  # a copy: segments are shared, callers may reuse their buffers
+    ndim = 2 if batch else 1
+    if a.ndim != ndim:
+        raise ValueError(f"{name} has shape {a.shape}, expected {'(m, n)' if batch else '(n,)'}")
+    if n is not None and a.shape[-1] != n:
+        raise ValueError(f"{name} has {a.shape[-1]} joints, expected {n} (the length of q0)")
+    if not np.isfinite(a).all():
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+        at = _where(idx, a.shape[-1])
+        raise ValueError(f"{name}{at} = {a[idx]} is not finite (expected a finite number)")
+    return a
+
+
+def _limit(name: str, x, default: np.ndarray, n: int) -> np.ndarray:
+    if x is None:
+        if n != N_JOINTS:
+            raise ValueError(f"{name} must be given for {n} joints (defaults exist for {N_JOINTS})")
+        return default
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} has shape {a.shape}, expected a scalar or ({n},)")
+    bad = ~(np.isfinite(a) & (a > 0))
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name}{_where((j,), n)} = {a[j]} must be finite and > 0")
+    return a
+
+
+def _check_range(name: str, q: np.ndarray, limits, n: int) -> None:
+    if limits is None:
+        if n != N_JOINTS:
+            return
+        lo, hi = JOINT_LOWER, JOINT_UPPER
+    else:
+        lo, hi = (np.asarray(b, dtype=float) for b in limits)
+        if lo.shape != (n,) or hi.shape != (n,):
+            raise ValueError(f"limits have shapes {lo.shape} and {hi.shape}, expected ({n},) and ({n},)")
+    bad = (q < lo) | (q > hi)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        j = idx[-1]
+        raise ValueError(
+            f"{name}{_where(idx, n)} = {q[idx]} is outside the joint range [{lo[j]}, {hi[j]}]"
+        )
+
+
+def _check_tick(tick: float) -> float:
+    tick = float(tick)
+    if not (np.isfinite(tick) and tick >= 0.0):
+        raise ValueError(f"tick = {tick} must be finite and >= 0 (0: no rounding)")
+    return tick
+
+
+def _round_up(t: float, tick: float) -> float:
+    """Round a duration > 0 up to whole ticks, at least one (a hair above a whole tick counts as it)."""
+    return max(math.ceil(t / tick - _TICK_TOL), 1) * tick if tick else t
+
+
+# --- planning ----------------------------------------------------------------------------------
+
+
+# From rest, joint i moves dist_i * s(t) with s from 0 to 1. The path parameter's limits are
+# 1/k_v and 1/k_a with k_v = max_i |dist_i| / v_max_i and k_a = max_i |dist_i| / a_max_i; its minimum
+# time is 2 sqrt(k_a) (triangle, when sqrt(k_a) >= k_v) or k_v + k_a / k_v. A stretched T keeps the
+# path acceleration 1/k_a and cruises at the smaller root c of k_a c^2 - T c + 1 = 0, reached at
+# t_acc = c k_a. The arithmetic runs on dist / max|dist| (k = scale * k') so that tiny moves neither
+# underflow nor lose precision. _line_one (floats, one segment) and _line (arrays, a batch) are the
+# same arithmetic.
+
+
+def _line_one(dist: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, tick: float):
+    """Straight-line law from rest for one segment: (T, t_acc, t_dec, a_acc, v_cruise, a_dec)."""
+    ad = np.abs(dist)
+    scale = float(ad.max())
+    n = dist.shape[0]
+    if scale == 0.0:
+        z = np.zeros(n)
+        return 0.0, z, z, z, z, z
+    dn = dist / scale
+    ad /= scale
+    kv = float((ad / v_max).max())
+    ka = float((ad / a_max).max())
+    rs = math.sqrt(scale)
+    sq = rs * math.sqrt(ka)  # sqrt(k_a), unscaled
+    ratio = ka / kv  # k_a / k_v, the same scaled or not
+    triangle = math.sqrt(ka) >= rs * kv
+    t_min = 2.0 * sq if triangle else scale * kv + ratio
+    T = _round_up(t_min, tick)
+    if T <= t_min:  # not stretched: the root is double (triangle) or known, and ill-conditioned
+        ta = sq if triangle else ratio
+    else:
+        disc = math.sqrt(max(T - 2.0 * sq, 0.0) * (T + 2.0 * sq))
+        ta = min(2.0 * sq * (sq / (T + disc)), ratio)
+    td = max(T - ta, ta)
+    a_acc = dn / ka
+    return T, np.full(n, ta), np.full(n, td), a_acc, a_acc * ta, -a_acc
+
+
+def _line(dist: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, tick: float):
+    """Straight-line law from rest for segments ``dist`` of shape (m, n): duration (m,), rest (m, n)."""
+    ad = np.abs(dist)
+    scale = ad.max(axis=-1)
+    still = scale == 0.0
+    scale = np.where(still, 1.0, scale)  # 1.0 (and T = 1 below): placeholders that keep numbers finite
+    dn = dist / scale[:, None]
+    ad = np.abs(dn)
+    kv = np.where(still, 1.0, (ad / v_max).max(axis=-1))
+    ka = np.where(still, 1.0, (ad / a_max).max(axis=-1))
+    rs = np.sqrt(scale)
+    sq = rs * np.sqrt(ka)
+    ratio = ka / kv
+    triangle = np.sqrt(ka) >= rs * kv
+    t_min = np.where(triangle, 2.0 * sq, scale * kv + ratio)
+    T = np.maximum(np.ceil(t_min / tick - _TICK_TOL), 1.0) * tick if tick else t_min
+    T = np.where(still, 1.0, T)
+    disc = np.sqrt(np.maximum(T - 2.0 * sq, 0.0) * (T + 2.0 * sq))
+    ta = np.minimum(2.0 * sq * (sq / (T + disc)), ratio)
+    ta = np.where(T <= t_min, np.where(triangle, sq, ratio), ta)
+    ta = np.where(still, 0.0, ta)
+    T = np.where(still, 0.0, T)
+    td = np.maximum(T - ta, ta)
+    a_acc = dn / ka[:, None]
+    n = dist.shape[1]
+    return (
+        T, np.repeat(ta[:, None], n, axis=1), np.repeat(td[:, None], n, axis=1), a_acc, a_acc * ta[:, None],
+        -a_acc,
+    )
+
+
+def _moving(dist, v0, v_max, a_max, tick):
+    """Per-joint three-phase profiles from a moving state, all arriving at the common duration."""
+    A = a_max
+    stop = v0 * np.abs(v0) / (2.0 * A)  # signed stopping distance at full braking
+    r = dist - stop
+    s = np.sign(r)  # direction of the cruise; 0: braking alone lands on q1
+    u0 = s * v0  # start velocity mirrored so that the cruise is positive
+    p2 = A * (s * dist) + 0.5 * v0 * v0  # triangle peak squared (> 0 where s != 0)
+    c_max = np.minimum(v_max, np.sqrt(p2))
+    c_safe = np.where(c_max > 0.0, c_max, 1.0)  # c_max == 0 with s != 0: a sub-normal distance
+    t_min = np.where(s != 0.0, (c_max - u0) / A + p2 / (A * c_safe), np.abs(v0) / A)
+    T = _round_up(float(np.max(t_min)), tick)
+    # Phase 1 brakes to a slower cruise (u0 > c) ...
+    den = T - u0 / A
+    c_brake = np.abs(r) / np.where(den > 0.0, den, 1.0)
+    brake = (u0 > 0.0) & (den > 0.0) & (c_brake <= u0)
+    # ... or accelerates to it: smaller root of c^2 - (u0 + A T) c + p2 = 0 (stable form).
+    b = u0 + A * T
+    disc = np.sqrt(np.maximum(b * b - 4.0 * p2, 0.0))
+    c_acc = 2.0 * p2 / np.maximum(b + disc, 1e-300)
+    # Joints not stretched keep their own optimum (the root is ill-conditioned near a triangle).
+    c = np.where(t_min >= T, c_max, np.minimum(np.where(brake, c_brake, c_acc), c_max))
+    vc = np.where(s != 0.0, s * c, 0.0)
+    t_acc = np.abs(vc - v0) / A
+    t_dec = np.maximum(T - np.abs(vc) / A, t_acc)
+    a_acc = A * np.sign(vc - v0)
+    a_dec = -A * np.sign(vc)
+    return T, t_acc, t_dec, a_acc, vc, a_dec
+
+
+def plan(
+    q0,
+    q1,
+    v_max=None,
+    a_max=None,
+    *,
+    v0=None,
+    tick: float = CONTROL_TICK,
+    limits: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Segment:
+    """Plan one synchronized segment from (q0, v0) to q1 at rest.
+
+    ``v0``: start velocity (n,); None or all zero plans from rest (a straight line), otherwise every
+    joint runs its own profile from v0 (|v0| <= v_max, else ValueError) and all arrive together.
+    ``v_max``/``a_max``: scalar or (n,), default ``params.V_MAX``/``A_MAX`` (n must be 6 then).
+    ``limits``: (lower, upper) joint range checked for q0 and q1, default the arm's range when n == 6,
+    else no check. ``tick``: the duration is a whole number of ticks (0: not rounded).
+    Raises ValueError naming the quantity, the joint, the value and the expected range.
+    """
+    q0 = _vector("q0", q0, None, False)
+    n = q0.shape[0]
+    q1 = _vector("q1", q1, n, False)
+    v_max = _limit("v_max", v_max, V_MAX, n)
+    a_max = _limit("a_max", a_max, A_MAX, n)
+    tick = _check_tick(tick)
+    _check_range("q0", q0, limits, n)
+    _check_range("q1", q1, limits, n)
+    dist = q1 - q0
+    if v0 is not None:
+        v0 = _vector("v0", v0, n, False)
+        over = np.abs(v0) > v_max * (1.0 + _V0_TOL)
+        if over.any():
+            j = int(np.flatnonzero(over)[0])
+            raise ValueError(f"v0{_where((j,), n)} = {v0[j]} exceeds v_max: expected |v0| <= {v_max[j]}")
+        v0 = np.clip(v0, -v_max, v_max)
+    if v0 is None or not v0.any():
+        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
+        v0 = np.zeros(n)
+    else:
+        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _moving(dist, v0, v_max, a_max, tick)
+    return Segment(q0, v0, q1, T, t_acc, t_dec, a_acc, v_cruise, a_dec)
+
+
+def plan_batch(
+    q0,
+    q1,
+    v_max=None,
+    a_max=None,
+    *,
+    tick: float = CONTROL_TICK,
+    limits: tuple[np.ndarray, np.ndarray] | None = None,
+) -> BatchSegment:
+    """Plan m straight-line segments from rest at once; q0 and q1 of shape (m, n).
+
+    Same law, arguments and errors as :func:`plan`; segment i equals ``plan(q0[i], q1[i], ...)``.
+    """
+    q0 = _vector("q0", q0, None, True)
+    m, n = q0.shape
+    q1 = _vector("q1", q1, n, True)
+    if q1.shape[0] != m:
+        raise ValueError(f"q1 has {q1.shape[0]} segments, expected {m} (the rows of q0)")
+    v_max = _limit("v_max", v_max, V_MAX, n)
+    a_max = _limit("a_max", a_max, A_MAX, n)
+    tick = _check_tick(tick)
+    _check_range("q0", q0, limits, n)
+    _check_range("q1", q1, limits, n)
+    T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line(q1 - q0, v_max, a_max, tick)
+    return BatchSegment(q0, np.zeros_like(q0), q1, T, t_acc, t_dec, a_acc, v_cruise, a_dec)
