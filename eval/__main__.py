@@ -1,0 +1,115 @@
+"""python -m eval: evaluate a picking policy (or several side by side) on DragonFruitPick-v0.
+
+    python -m eval --policy scripted --episodes 200 --seed 0 --out runs/eval/scripted
+    python -m eval --compare scripted,rrt_connect,policies/zoo/ppo/policy.npz --episodes 200 --out runs/eval/cmp
+    python -m eval --policy scripted --episodes 40 --cycle --out runs/eval/cycle
+
+Writes DIR/results.json, DIR/summary.md and DIR/success_vs_occlusion.png (with --compare: one such
+directory per policy, DIR/<policy>/, plus DIR/compare.json, compare.md and one plot). Episode i uses
+the environment seed S * 100003 + i, so every policy sees the same scenes (eval/runner.py).
+Bad input (unknown policy, missing or corrupt policy file, episodes < 1, unknown mix) exits with
+status 2 and a one-line message on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+PROG = "python -m eval"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, argparse's status 2
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _positive_int(what: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{what} must be >= 1, got {v}")
+        return v
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed must be an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"seed must be >= 0, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from envs.scene.sampler import MIXES
+
+    p = _Parser(prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--policy", help="policy: scripted, rrt_connect, a zoo name or a path to a .npz policy file")
+    p.add_argument("--compare", metavar="A,B,C", help="comma-separated policies to run on the same seeds, side by side")
+    p.add_argument("--episodes", type=_positive_int("episodes"), default=100, help="episodes per policy (default 100)")
+    p.add_argument("--seed", type=_seed, default=0, help="run seed S; episode i uses env seed S*100003+i (default 0)")
+    p.add_argument("--out", type=Path, default=Path("runs/eval"), help="output directory (default runs/eval)")
+    p.add_argument("--mix", default="default", metavar="|".join(MIXES), help="occlusion mix of the scenes (default: default, the paper's 75/25 field mix)")
+    p.add_argument("--workers", type=_positive_int("workers"), default=None, help=f"processes (default: all cores, {os.cpu_count()}); 1 runs in this process")
+    p.add_argument("--cycle", action="store_true", help="after a successful approach run the paper's cut, place (p2) and reset (p3) and report the cycle")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from envs.scene.sampler import MIXES
+    from policies.registry import PolicyUnavailableError, make_policy
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.mix not in MIXES:
+        parser.error(f"unknown mix {args.mix!r}, expected one of {', '.join(MIXES)}")
+    if args.compare and args.policy:
+        parser.error("give --policy or --compare, not both")
+    if args.compare is not None:
+        specs = [s.strip() for s in args.compare.split(",") if s.strip()]
+        if not specs:
+            parser.error("--compare needs at least one policy")
+    elif args.policy:
+        specs = [args.policy]
+    else:
+        parser.error("one of --policy or --compare is required")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out} exists and is not a directory")
+    for spec in specs:  # fail here, in one line, rather than inside the workers
+        try:
+            make_policy(spec)
+        except (ValueError, FileNotFoundError, PolicyUnavailableError) as e:
+            parser.error(f"policy {spec!r}: {_one_line(e)}")
+
+    from eval import runner
+
+    progress = not args.no_progress
+    if args.compare is not None:
+        cmp = runner.compare(specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress)
+        for lab in cmp["policies"]:
+            runner.print_summary(json.loads((args.out / lab / "results.json").read_text()))
+        print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'} and one directory per policy")
+    else:
+        res = runner.evaluate(specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress)
+        runner.print_summary(res)
+        print(f"wrote {args.out / 'results.json'}, {args.out / 'summary.md'}, {args.out / 'success_vs_occlusion.png'}")
+    return 0
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""Policies by name: the built-in baselines, the shipped zoo and trained policy files.
+
+    make_policy("scripted")                   the paper's pipeline (policies.scripted)
+    make_policy("rrt_connect")                OMPL RRT-Connect baseline (policies.planner)
+    make_policy("<zoo name>")                 policies/zoo/<zoo name>/policy.npz
+    make_policy("path/to/policy.npz")         a trained policy file (policies.learned.load_policy)
+
+The planner and the loader are imported only when asked for, so that the registry (and the scripted
+baseline) works on a machine without OMPL or torch.
+
+Errors: an unknown name is a ValueError that lists the known names; a policy file that does not exist
+is a `PolicyFileNotFoundError` (a FileNotFoundError) naming the path; a corrupt file is the loader's
+ValueError; a policy whose module cannot be imported is a `PolicyUnavailableError`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+from policies.base import Policy
+
+ZOO_DIR = Path(__file__).resolve().parent / "zoo"
+ZOO_FILE = "policy.npz"
+
+
+class PolicyFileNotFoundError(FileNotFoundError):
+    """A policy file (or zoo entry) that should exist does not."""
+
+    def __init__(self, path: Path | str, what: str = "policy file"):
+        self.path = str(path)
+        super().__init__(f"{what} not found: {self.path}")
+
+    def __str__(self) -> str:  # FileNotFoundError's own str is "[Errno None] None: None" without errno
+        return self.args[0]
+
+
+class PolicyUnavailableError(RuntimeError):
+    """A known policy whose implementation cannot be imported here (missing module or dependency)."""
+
+
+def _scripted() -> Policy:
+    from policies.scripted import ScriptedPolicy
+
+    return ScriptedPolicy()
+
+
+def _rrt_connect() -> Policy:
+    try:
+        from policies.planner import RRTConnectPolicy
+    except ImportError as e:
+        raise PolicyUnavailableError(f"policy 'rrt_connect' is unavailable: {e}") from e
+    return RRTConnectPolicy()
+
+
+BUILTINS: dict[str, Callable[[], Policy]] = {"scripted": _scripted, "rrt_connect": _rrt_connect}
+
+
+def zoo_entries() -> list[str]:
+    """Names of the shipped policies: directories of policies/zoo/ that hold a policy.npz."""
+    if not ZOO_DIR.is_dir():
+        return []
+    return sorted(p.name for p in ZOO_DIR.iterdir() if p.is_dir() and (p / ZOO_FILE).is_file())
+
+
+def known_policies() -> list[str]:
+    """Built-in names first, then the zoo entries."""
+    return list(BUILTINS) + [z for z in zoo_entries() if z not in BUILTINS]
+
+
+def _load_file(path: Path) -> Policy:
+    try:
+        from policies.learned import load_policy
+    except ImportError as e:
+        raise PolicyUnavailableError(f"cannot load {path}: the policy loader policies.learned is unavailable: {e}") from e
+    return load_policy(path)
+
+
+def resolve(spec: str) -> tuple[str, Path | None]:
+    """('builtin', None) or ('file', path) for a spec, raising the errors of `make_policy`."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"policy spec must be a non-empty string, got {spec!r}")
+    spec = spec.strip()
+    if spec in BUILTINS:
+        return "builtin", None
+    zoo = ZOO_DIR / spec / ZOO_FILE
+    if "/" not in spec and "\\" not in spec and not spec.endswith(".npz"):
+        if zoo.is_file():
+            return "file", zoo
+        if (ZOO_DIR / spec).is_dir():
+            raise PolicyFileNotFoundError(zoo, what=f"zoo entry {spec!r} has no {ZOO_FILE}")
+        if not Path(spec).exists():
+            raise ValueError(f"unknown policy {spec!r}; known policies: {', '.join(known_policies())} (or a path to a .npz file)")
+    path = Path(spec).expanduser()
+    if path.is_dir():
+        path = path / ZOO_FILE
+    if not path.exists():
+        raise PolicyFileNotFoundError(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"{path}: not a .npz policy file")
+    return "file", path
+
+
+def make_policy(spec: str) -> Policy:
+    """A fresh policy for `spec`: a built-in name, a zoo name or a path to a .npz file (see module doc)."""
+    kind, path = resolve(spec)
+    if kind == "builtin":
+        return BUILTINS[spec.strip()]()
+    return _load_file(path)
+
+
+def policy_label(spec: str) -> str:
+    """A short, file-name-safe label for a spec: the name itself, a zoo entry's name, a file's stem
+    (the directory's name for a `.../<name>/policy.npz`)."""
+    spec = spec.strip()
+    if spec in BUILTINS or (ZOO_DIR / spec / ZOO_FILE).is_file() and "/" not in spec:
+        label = spec
+    else:
+        p = Path(spec)
+        if p.is_dir():
+            label = p.name
+        elif p.name == ZOO_FILE and p.parent.name:
+            label = p.parent.name
+        else:
+            label = p.stem
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in label).strip(".")
+    return safe or "policy"
