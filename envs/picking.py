@@ -20,7 +20,7 @@ from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.observation import OBS_DIM, Observer, Target, pose_errors
 from envs.robot.controller import LowerController
-from envs.scene.orchard import SceneHandles, load_scene_model
+from envs.scene.orchard import Layout, SceneHandles, load_scene_model
 from envs.scene.sampler import BASE, Scene, SceneSampler
 
 #: Per-joint scale (rad, J2 in m) of the joint-space distance in the progress potential.
@@ -127,6 +127,32 @@ class DragonFruitPickEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, self._info(success, terms)
+
+    # -- what the robot knows (the view a policy gets; the deployment adapter offers the same) ----
+    @property
+    def camera_target(self) -> Target:
+        """The camera pipeline's latest report of the cut pose (held through dropouts)."""
+        return self._cam
+
+    @property
+    def step_size(self) -> np.ndarray:
+        """Largest joint-target change per control step (action 1.0)."""
+        return self._step_size
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.controller.q
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.controller.qd
+
+    def seen_layout(self) -> Layout:
+        """The scene as the camera sees it: the fruit and the branches it detected."""
+        lay = self.scene.layout
+        seen = set(int(g) for g in self._visible)
+        keep = tuple(b for i, b in enumerate(lay.branches) if seen & set(map(int, self.handles.branch_geoms[i])))
+        return Layout(lay.fruit, lay.row_x, keep)
 
     # -- pieces -----------------------------------------------------------------------------------
     def _true_target(self, scene: Scene) -> Target:

@@ -6,24 +6,46 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from envs.picking import DragonFruitPickEnv
+from envs.observation import Target
+from envs.scene.orchard import Layout
+
+
+class RobotView(Protocol):
+    """What the robot itself knows; DragonFruitPickEnv offers it, and so does the deployment adapter."""
+
+    camera_target: Target
+    q_cmd: np.ndarray
+    step_size: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+
+    def seen_layout(self) -> Layout: ...
 
 
 @runtime_checkable
 class Policy(Protocol):
-    """A picking policy. `reset` sees the environment after its reset, so that a baseline can read
-    what the robot itself knows (the camera's target, the branches it sees); `act` maps an
-    observation to an action in [-1, 1]^6."""
+    """A picking policy. `reset` gets the robot's view after a new detection, so that a baseline can
+    plan with the camera's target and the branches it sees; `act` maps an observation to an action
+    in [-1, 1]^6 (the environment's action space)."""
 
     name: str
 
-    def reset(self, env: DragonFruitPickEnv) -> None: ...
+    def reset(self, view: RobotView) -> None: ...
 
     def act(self, obs: np.ndarray) -> np.ndarray: ...
 
     def stats(self) -> dict[str, Any]:
         """Per-episode facts for the report (planning time, why it gave up, ...)."""
         ...
+
+
+def roll_for(cam: Target) -> float:
+    """Roll about the approach axis that lines the claws up with the seen stem direction (mod 90 deg)."""
+    from envs.robot.kinematics import tool_rotation
+
+    R0 = tool_rotation(cam.approach, 0.0)
+    psi = np.arctan2(cam.roll_ref @ R0[:, 1], cam.roll_ref @ R0[:, 0])
+    return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)
 
 
 def toward(target: np.ndarray, q_cmd: np.ndarray, step: np.ndarray) -> np.ndarray:

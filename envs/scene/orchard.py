@@ -134,6 +134,18 @@ class SceneHandles:
         model.geom_sameframe[self.branch_geoms.ravel()] = 0
         model.geom_sameframe[[self.fruit_geom, self.stem_geom]] = 0
 
+    def arm_touches_world(self, data: mujoco.MjData, q: np.ndarray, branches_only: bool = True) -> bool:
+        """True when the arm at joint configuration q is in contact (within its geom margins) with a
+        branch (or, with branches_only=False, with anything of the world)."""
+        data.qpos[:6] = q
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_collision(self.model, data)
+        arm, other = self.is_arm_geom, self.is_branch_geom if branches_only else ~self.is_arm_geom
+        for c in data.contact[: data.ncon]:
+            if (arm[c.geom1] and other[c.geom2]) or (arm[c.geom2] and other[c.geom1]):
+                return True
+        return False
+
     def _set_box(self, g: int, half: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
         m = self.model
         m.geom_size[g] = half

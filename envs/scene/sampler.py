@@ -22,8 +22,11 @@ BASE = np.array([0.0, 0.0, P.BASE_HEIGHT])
 DEFAULT_MIX = {"none": 1 - P.FIELD_OBSTRUCTED_FRACTION, "partial": P.FIELD_OBSTRUCTED_FRACTION / 2, "heavy": P.FIELD_OBSTRUCTED_FRACTION / 2}
 MIXES = {"default": DEFAULT_MIX, "clear": {"none": 1.0}, "heavy": {"heavy": 1.0}, "obstructed": {"partial": 0.5, "heavy": 0.5}}
 #: Joint box in which cut poses are drawn (around the paper's picking pose of Table 3).
-GOAL_LOW = np.array([-0.45, 0.10, -0.7, 0.05, -1.9, 0.0])
-GOAL_HIGH = np.array([0.45, 0.62, 0.7, 1.25, -0.05, 0.0])
+GOAL_LOW = np.array([-0.45, 0.15, -0.7, 0.05, -1.9, 0.0])
+GOAL_HIGH = np.array([0.45, 0.55, 0.7, 1.25, -0.3, 0.0])
+#: Cut poses closer than this to a singularity (smallest singular value of the TCP Jacobian, in
+#: mixed m/rad units) are not drawn: there a few mm of camera error move the IK joints by tenths.
+MIN_SIGMA = 0.04
 START_NOISE = np.array([0.03, 0.01, 0.03, 0.03, 0.03, 0.03])  # around the pre-picking pose
 
 
@@ -97,6 +100,7 @@ class SceneSampler:
             p = g[:, :3, 3] + BASE
             ok = (fruit_axis[:, 0] > 0.3) & (fruit_axis[:, 2] > -0.2) & (p[:, 2] > P.FRUIT_HEIGHT_MIN + 0.1)
             ok &= (p[:, 2] < P.CABLE_HEIGHT - 0.12) & (p[:, 0] < -0.6) & (np.abs(p[:, 1]) < 0.6)
+            ok &= np.linalg.svd(K.tcp_jacobian(q, limits=False), compute_uv=False)[:, -1] > MIN_SIGMA
             idx = np.flatnonzero(ok)
             if len(idx):
                 return q[idx[0]]
@@ -162,15 +166,7 @@ class SceneSampler:
 
     def arm_hits_branch(self, q: np.ndarray) -> bool:
         """True when the arm at joint configuration q touches a branch of the current layout."""
-        d = self.data
-        d.qpos[self.qadr] = q
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_collision(self.model, d)
-        for c in d.contact[: d.ncon]:
-            g1, g2 = c.geom1, c.geom2
-            if (self.h.is_arm_geom[g1] and self.h.is_branch_geom[g2]) or (self.h.is_arm_geom[g2] and self.h.is_branch_geom[g1]):
-                return True
-        return False
+        return self.h.arm_touches_world(self.data, q)
 
     # -- public ---------------------------------------------------------------------------------
     def sample(self, rng: np.random.Generator, mix: dict[str, float] | None = None, bucket: str | None = None) -> Scene:

@@ -1,0 +1,126 @@
+"""RRT-Connect baseline (the paper's host ran RRT-Connect on ROS, Sec. 5.1): OMPL plans a joint-space
+path around the branches the camera sees, collision-checked in a MuJoCo copy of that scene, the
+path is simplified, and each straight piece is run by the trapezoid motion law."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import mujoco
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from envs.robot import kinematics as K
+from envs.robot import params as P
+from envs.scene.orchard import SceneHandles, load_scene_model
+from policies.base import RobotView, roll_for, toward
+
+ou.setLogLevel(ou.LOG_ERROR)
+
+#: Clearance the planner keeps from every seen branch [m] (tracking error and camera noise).
+MARGIN = 0.012
+#: Edge checking resolution as a fraction of the joint box's extent (about 2.5 cm of joint motion).
+RESOLUTION = 0.002
+#: The planner stops after this many state checks (deterministic), or this much wall time.
+MAX_CHECKS = 40_000
+MAX_TIME = 5.0
+#: A waypoint counts as reached when every joint is this close and the arm has nearly stopped.
+WAYPOINT_TOL = 0.02
+
+
+class RRTConnectPolicy:
+    """Plans once per episode from the first detection; follows the path, stopping at its corners."""
+
+    name = "rrt_connect"
+
+    def __init__(self, seed: int = 0, margin: float = MARGIN, max_checks: int = MAX_CHECKS):
+        self.margin, self.max_checks = margin, max_checks
+        if not getattr(RRTConnectPolicy, "_seeded", False):
+            ou.RNG.setSeed(seed)  # OMPL allows one global seed per process
+            RRTConnectPolicy._seeded = True
+        self.model = load_scene_model()
+        self.data = mujoco.MjData(self.model)
+        self.h = SceneHandles(self.model)
+        self.path: list[np.ndarray] = []
+        self._stats: dict[str, Any] = {}
+
+    # -- collision model of the scene as the camera sees it ---------------------------------------
+    def _load_seen(self, view: RobotView) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.h.apply(self.data, view.seen_layout())
+
+    def _set_margin(self, margin: float) -> None:
+        self.model.geom_margin[self.h.arm_geoms] = margin
+
+    def valid(self, q: np.ndarray) -> bool:
+        """A configuration keeps the margin from every seen branch and touches nothing else."""
+        self._checks += 1
+        return not self.h.arm_touches_world(self.data, q, branches_only=False)
+
+    # -- policy -----------------------------------------------------------------------------------
+    def reset(self, view: RobotView) -> None:
+        self.view = view
+        t0 = time.perf_counter()
+        self._checks = 0
+        self._load_seen(view)
+        cam = view.camera_target
+        res = K.solve_ik(cam.point, approach=cam.approach, roll=roll_for(cam))
+        self.path, planned = [], False
+        self._stats = {"unreachable": not res.reachable, "planned": False, "planning_time": 0.0}
+        if res.reachable:
+            start = view.q_cmd.copy()
+            order = np.argsort(np.max(np.abs(res.solutions - start) / P.V_MAX, axis=1))
+            for margin in (self.margin, 0.0):  # near the fruit the parent branch may be closer than the margin
+                self._set_margin(margin)
+                goals = [res.solutions[i] for i in order if self.valid(res.solutions[i])]
+                if goals and self.valid(start):
+                    path = self._plan(start, goals[0])
+                    if path is not None:
+                        self.path, planned = path, True
+                        break
+            self._set_margin(0.0)
+        self._stats.update(planned=planned, planning_time=time.perf_counter() - t0, checks=self._checks, waypoints=len(self.path))
+        self._i = 1
+
+    def _plan(self, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray] | None:
+        space = ob.RealVectorStateSpace(6)
+        bounds = ob.RealVectorBounds(6)
+        for j in range(6):
+            bounds.setLow(j, float(P.JOINT_LOWER[j]))
+            bounds.setHigh(j, float(P.JOINT_UPPER[j]))
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        ss.setStateValidityChecker(lambda s: self.valid(np.array([s[j] for j in range(6)])))
+        ss.getSpaceInformation().setStateValidityCheckingResolution(RESOLUTION)
+        s0, s1 = space.allocState(), space.allocState()
+        for j in range(6):
+            s0[j], s1[j] = float(start[j]), float(goal[j])
+        ss.setStartAndGoalStates(s0, s1)
+        ss.setPlanner(og.RRTConnect(ss.getSpaceInformation()))
+        deadline = time.perf_counter() + MAX_TIME
+        stop = ob.PlannerTerminationCondition(lambda: self._checks > self.max_checks or time.perf_counter() > deadline)
+        if not ss.solve(stop) or not ss.haveExactSolutionPath():
+            return None
+        ss.simplifySolution(ob.PlannerTerminationCondition(lambda: time.perf_counter() > deadline))
+        p = ss.getSolutionPath()
+        return [np.array([p.getState(i)[j] for j in range(6)]) for i in range(p.getStateCount())]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        v = self.view
+        if not self.path:
+            return np.zeros(6)
+        wp = self.path[self._i]
+        if self._i < len(self.path) - 1 and np.allclose(v.q_cmd, wp, atol=1e-9):
+            if np.max(np.abs(v.q - wp)) < WAYPOINT_TOL and np.max(np.abs(v.qd)) < 0.05:
+                self._i += 1
+                wp = self.path[self._i]
+            else:
+                return np.zeros(6)  # stop at the corner: the next piece starts from rest, on the path
+        return toward(wp, v.q_cmd, v.step_size)
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self._stats)
+
