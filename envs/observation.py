@@ -97,9 +97,11 @@ class Observer:
         cam_age: int,
         visible: np.ndarray,
         time_left: float,
+        g: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The observation vector (float32, clipped to +-10); geom poses must be current for q."""
-        g = K.fk_unchecked(q)
+        """The observation vector (float32, clipped to +-10); geom poses must be current for q.
+        `g` is the TCP pose at q if the caller has it already."""
+        g = K.fk_unchecked(q) if g is None else g
         roll = roll_error_signed(g, cam.roll_ref)
         clear = self.clearances(visible) * np.tile([1 / CLEARANCE_MAX, 1, 1, 1], len(self.clear_geoms))
         obs = np.concatenate(

@@ -55,6 +55,7 @@ class DragonFruitPickEnv(gym.Env):
         self.observer = Observer(self.model, self.data, self.handles)
         self._renderer = None
         self._viewer = None
+        self._g_q: np.ndarray | None = None
         self.scene: Scene | None = None
 
     # -- episode ----------------------------------------------------------------------------------
@@ -128,6 +129,12 @@ class DragonFruitPickEnv(gym.Env):
             self.render()
         return obs, reward, terminated, truncated, self._info(success, terms)
 
+    def set_mix(self, mix: dict[str, float] | str) -> None:
+        """Change the occlusion mix of future resets (a curriculum uses it); validated."""
+        import dataclasses
+
+        self.config = dataclasses.replace(self.config, mix=mix).validate()
+
     # -- what the robot knows (the view a policy gets; the deployment adapter offers the same) ----
     @property
     def camera_target(self) -> Target:
@@ -159,7 +166,11 @@ class DragonFruitPickEnv(gym.Env):
         return Target(scene.cut_point, scene.approach, scene.roll_ref, scene.q_goal.copy())
 
     def _tcp(self) -> np.ndarray:
-        return K.fk_unchecked(self.controller.q)
+        """TCP pose at the current joints, computed once per control step."""
+        q = self.controller.q
+        if self._g_q is None or not np.array_equal(q, self._g_q):
+            self._g_q, self._g = q, K.fk_unchecked(q)
+        return self._g
 
     def _phi(self) -> float:
         """Progress potential: minus a weighted distance to the true cut pose (Cartesian and joint)."""
@@ -173,17 +184,16 @@ class DragonFruitPickEnv(gym.Env):
         if d.ncon == 0:
             return False
         arm = self.handles.is_arm_geom
+        pairs = np.flatnonzero(arm[d.contact.geom1] != arm[d.contact.geom2])  # arm vs world
+        if len(pairs) == 0:
+            return False
         force = np.zeros(6)
-        hit = False
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if arm[c.geom1] != arm[c.geom2]:  # the arm touches the world (branch, ground, stake)
-                hit = True
-                mujoco.mj_contactForce(self.model, d, i, force)
-                if force[0] > self.config.hard_contact_force:
-                    self._hard = True
-        self._contact |= hit
-        return hit
+        for i in pairs:
+            mujoco.mj_contactForce(self.model, d, int(i), force)
+            if force[0] > self.config.hard_contact_force:
+                self._hard = True
+        self._contact = True
+        return True
 
     # -- vision -----------------------------------------------------------------------------------
     def _vision_reset(self, rng: np.random.Generator) -> None:
@@ -191,7 +201,8 @@ class DragonFruitPickEnv(gym.Env):
         self._bias = np.concatenate([rng.normal(0, v.position_noise, 3), rng.normal(0, v.axis_noise, 2), rng.normal(0, v.roll_noise, 1)])
         if rng.random() < v.stem_hidden:
             self._bias[5] += rng.uniform(-np.pi / 4, np.pi / 4)
-        self._jac_goal = K.tcp_jacobian(self.true_target.q, limits=False)
+        self._jac_pinv = np.linalg.pinv(K.tcp_jacobian(self.true_target.q, limits=False))
+        self._frame = K.tool_rotation(self.true_target.approach, 0.0)
         self._cam = self._measure(rng, jitter=True)
         self._cam_valid = 1.0
         self._cam_age = 0
@@ -204,14 +215,14 @@ class DragonFruitPickEnv(gym.Env):
         if jitter and v.jitter > 0:
             err += rng.normal(0, 1, 6) * np.array([v.position_noise] * 3 + [v.axis_noise] * 2 + [v.roll_noise]) * v.jitter
         t = self.true_target
-        R = K.tool_rotation(t.approach, 0.0)
+        R = self._frame
         # axis error as small rotations about the tool x and y axes, roll about the tool axis
         rotvec = R[:, 0] * err[3] + R[:, 1] * err[4] + t.approach * err[5]
         Rerr = _rodrigues(rotvec)
         approach = Rerr @ t.approach
         roll_ref = Rerr @ t.roll_ref
         point = t.point + err[:3]
-        dq = np.linalg.lstsq(self._jac_goal, np.concatenate([err[:3], rotvec]), rcond=None)[0]
+        dq = self._jac_pinv @ np.concatenate([err[:3], rotvec])
         q = np.clip(t.q + dq, P.JOINT_LOWER, P.JOINT_UPPER)
         return Target(point, approach, roll_ref, q)
 
@@ -229,7 +240,7 @@ class DragonFruitPickEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         c = self.controller
         return self.observer.build(
-            c.q, c.qd, self.q_cmd, self._cam, self._cam_valid, self._cam_age, self._visible, 1.0 - self.steps / self.config.max_steps
+            c.q, c.qd, self.q_cmd, self._cam, self._cam_valid, self._cam_age, self._visible, 1.0 - self.steps / self.config.max_steps, g=self._tcp()
         )
 
     def privileged_observation(self) -> np.ndarray:

@@ -46,6 +46,7 @@ class RRTConnectPolicy:
         self.h = SceneHandles(self.model)
         self.path: list[np.ndarray] = []
         self._stats: dict[str, Any] = {}
+        self._i = 1
 
     # -- collision model of the scene as the camera sees it ---------------------------------------
     def _load_seen(self, view: RobotView) -> None:
@@ -107,6 +108,11 @@ class RRTConnectPolicy:
         ss.simplifySolution(ob.PlannerTerminationCondition(lambda: time.perf_counter() > deadline))
         p = ss.getSolutionPath()
         return [np.array([p.getState(i)[j] for j in range(6)]) for i in range(p.getStateCount())]
+
+    @property
+    def waypoint(self) -> np.ndarray | None:
+        """The path point being driven to (None when there is no path)."""
+        return self.path[min(self._i, len(self.path) - 1)] if self.path else None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         v = self.view

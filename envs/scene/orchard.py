@@ -140,11 +140,12 @@ class SceneHandles:
         data.qpos[:6] = q
         mujoco.mj_kinematics(self.model, data)
         mujoco.mj_collision(self.model, data)
-        arm, other = self.is_arm_geom, self.is_branch_geom if branches_only else ~self.is_arm_geom
-        for c in data.contact[: data.ncon]:
-            if (arm[c.geom1] and other[c.geom2]) or (arm[c.geom2] and other[c.geom1]):
-                return True
-        return False
+        if data.ncon == 0:
+            return False
+        g1, g2 = data.contact.geom1, data.contact.geom2
+        other = self.is_branch_geom if branches_only else ~self.is_arm_geom
+        arm = self.is_arm_geom
+        return bool(np.any((arm[g1] & other[g2]) | (arm[g2] & other[g1])))
 
     def _set_box(self, g: int, half: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
         m = self.model

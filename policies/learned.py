@@ -1,0 +1,121 @@
+"""Trained policies as pickle-free files: MLP weights and observation normalization in one .npz
+(with a JSON header), run with numpy alone. Nothing here unpickles, so a policy file cannot run code."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from policies.base import RobotView
+
+FORMAT = "dragonpick-policy/1"
+ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
+
+
+class PolicyFileError(ValueError):
+    """A policy file that is missing pieces, has the wrong shapes, or is not a policy file at all."""
+
+
+def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], obs_mean, obs_var, meta: dict[str, Any]) -> Path:
+    """Write weights [(W (out, in), b (out,)), ...], the normalization and a JSON header to `path`."""
+    meta = {"format": FORMAT, **meta}
+    arrays = {"meta": np.array(json.dumps(meta)), "obs_mean": np.asarray(obs_mean, np.float64), "obs_var": np.asarray(obs_var, np.float64)}
+    for i, (W, b) in enumerate(layers):
+        arrays[f"W{i}"] = np.asarray(W, np.float32)
+        arrays[f"b{i}"] = np.asarray(b, np.float32)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
+    return path
+
+
+class MLP:
+    """Deterministic actor: normalize, hidden layers with the activation, linear output."""
+
+    def __init__(self, layers, obs_mean, obs_var, clip_obs: float, epsilon: float, activation: str):
+        self.layers, self.mean, self.std = layers, obs_mean, np.sqrt(obs_var + epsilon)
+        self.clip_obs, self.act_fn = clip_obs, ACTIVATIONS[activation]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.clip((np.asarray(obs, np.float64) - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+        for i, (W, b) in enumerate(self.layers):
+            x = W @ x + b
+            if i < len(self.layers) - 1:
+                x = self.act_fn(x)
+        return x
+
+
+def _read(path: Path) -> tuple[dict[str, Any], MLP]:
+    if not path.exists():
+        raise FileNotFoundError(f"policy file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = dict(z)
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        raise PolicyFileError(f"{path}: not a readable .npz policy file ({e})") from None
+    if "meta" not in files:
+        raise PolicyFileError(f"{path}: no 'meta' header; not a dragonpick policy file")
+    try:
+        meta = json.loads(str(files["meta"]))
+    except json.JSONDecodeError as e:
+        raise PolicyFileError(f"{path}: corrupt 'meta' header ({e})") from None
+    if meta.get("format") != FORMAT:
+        raise PolicyFileError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    n = int(meta.get("n_layers", 0))
+    try:
+        layers = [(files[f"W{i}"].astype(np.float64), files[f"b{i}"].astype(np.float64)) for i in range(n)]
+        mean, var = files["obs_mean"], files["obs_var"]
+    except KeyError as e:
+        raise PolicyFileError(f"{path}: missing array {e}") from None
+    dim = int(meta["obs_dim"])
+    if n == 0 or layers[0][0].shape[1] != dim or mean.shape != (dim,) or var.shape != (dim,):
+        raise PolicyFileError(f"{path}: layer shapes do not match obs_dim {dim}")
+    for (W, b), (W2, _) in zip(layers, layers[1:]):
+        if W.shape[0] != b.shape[0] or W2.shape[1] != W.shape[0]:
+            raise PolicyFileError(f"{path}: layer shapes do not chain ({W.shape} -> {W2.shape})")
+    if layers[-1][0].shape[0] != 6:
+        raise PolicyFileError(f"{path}: output size {layers[-1][0].shape[0]}, expected 6 joint actions")
+    if not all(np.all(np.isfinite(a)) for W, b in layers for a in (W, b)) or not np.all(np.isfinite(mean)) or np.any(var < 0):
+        raise PolicyFileError(f"{path}: non-finite weights or normalization")
+    mlp = MLP(layers, mean, var, float(meta.get("clip_obs", 10.0)), float(meta.get("epsilon", 1e-8)), meta.get("activation", "tanh"))
+    return meta, mlp
+
+
+class LearnedPolicy:
+    """A trained policy; `kind` "direct" maps observations to actions, "residual" corrects the
+    RRT-Connect follower (policies.residual)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.meta, self.mlp = _read(self.path)
+        self.name = self.meta.get("name", self.path.stem)
+        self.kind = self.meta.get("kind", "direct")
+        self.composer = None
+        if self.kind == "residual":
+            from policies.residual import ResidualComposer
+
+            self.composer = ResidualComposer(scale=float(self.meta["residual_scale"]))
+        elif self.kind != "direct":
+            raise PolicyFileError(f"{path}: unknown policy kind {self.kind!r}")
+
+    def reset(self, view: RobotView) -> None:
+        if self.composer is not None:
+            self.composer.reset(view)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.composer is None:
+            return np.clip(self.mlp(obs), -1.0, 1.0)
+        return self.composer.compose(self.mlp(self.composer.augment(obs)))
+
+    def stats(self) -> dict[str, Any]:
+        return self.composer.stats() if self.composer is not None else {}
+
+
+def load_policy(path: str | Path) -> LearnedPolicy:
+    """Load a policy file (FileNotFoundError if missing, PolicyFileError if corrupt)."""
+    return LearnedPolicy(path)

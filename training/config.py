@@ -1,0 +1,142 @@
+"""Validated training configuration (YAML): PPO settings, environment, residual, curriculum, eval."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from envs.config import PickConfig
+
+
+def _num(name: str, v: Any, lo: float, hi: float, integer: bool = False) -> None:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and lo <= v <= hi
+    if integer:
+        ok = ok and float(v).is_integer()
+    if not ok:
+        kind = "an integer" if integer else "a number"
+        raise ValueError(f"training config field {name!r} = {v!r}, expected {kind} in [{lo}, {hi}]")
+
+
+@dataclass
+class PPOConfig:
+    n_steps: int = 1024
+    batch_size: int = 256
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    log_std_init: float = -1.0
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])
+
+    def validate(self) -> None:
+        _num("ppo.n_steps", self.n_steps, 8, 1 << 16, True)
+        _num("ppo.batch_size", self.batch_size, 8, 1 << 16, True)
+        _num("ppo.n_epochs", self.n_epochs, 1, 100, True)
+        _num("ppo.learning_rate", self.learning_rate, 1e-7, 1e-1)
+        _num("ppo.gamma", self.gamma, 0.5, 1.0)
+        _num("ppo.gae_lambda", self.gae_lambda, 0.5, 1.0)
+        _num("ppo.clip_range", self.clip_range, 0.01, 1.0)
+        _num("ppo.ent_coef", self.ent_coef, 0.0, 1.0)
+        _num("ppo.log_std_init", self.log_std_init, -5.0, 2.0)
+        if not (isinstance(self.net_arch, list) and self.net_arch and all(isinstance(h, int) and 1 <= h <= 4096 for h in self.net_arch)):
+            raise ValueError(f"training config field 'ppo.net_arch' = {self.net_arch!r}, expected a list of layer sizes in [1, 4096]")
+
+
+@dataclass
+class CurriculumConfig:
+    """Obstructed share of the training mix: starts at `start`, rises by `step` whenever the recent
+    success rate reaches `threshold`, up to `end`."""
+
+    enabled: bool = True
+    start: float = 0.1
+    end: float = 0.5
+    step: float = 0.1
+    threshold: float = 0.8
+    window: int = 100  # episodes
+
+    def validate(self) -> None:
+        for n in ("start", "end", "step", "threshold"):
+            _num(f"curriculum.{n}", getattr(self, n), 0.0, 1.0)
+        if self.start > self.end:
+            raise ValueError(f"training config: curriculum.start {self.start} is above curriculum.end {self.end}")
+        _num("curriculum.window", self.window, 1, 100_000, True)
+
+
+@dataclass
+class TrainConfig:
+    total_steps: int = 600_000
+    seed: int = 0
+    n_envs: int = 2
+    vec_env: str = "subproc"  # measured faster here than dummy for this env (docs/reports/training.md)
+    residual: bool = True
+    residual_scale: float = 0.5
+    eval_every: int = 50_000
+    eval_episodes: int = 30  # per bucket
+    checkpoint_every: int = 50_000
+    name: str = "ppo_residual"
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    env: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> "TrainConfig":
+        _num("total_steps", self.total_steps, 1, 1e9, True)
+        _num("seed", self.seed, 0, 2**31 - 1, True)
+        _num("n_envs", self.n_envs, 1, 64, True)
+        if self.vec_env not in ("dummy", "subproc"):
+            raise ValueError(f"training config field 'vec_env' = {self.vec_env!r}, expected 'dummy' or 'subproc'")
+        if not isinstance(self.residual, bool):
+            raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
+        _num("residual_scale", self.residual_scale, 0.01, 2.0)
+        _num("eval_every", self.eval_every, 1, 1e9, True)
+        _num("eval_episodes", self.eval_episodes, 0, 10_000, True)
+        _num("checkpoint_every", self.checkpoint_every, 1, 1e9, True)
+        if not isinstance(self.name, str) or not self.name.replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"training config field 'name' = {self.name!r}, expected letters, digits, '_' or '-'")
+        self.ppo.validate()
+        self.curriculum.validate()
+        try:
+            self.env_config()
+        except ValueError as e:
+            raise ValueError(f"training config field 'env': {e}") from None
+        return self
+
+    def env_config(self) -> PickConfig:
+        return PickConfig.from_dict(self.env)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
+        if not isinstance(raw, dict):
+            raise ValueError(f"training config must be a mapping, got {type(raw).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        sub = {"ppo": PPOConfig, "curriculum": CurriculumConfig}
+        kw: dict[str, Any] = {}
+        for k, v in raw.items():
+            if k not in names:
+                raise ValueError(f"unknown training config field {k!r}, expected one of {sorted(names)}")
+            if k in sub:
+                if not isinstance(v, dict):
+                    raise ValueError(f"training config field {k!r} must be a mapping")
+                fields = {f.name for f in dataclasses.fields(sub[k])}
+                bad = [x for x in v if x not in fields]
+                if bad:
+                    raise ValueError(f"unknown training config field '{k}.{bad[0]}', expected one of {sorted(fields)}")
+                v = sub[k](**v)
+            kw[k] = v
+        return cls(**kw).validate()
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        if not path.exists():
+            raise ValueError(f"training config file {path} does not exist")
+        try:
+            raw = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML: {e}") from None
+        return cls.from_dict(raw or {})

@@ -1,0 +1,151 @@
+"""PPO training on CPU (stable-baselines3): `python -m training --config training/configs/ppo.yaml`.
+
+Writes to the run directory: TensorBoard logs, checkpoints (resumable), the learning curve, and at
+the end a pickle-free policy file with its model card. Ctrl-C saves a checkpoint first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+from training.callbacks import BucketEvalCallback, CheckpointCallback, CurriculumCallback, ProgressCallback
+from training.config import TrainConfig
+from training.export import export_ppo
+from training.wrappers import make_env
+
+
+def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
+    def f():
+        torch.set_num_threads(1)
+        return make_env(cfg.env_config(), cfg.residual, cfg.residual_scale, seed=cfg.seed * 1000 + rank, monitor=monitor)
+
+    return f
+
+
+def build(cfg: TrainConfig, out: Path, resume: bool) -> tuple[PPO, VecNormalize]:
+    """The vectorized env, its normalization, and PPO (fresh, or from the latest checkpoint)."""
+    fns = [_env_fn(cfg, i) for i in range(cfg.n_envs)]
+    vec = SubprocVecEnv(fns, start_method="forkserver") if cfg.vec_env == "subproc" and cfg.n_envs > 1 else DummyVecEnv(fns)
+    ckpt = out / "checkpoints"
+    if resume:
+        if not (ckpt / "latest.zip").exists():
+            raise ValueError(f"--resume: no checkpoint in {ckpt}")
+        vec = VecNormalize.load(str(ckpt / "vecnormalize.pkl"), vec)
+        model = PPO.load(ckpt / "latest.zip", env=vec, device="cpu")
+        return model, vec
+    vec = VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0)
+    p = cfg.ppo
+    model = PPO(
+        "MlpPolicy",
+        vec,
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        learning_rate=p.learning_rate,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
+        tensorboard_log=str(out / "tb"),
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+    return model, vec
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
+
+
+def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | None = None) -> dict:
+    """Run (or continue) training to `total_steps`; returns the run summary that is also written."""
+    out.mkdir(parents=True, exist_ok=True)
+    set_random_seed(cfg.seed)
+    torch.set_num_threads(1)
+    total = int(total_steps or cfg.total_steps)
+    model, vec = build(cfg, out, resume)
+    start_steps = model.num_timesteps
+    ckpt = CheckpointCallback(out, cfg.checkpoint_every)
+    evalcb = BucketEvalCallback(_env_fn(cfg, 999, monitor=False), cfg.eval_every, cfg.eval_episodes, out / "learning_curve.csv", verbose=1)
+    callbacks = [ckpt, evalcb, ProgressCallback(total)]
+    if cfg.curriculum.enabled:
+        callbacks.insert(0, CurriculumCallback(cfg.curriculum, verbose=1))
+    summary_path = out / "summary.json"
+    prev = json.loads(summary_path.read_text()) if resume and summary_path.exists() else {}
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        if total > model.num_timesteps:
+            model.learn(total - model.num_timesteps, callback=callbacks, reset_num_timesteps=not resume, tb_log_name="ppo")
+    except KeyboardInterrupt:
+        interrupted = True
+        print("\ninterrupted: saving a checkpoint", file=sys.stderr)
+    wall = time.perf_counter() - t0 + float(prev.get("wall_s", 0.0))
+    ckpt.save()
+    final = evalcb.evaluate() if cfg.eval_episodes and not interrupted else {}
+    meta = {
+        "name": cfg.name,
+        "kind": "residual" if cfg.residual else "direct",
+        "residual_scale": cfg.residual_scale,
+        "steps": int(model.num_timesteps),
+        "seed": cfg.seed,
+    }
+    policy_path = export_ppo(model, vec, out / "policy.npz", meta)
+    summary = {
+        **meta,
+        "started_at_steps": int(start_steps),
+        "wall_s": round(wall, 1),
+        "machine": machine(),
+        "interrupted": interrupted,
+        "final_eval": final,
+        "learning_curve": str(out / "learning_curve.csv"),
+        "policy": str(policy_path),
+        "config": _cfg_dict(cfg),
+    }
+    summary_path.write_text(json.dumps(summary, indent=2))
+    vec.close()
+    return summary
+
+
+def _cfg_dict(cfg: TrainConfig) -> dict:
+    import dataclasses
+
+    return dataclasses.asdict(cfg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", required=True, help="YAML training config (see training/configs/ppo.yaml)")
+    ap.add_argument("--out", help="run directory (default runs/<name>)")
+    ap.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
+    ap.add_argument("--total-steps", type=int, help="override total_steps")
+    args = ap.parse_args(argv)
+    try:
+        cfg = TrainConfig.from_yaml(args.config)
+        if args.total_steps is not None and args.total_steps < 1:
+            raise ValueError(f"--total-steps {args.total_steps}, expected >= 1")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out or f"runs/{cfg.name}")
+    try:
+        summary = train(cfg, out, resume=args.resume, total_steps=args.total_steps)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: summary[k] for k in ("name", "steps", "wall_s", "final_eval", "policy")}, indent=2))
+    return 130 if summary["interrupted"] else 0
