@@ -31,16 +31,6 @@ from envs.robot.controller import LowerController  # noqa: E402
 
 DEG, MM = P.DEG, P.MM
 
-# --- the paper's numbers that params.py does not carry ------------------------------------------
-#: Sec. 6.3 prints 12.51 N m for the unplanned p1 peak; Sec. 7 and the abstract print 12.31 (params).
-PAPER_J4_P1_UNPLANNED_SEC63 = 12.51
-#: Sec. 6.2: unplanned mean powers of J4 and J5 [W]; J6 about 2.5 W in both modes.
-PAPER_J4_J5_MEAN_POWER_UNPLANNED = (41.4, 20.9)
-PAPER_J6_MEAN_POWER = 2.5
-#: Sec. 6.4: largest (signed) torque error model - platform, J3..J6 [N m], and when it occurred [s].
-PAPER_ID_ERROR = (-0.48, -2.76, -1.25, -0.42)
-PAPER_ID_ERROR_TIME = (3.96, 0.36, 3.59, 0.0)
-
 # --- the experiment ----------------------------------------------------------------------------
 STAGES = (
     ("p1", "pre-picking -> picking", P.Q_PRE_PICK, P.Q_PICK),
@@ -314,14 +304,14 @@ class StageExperiment:
             "paper": {
                 "j4_peak_torque_planned_Nm": list(P.PAPER_J4_PEAK_TORQUE_PLANNED),
                 "j4_peak_torque_unplanned_Nm": list(P.PAPER_J4_PEAK_TORQUE_UNPLANNED),
-                "j4_p1_unplanned_sec6_3_Nm": PAPER_J4_P1_UNPLANNED_SEC63,
+                "j4_p1_unplanned_sec6_3_Nm": P.PAPER_J4_P1_UNPLANNED_SEC63,
                 "j3_mean_power_planned_unplanned_W": list(P.PAPER_J3_MEAN_POWER),
-                "j4_j5_mean_power_unplanned_W": list(PAPER_J4_J5_MEAN_POWER_UNPLANNED),
-                "j6_mean_power_W": PAPER_J6_MEAN_POWER,
+                "j4_j5_mean_power_unplanned_W": list(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED),
+                "j6_mean_power_W": P.PAPER_J6_MEAN_POWER,
                 "stage_time_planned_s": list(P.PAPER_STAGE_TIME_PLANNED),
                 "stage_time_unplanned_s": list(P.PAPER_STAGE_TIME_UNPLANNED),
-                "id_error_j3_j6_Nm": list(PAPER_ID_ERROR),
-                "id_error_time_s": list(PAPER_ID_ERROR_TIME),
+                "id_error_j3_j6_Nm": list(P.PAPER_ID_ERROR),
+                "id_error_time_s": list(P.PAPER_ID_ERROR_TIME),
             },
         }
 
@@ -551,7 +541,7 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     for s, (name, move, _, _) in enumerate(STAGES):
         p, u = exp.planned[s], exp.unplanned[s]
         pu = P.PAPER_J4_PEAK_TORQUE_UNPLANNED[s]
-        pu_txt = f"{pu:.2f}" + (f" ({PAPER_J4_P1_UNPLANNED_SEC63:.2f} in Sec. 6.3)" if s == 0 else "")
+        pu_txt = f"{pu:.2f}" + (f" ({P.PAPER_J4_P1_UNPLANNED_SEC63:.2f} in Sec. 6.3)" if s == 0 else "")
         rows.append([f"{name}: {move}", _f(p.duration, 2), _f(P.PAPER_STAGE_TIME_PLANNED[s], 1), _f(u.duration, 2),
                      _f(P.PAPER_STAGE_TIME_UNPLANNED[s], 1), _f(p.j4_peak_torque, 2), _f(P.PAPER_J4_PEAK_TORQUE_PLANNED[s], 2),
                      _f(u.j4_peak_torque, 2), pu_txt])
@@ -565,12 +555,12 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     cp, cu = exp.cycle_mean_power("planned"), exp.cycle_mean_power("unplanned")
     rows.append(["one pick (p1+p2+p3)", "planned", *(_f(cp[j], 2) for j in range(2, 6))])
     rows.append(["one pick (p1+p2+p3)", "unplanned", *(_f(cu[j], 2) for j in range(2, 6))])
-    rows.append(["paper, one pick", "planned", _f(P.PAPER_J3_MEAN_POWER[0], 1), "-", "-", _f(PAPER_J6_MEAN_POWER, 1)])
-    rows.append(["paper, one pick", "unplanned", _f(P.PAPER_J3_MEAN_POWER[1], 1), _f(PAPER_J4_J5_MEAN_POWER_UNPLANNED[0], 1),
-                 _f(PAPER_J4_J5_MEAN_POWER_UNPLANNED[1], 1), _f(PAPER_J6_MEAN_POWER, 1)])
+    rows.append(["paper, one pick", "planned", _f(P.PAPER_J3_MEAN_POWER[0], 1), "-", "-", _f(P.PAPER_J6_MEAN_POWER, 1)])
+    rows.append(["paper, one pick", "unplanned", _f(P.PAPER_J3_MEAN_POWER[1], 1), _f(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED[0], 1),
+                 _f(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED[1], 1), _f(P.PAPER_J6_MEAN_POWER, 1)])
     L += _table(["stage", "mode", "J3", "J4", "J5", "J6"], rows)
     red = 1 - cp[2] / cu[2]
-    paper_sum = P.PAPER_J3_MEAN_POWER[1] + sum(PAPER_J4_J5_MEAN_POWER_UNPLANNED) + PAPER_J6_MEAN_POWER
+    paper_sum = P.PAPER_J3_MEAN_POWER[1] + sum(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED) + P.PAPER_J6_MEAN_POWER
     share_u = cu[3] / cu[ARM].sum()
     ep, eu = (sum(r.energy for r in runs) for runs in (exp.planned, exp.unplanned))
     dt_max = max(abs(r.duration - t) for r, t in zip(exp.planned, P.PAPER_STAGE_TIME_PLANNED))
@@ -610,7 +600,7 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     rows = []
     for k, j in enumerate(range(2, 6)):
         rows.append([P.JOINT_NAMES[j].upper(), f"{idc['signed_error_at_max'][j]:+.3f} at {idc['time_of_max'][j]:.2f} s",
-                     _f(idc["rms_error"][j], 3), f"{PAPER_ID_ERROR[k]:+.2f} at {PAPER_ID_ERROR_TIME[k]:.2f} s"])
+                     _f(idc["rms_error"][j], 3), f"{P.PAPER_ID_ERROR[k]:+.2f} at {P.PAPER_ID_ERROR_TIME[k]:.2f} s"])
     L += _table(["joint", "ours: max error sim - model [N m]", "ours: rms [N m]", "paper: max error"], rows)
     L += ["", "The model is `dynamics.inverse_dynamics` along the planned segment (q, qd, qdd of the trapezoid): "
           "the paper's MATLAB simulation. The simulated torque is the servo's (MuJoCo, same inertias): the paper's "

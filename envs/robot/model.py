@@ -27,9 +27,9 @@ COLUMN_COM_Z = 0.35
 def link_inertials() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mass, centre of mass (in the body frame) and principal inertia of links 1-6.
 
-    Table 2's tensors are taken about a CAD origin 0.8-1.3 m away (docs/model.md), so they fix the
-    centres of mass (parallel-axis analysis) but not the central inertia; the central inertia is
-    that of a solid cylinder of the link's length and radius.
+    Table 2's tensors are taken about a CAD origin 0.8-1.3 m away (docs/model.md); read as point
+    masses they put each centre of mass at its link's mid-length, which is what is used here (with
+    our l1 = 272 mm). The central inertia is that of a solid cylinder of the link's length and radius.
     """
     m = P.LINK_MASS.copy()
     com = np.zeros((6, 3))

@@ -79,6 +79,11 @@ PAPER_WORKSPACE_SAMPLES = 10_000  # Sec. 5.2.1, Eq. 20: N = 10,000
 PAPER_J4_PEAK_TORQUE_PLANNED = (10.14, 12.57, 16.85)  # Sec. 6.3, stages p1, p2, p3 [N m]
 PAPER_J4_PEAK_TORQUE_UNPLANNED = (12.31, 15.69, 22.13)  # Sec. 7 (Sec. 6.3 prints 12.51 for p1)
 PAPER_J3_MEAN_POWER = (4.3, 11.4)  # Sec. 6.2, planned vs unplanned [W]
+PAPER_J4_P1_UNPLANNED_SEC63 = 12.51  # Sec. 6.3 prints 12.51 where Sec. 7 and the abstract print 12.31
+PAPER_J4_J5_MEAN_POWER_UNPLANNED = (41.4, 20.9)  # Sec. 6.2 [W]
+PAPER_J6_MEAN_POWER = 2.5  # Sec. 6.2, both modes [W]
+PAPER_ID_ERROR = (-0.48, -2.76, -1.25, -0.42)  # Sec. 6.4, J3..J6 max abs torque error [N m]
+PAPER_ID_ERROR_TIME = (3.96, 0.36, 3.59, 0.0)  # Sec. 6.4, when it occurs in p3 [s]
 PAPER_STAGE_TIME_PLANNED = (3.3, 4.0, 4.3)  # Sec. 6.3, J4 operation time p1, p2, p3 [s]
 PAPER_STAGE_TIME_UNPLANNED = (2.0, 1.6, 3.0)  # Sec. 6.3 [s]
 PAPER_FIELD_SUCCESS = 53 / 80  # Sec. 6.5: 53 of 80 fruit, 66.25 %
@@ -87,8 +92,9 @@ PAPER_FAIL_OBSTRUCTED = 0.225  # Sec. 6.5: end effector could not reach (fruit o
 PAPER_FAIL_STEM_HIDDEN = 0.1125  # Sec. 6.5: stem hidden, positioning failed
 
 # --- Motion law limits (Sec. 5.2.2 gives the law, not the numbers) ----------------------------
-#: FITTED: T = D/v + v/a through the planned stage times of Sec. 6.3 (3.3 / 4.0 / 4.3 s for the
-#: largest joint moves of 45 / 60 / 75 deg) gives v = 30 deg/s and a = 16 deg/s^2 (docs/model.md).
+#: FITTED to the planned stage times of Sec. 6.3 (3.3 / 4.0 / 4.3 s for the largest joint moves of
+#: 45 / 60 / 75 deg): v = 30 deg/s, a = 16 deg/s^2 give 3.35 / 3.88 / 4.38 s (45 deg is a triangle
+#: profile, 2 sqrt(D/a); the others D/v + v/a). The times pin a far better than v (docs/model.md).
 #: J2 (lift) is ASSUMED: 0.1 m/s, 0.1 m/s^2.
 V_MAX = np.array([30 * DEG, 0.10, 30 * DEG, 30 * DEG, 30 * DEG, 30 * DEG])
 A_MAX = np.array([16 * DEG, 0.10, 16 * DEG, 16 * DEG, 16 * DEG, 16 * DEG])
