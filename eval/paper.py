@@ -534,7 +534,7 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     L += ["## Trajectory planning vs none (Sec. 6.2-6.4), simulated", ""]
     L += ["Planned: `LowerController.command` (synchronized trapezoid, v = 30 deg/s, a = 16 deg/s^2, fitted), "
           f"run for the segment plus {PLANNED_SETTLE} s. Unplanned: `LowerController.step_to` (the servo target "
-          f"jumps), run {STEP_RUN} s; its stage time is when every joint stays within 1 deg of the target. "
+          f"runs to the goal at the motors' own speed limit, 40 deg/s assumed, with no acceleration limit), run {STEP_RUN} s; its stage time is when every joint stays within 1 deg of the target. "
           "Mean |power| = mean |tau qd| over the stage time; peak |torque| over the whole run. Torque is what "
           "the motor gives: position servo plus gravity feed-forward.", ""]
     rows = []
@@ -572,14 +572,13 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
           "",
           "What does not, and why:",
           "",
-          "- The unplanned runs. Our servo gains, torque limits and armature are assumed (the paper gives none): "
-          "the stiff position servo jumps to the target at the torque limits and settles in "
-          f"{min(u.duration for u in exp.unplanned):.2f}-{max(u.duration for u in exp.unplanned):.2f} s, with J4 at "
-          f"{min(u.j4_peak_torque for u in exp.unplanned):.0f}-{max(u.j4_peak_torque for u in exp.unplanned):.0f} N m "
-          f"(its limit is {P.TORQUE_LIMIT[3]:.0f} N m). The paper's unplanned moves took 2.0 / 1.6 / 3.0 s, i.e. "
-          "25-40 deg/s on average: the HCA motors' own position mode evidently limits speed and current, so its "
-          "peaks (12-22 N m) are a fraction of ours. Our comparison is between the motion law and a raw step, "
-          "the paper's between the motion law and the motor's built-in profile.",
+          "- The unplanned runs. The paper's unplanned moves took 2.0 / 1.6 / 3.0 s, 25-40 deg/s on average: "
+          "the HCA motors' own position mode limits speed. Our step mode does the same (target rate-limited at "
+          f"an assumed {np.degrees(P.MOTOR_SPEED[3]):.0f} deg/s, no acceleration limit), so the arm starts with a "
+          f"velocity jump; it settles in {min(u.duration for u in exp.unplanned):.2f}-{max(u.duration for u in exp.unplanned):.2f} s "
+          f"with J4 peaks of {min(u.j4_peak_torque for u in exp.unplanned):.1f}-{max(u.j4_peak_torque for u in exp.unplanned):.1f} N m. "
+          "Servo gains, torque limits and armature are assumed too (the paper gives none), so the peaks agree "
+          "in size and ordering (planned below unplanned in every stage) rather than digit for digit.",
           "- Mean powers. We integrate mechanical |tau qd|, which vanishes when a joint holds still; the HCA "
           "feedback is most likely electrical input power, which pays copper losses for every holding torque "
           "(J4 and J5 against gravity the whole time) and friction. Hence the paper's J4 41.4 W and J6 2.5 W "

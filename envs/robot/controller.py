@@ -66,6 +66,7 @@ class LowerController:
         self.t_seg = 0.0
         self.hold = P.Q_PRE_PICK.copy()
         self.step_mode = False
+        self.step_target, self.step_speed = self.hold.copy(), None
         self.recording = False
         self.record = Record()
         self.time = 0.0
@@ -125,11 +126,15 @@ class LowerController:
         else:
             self.queue.append(seg)
 
-    def step_to(self, q_target: np.ndarray) -> None:
-        """Non-trajectory mode: the servo target jumps straight to q_target."""
+    def step_to(self, q_target: np.ndarray, speed: np.ndarray | None = P.MOTOR_SPEED) -> None:
+        """Non-trajectory mode: the servo target goes straight to q_target, at the motors' own speed
+        limit `speed` but with no acceleration limit (None: it jumps there at once)."""
         self.queue.clear()
         self.segment = None
-        self.hold = np.clip(np.asarray(q_target, float), P.JOINT_LOWER, P.JOINT_UPPER)
+        self.step_target = np.clip(np.asarray(q_target, float), P.JOINT_LOWER, P.JOINT_UPPER)
+        self.step_speed = None if speed is None else np.asarray(speed, float)
+        if self.step_speed is None:
+            self.hold = self.step_target.copy()
         self.step_mode = True
 
     def stop(self) -> None:
@@ -187,6 +192,11 @@ class LowerController:
         """All n setpoints at once when no queued segment can start meanwhile (the fast path)."""
         if self.queue:
             return None
+        if self.segment is None and self.step_mode and self.step_speed is not None:
+            k = np.arange(1, n + 1)[:, None] * (self.step_speed * self.dt)
+            ramp = self.hold + np.clip(self.step_target - self.hold, -k, k)
+            self.hold = ramp[-1].copy()
+            return ramp
         if self.segment is None:
             return np.broadcast_to(self.hold, (n, 6))
         return self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1))[0]

@@ -98,6 +98,9 @@ PAPER_FAIL_STEM_HIDDEN = 0.1125  # Sec. 6.5: stem hidden, positioning failed
 #: J2 (lift) is ASSUMED: 0.1 m/s, 0.1 m/s^2.
 V_MAX = np.array([30 * DEG, 0.10, 30 * DEG, 30 * DEG, 30 * DEG, 30 * DEG])
 A_MAX = np.array([16 * DEG, 0.10, 16 * DEG, 16 * DEG, 16 * DEG, 16 * DEG])
+#: ASSUMED speed limit of the HCA motors' own position mode, used by the non-trajectory (step)
+#: comparison: the paper's unplanned stages moved J4 45 / 60 / 75 deg in 2.0 / 1.6 / 3.0 s (Sec. 6.3).
+MOTOR_SPEED = np.array([40 * DEG, 0.15, 40 * DEG, 40 * DEG, 40 * DEG, 40 * DEG])
 #: Lower controller tick (STM32F407 control loop), ASSUMED 1 kHz.
 CONTROL_TICK = 1e-3
 
