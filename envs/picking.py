@@ -96,7 +96,7 @@ class DragonFruitPickEnv(gym.Env):
         self.q_cmd = np.clip(self.q_cmd + a * self._step_size, P.JOINT_LOWER, P.JOINT_UPPER)
         self.controller.command(self.q_cmd)
         self._contact, self._hard = False, False
-        stats = self.controller.advance(self.config.control_dt, on_step=self._check_contacts)
+        stats = self.controller.advance(self.config.control_dt, on_contact=self._check_contacts)
         self.steps += 1
         step_energy = float(stats.energy.sum())
         self.energy += step_energy

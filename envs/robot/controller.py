@@ -60,6 +60,9 @@ class LowerController:
         self.model, self.data = model, data
         self.v_max, self.a_max, self.tick = np.asarray(v_max, float), np.asarray(a_max, float), tick
         self.qadr, self.dadr = joint_ids(model)
+        # the arm's joints are contiguous in every model built here: slices avoid fancy-index copies
+        self._qsl = _as_slice(self.qadr)
+        self._sl = _as_slice(self.dadr)
         self.dt = model.opt.timestep
         self.queue: deque[Segment] = deque()
         self.segment: Segment | None = None
@@ -153,40 +156,45 @@ class LowerController:
         self.segment, self.t_seg = seg, 0.0
 
     # -- running --------------------------------------------------------------------------------
-    def advance(self, duration: float, on_step: Callable[[], bool] | None = None) -> StepStats:
+    def advance(self, duration: float, on_contact: Callable[[], bool] | None = None) -> StepStats:
         """Run the physics for `duration` seconds (whole physics steps), following the setpoints.
 
-        `on_step`, if given, is called after every physics step; the result is flagged if it ever
-        returns True (the environment uses it to watch for contacts)."""
+        `on_contact`, if given, is called after every physics step that has contacts; the result is
+        flagged if it ever returns True (the environment uses it to watch for branch contacts)."""
         n = max(1, int(round(duration / self.dt)))
-        energy = np.zeros(6)
-        peak = np.zeros(6)
         flagged = False
         m, d = self.model, self.data
+        sl = self._sl
+        tau = np.empty((n, 6))
+        qd = np.empty((n, 6))
         setpoints = self._setpoints(n)
+        if self.recording:
+            q = np.empty((n, 6))
+            q_sets = np.empty((n, 6))
         for k in range(n):
             q_set = setpoints[k] if setpoints is not None else self._next_setpoint()
             d.ctrl[:6] = q_set
             mujoco.mj_step(m, d)
-            self.time += self.dt
-            tau = d.qfrc_actuator[self.dadr]
-            qd = d.qvel[self.dadr]
-            energy += np.abs(tau * qd) * self.dt
-            np.maximum(peak, np.abs(tau), out=peak)
-            if on_step is not None and on_step():
+            tau[k] = d.qfrc_actuator[sl]
+            qd[k] = d.qvel[sl]
+            if on_contact is not None and d.ncon and on_contact():
                 flagged = True
             if self.recording:
-                r = self.record
-                r.t.append(self.time)
-                r.q.append(d.qpos[self.qadr].copy())
-                r.qd.append(qd.copy())
-                r.tau.append(tau.copy())
-                r.q_set.append(np.array(q_set, copy=True))
+                q[k] = d.qpos[self._qsl]
+                q_sets[k] = q_set
+        if self.recording:
+            r = self.record
+            r.t.extend(self.time + self.dt * np.arange(1, n + 1))
+            r.q.extend(q)
+            r.qd.extend(qd)
+            r.tau.extend(tau)
+            r.q_set.extend(q_sets)
+        self.time += n * self.dt
         if setpoints is not None and self.segment is not None:
             self.t_seg += n * self.dt
             if self.t_seg >= self.segment.duration:
                 self.hold, self.segment, self.t_seg = self.segment.q1.copy(), None, 0.0
-        return StepStats(energy, peak, flagged)
+        return StepStats(np.abs(tau * qd).sum(axis=0) * self.dt, np.abs(tau).max(axis=0), flagged)
 
     def _setpoints(self, n: int) -> np.ndarray | None:
         """All n setpoints at once when no queued segment can start meanwhile (the fast path)."""
@@ -212,3 +220,10 @@ class LowerController:
             self.segment = self.queue.popleft() if self.queue else None
             self.t_seg = 0.0
         return q_set
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """A slice for contiguous indices (cheap views), else the index array itself."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx

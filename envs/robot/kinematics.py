@@ -31,6 +31,9 @@ G_ST0 = np.eye(4)
 G_ST0[:3, :3] = TOOL_ROT0
 G_ST0[:3, 3] = TOOL_POS0
 _HAT = np.array([[[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]] for w in AXES])
+_HAT2 = _HAT @ _HAT
+_EYE3 = np.eye(3)
+_PRISMATIC_IDX = [int(i) for i in np.flatnonzero(P.PRISMATIC)]
 
 
 def _joint_label(i: int) -> str:
@@ -76,21 +79,16 @@ def _skew(w: np.ndarray) -> np.ndarray:
 def joint_transforms(q: np.ndarray) -> np.ndarray:
     """exp(zeta_i theta_i) for each joint (Eq. 2): (..., 6) -> (..., 6, 4, 4), unchecked."""
     q = np.asarray(q, dtype=float)
-    shape = q.shape[:-1]
-    out = np.zeros(shape + (6, 4, 4))
+    s, c = np.sin(q)[..., None, None], np.cos(q)[..., None, None]
+    R = _EYE3 + s * _HAT + (1 - c) * _HAT2  # Rodrigues for all joints at once
+    for i in _PRISMATIC_IDX:
+        R[..., i, :, :] = _EYE3
+    out = np.zeros(q.shape + (4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = np.einsum("...kij,kj->...ki", _EYE3 - R, POINTS)
+    for i in _PRISMATIC_IDX:
+        out[..., i, :3, 3] = q[..., i, None] * AXES[i]
     out[..., 3, 3] = 1.0
-    eye = np.eye(3)
-    for i in range(6):
-        th = q[..., i]
-        if P.PRISMATIC[i]:
-            out[..., i, :3, :3] = eye
-            out[..., i, :3, 3] = th[..., None] * AXES[i]
-        else:
-            K = _HAT[i]
-            s, c = np.sin(th)[..., None, None], np.cos(th)[..., None, None]
-            R = eye + s * K + (1 - c) * (K @ K)
-            out[..., i, :3, :3] = R
-            out[..., i, :3, 3] = (eye - R) @ POINTS[i]
     return out
 
 

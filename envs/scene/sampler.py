@@ -27,6 +27,8 @@ GOAL_HIGH = np.array([0.45, 0.55, 0.7, 1.25, -0.3, 0.0])
 #: Cut poses closer than this to a singularity (smallest singular value of the TCP Jacobian, in
 #: mixed m/rad units) are not drawn: there a few mm of camera error move the IK joints by tenths.
 MIN_SIGMA = 0.04
+#: Occluder layouts drawn per fruit before a new fruit is drawn.
+OCCLUDER_DRAWS = 5
 START_NOISE = np.array([0.03, 0.01, 0.03, 0.03, 0.03, 0.03])  # around the pre-picking pose
 
 
@@ -100,10 +102,9 @@ class SceneSampler:
             p = g[:, :3, 3] + BASE
             ok = (fruit_axis[:, 0] > 0.3) & (fruit_axis[:, 2] > -0.2) & (p[:, 2] > P.FRUIT_HEIGHT_MIN + 0.1)
             ok &= (p[:, 2] < P.CABLE_HEIGHT - 0.12) & (p[:, 0] < -0.6) & (np.abs(p[:, 1]) < 0.6)
-            ok &= np.linalg.svd(K.tcp_jacobian(q, limits=False), compute_uv=False)[:, -1] > MIN_SIGMA
-            idx = np.flatnonzero(ok)
-            if len(idx):
-                return q[idx[0]]
+            for i in np.flatnonzero(ok):
+                if np.linalg.svd(K.tcp_jacobian(q[i], limits=False), compute_uv=False)[-1] > MIN_SIGMA:
+                    return q[i]
         raise RuntimeError("could not draw a cut pose: GOAL_LOW/GOAL_HIGH leave no plausible fruit")
 
     def _fruit_and_parent(self, q: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, Fruit, Branch]:
@@ -154,8 +155,8 @@ class SceneSampler:
         elif bucket == "partial":
             centre = fruit.cut_point + fruit.axis * fruit.length / 2
             view = centre - camera
-            p = camera + view * rng.uniform(0.75, 0.92)
-            p += _perp(view, rng) * rng.uniform(0.02, 0.08)
+            p = camera + view * rng.uniform(0.55, 0.92)
+            p += _perp(view, rng) * rng.uniform(0.02, 0.10)
             out.append(self._hanging(p, row_x, rng))
         for _ in range(rng.integers(1, 4)):  # background branches along the row, clear of the fruit
             side = rng.choice([-1.0, 1.0])
@@ -178,20 +179,23 @@ class SceneSampler:
         if bucket not in O.BUCKETS:
             raise ValueError(f"unknown occlusion bucket {bucket!r}, expected one of {O.BUCKETS}")
         best = None
-        for tries in range(1, self.max_tries + 1):
+        tries = 0
+        for _ in range(self.max_tries // OCCLUDER_DRAWS):
             q_start = np.clip(P.Q_PRE_PICK + rng.normal(0, START_NOISE), P.JOINT_LOWER, P.JOINT_UPPER)
             q_goal, fruit, parent = self._fruit_and_parent(self._goal(rng), rng)
             row_x = parent.start[0]
             camera = self._camera_pos(q_start)
-            branches = [parent, *self._occluders(bucket, fruit, q_start, q_goal, row_x, camera, rng)]
-            layout = Layout(fruit=fruit, row_x=row_x, branches=tuple(branches[: len(self.h.branch_mocap)]))
-            self.h.apply(self.data, layout)
-            if self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start):
-                continue
-            occ = O.measure(self.model, self.data, camera, fruit, q_start, q_goal)
-            best = Scene(layout, q_start, q_goal, occ, bucket, tries)
-            if occ.bucket == bucket:
-                return best
+            for _ in range(OCCLUDER_DRAWS):  # the fruit stays; only the other branches are drawn again
+                tries += 1
+                branches = [parent, *self._occluders(bucket, fruit, q_start, q_goal, row_x, camera, rng)]
+                layout = Layout(fruit=fruit, row_x=row_x, branches=tuple(branches[: len(self.h.branch_mocap)]))
+                self.h.apply(self.data, layout)
+                if self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start):
+                    continue
+                occ = O.measure(self.model, self.data, camera, fruit, q_start, q_goal)
+                best = Scene(layout, q_start, q_goal, occ, bucket, tries)
+                if occ.bucket == bucket:
+                    return best
         if best is None:
             raise RuntimeError(f"no collision-free scene in {self.max_tries} tries")
         self.h.apply(self.data, best.layout)
