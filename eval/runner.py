@@ -11,6 +11,10 @@ occlusion value (and its view / path parts), collision (any arm contact during t
 hard_collision, time_s (env steps * control_dt until the episode ended), energy [J], peak torques
 (J1..J6), the final pose errors, the failure reason and the policy's own stats (planning_time, ...).
 
+A randomized policy is reproducible per episode only if it draws from a generator seeded per episode:
+the runner calls `policy.set_episode_seed(seed)` (the episode's env seed) before `reset` where a
+policy has that method.
+
 Failure reasons of an episode that did not succeed, first match wins:
   1. "collision"    a hard collision ended it, or the arm touched the world at any step;
   2. "unreachable"  the policy's stats say `unreachable` (no IK solution / no plan);
@@ -24,9 +28,9 @@ step (VisionConfig.dropout, more under occlusion), so some timeouts end on a dro
 as target_lost.
 
 The picking cycle (`cycle=True`, the paper's Sec. 2.3 / 5.2.2): after a successful approach (p1, by
-the policy under test) the environment's lower controller runs the rest with the trapezoid law: the
-cut (J6 +90 deg and back; -90 deg where +90 would pass the J6 limit), p2 to the placement pose
-params.Q_PLACE, p3 back to params.Q_PRE_PICK. Each stage reports its time (trapezoid duration plus a
+the policy under test, which ends once the arm has come to rest at the pick pose) the environment's
+lower controller runs the rest with the trapezoid law: the cut (J6 +90 deg and back; -90 deg where +90
+would pass the J6 limit), p2 to the placement pose params.Q_PLACE, p3 back to params.Q_PRE_PICK. Each stage reports its time (trapezoid duration plus a
 SETTLE_S settle), J3-J6 peak torque and energy; the cycle time is their sum (arm motion only: no
 detection, claw closing or chassis time, which the paper's 42.4 s per fruit includes).
 
@@ -128,6 +132,9 @@ class EpisodeRunner:
         env.controller.recording = self.cycle  # per-joint energy of p1 for the cycle report
         obs, info = env.reset(seed=seed)
         scene = env.scene
+        hook = getattr(policy, "set_episode_seed", None)
+        if callable(hook):  # optional: a randomized policy reseeds itself per episode
+            hook(seed)
         policy.reset(env)
         terminated = truncated = hard = False
         while not (terminated or truncated):
@@ -177,7 +184,7 @@ class EpisodeRunner:
         env = self.env
         ctrl = env.controller
         arr = ctrl.record.arrays()
-        stages = {"p1": _stage(float(rec["time_s"]), float(rec["time_s"]), np.abs(arr["power"]).sum(0) * ctrl.dt, np.abs(arr["tau"]).max(0), rec["contact_steps"] > 0)}
+        p1_energy, p1_peak = np.abs(arr["power"]).sum(0) * ctrl.dt, np.abs(arr["tau"]).max(0)
         ctrl.record = type(ctrl.record)()
         arm = env.handles.is_arm_geom
         data = env.data
@@ -195,7 +202,7 @@ class EpisodeRunner:
             for q in targets:
                 seg = ctrl.command(np.clip(q, P.JOINT_LOWER, P.JOINT_UPPER))
                 dur = math.ceil(seg.duration / ctrl.dt - 1e-9) * ctrl.dt + SETTLE_S
-                st = ctrl.advance(dur, on_step=touching)
+                st = ctrl.advance(dur, touching)
                 motion += seg.duration
                 total += dur
                 energy += st.energy
@@ -203,7 +210,19 @@ class EpisodeRunner:
                 hit |= st.flagged
             return _stage(total, motion, energy, peak, hit)
 
+        # p1 ends when the arm has stopped at the pick pose (the claws close at rest): the env's
+        # success test fires once the TCP is within tolerance, possibly while still moving.
         q_pick = np.asarray(env.q_cmd, float).copy()
+        p1_time, p1_contact = float(rec["time_s"]), rec["contact_steps"] > 0
+        if ctrl.segment is not None:
+            rest = max(0.0, ctrl.segment.duration - ctrl.t_seg)
+            dur = math.ceil(rest / ctrl.dt - 1e-9) * ctrl.dt + SETTLE_S
+            st = ctrl.advance(dur, touching)
+            p1_time += dur
+            p1_energy = p1_energy + st.energy
+            p1_peak = np.maximum(p1_peak, st.peak_torque)
+            p1_contact |= st.flagged
+        stages = {"p1": _stage(p1_time, p1_time, p1_energy, p1_peak, p1_contact)}
         turn = CUT_ANGLE if q_pick[5] + CUT_ANGLE <= P.JOINT_UPPER[5] else -CUT_ANGLE
         q_cut = q_pick.copy()
         q_cut[5] += turn
@@ -487,7 +506,7 @@ def _plot(curves: dict[str, list[dict]], path: Path, title: str) -> None:
         y = np.array([p["success_rate"] for p in pts])
         lo = np.array([p["ci95"][0] for p in pts])
         hi = np.array([p["ci95"][1] for p in pts])
-        ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=name)
+        ax.errorbar(x, y, yerr=[np.clip(y - lo, 0, None), np.clip(hi - y, 0, None)], marker="o", capsize=3, label=name)
     for edge in OCCLUSION_BINS[1:-1]:
         ax.axvline(edge, color="0.85", lw=0.8, zorder=0)
     ax.set_xlim(-0.03, 1.03)
