@@ -199,7 +199,8 @@ class DragonFruitPickEnv(gym.Env):
     def _vision_reset(self, rng: np.random.Generator) -> None:
         v = self.config.vision
         self._bias = np.concatenate([rng.normal(0, v.position_noise, 3), rng.normal(0, v.axis_noise, 2), rng.normal(0, v.roll_noise, 1)])
-        if rng.random() < v.stem_hidden:
+        self.stem_hidden = bool(rng.random() < v.stem_hidden)
+        if self.stem_hidden:  # the camera guesses the stem direction
             self._bias[5] += rng.uniform(-np.pi / 4, np.pi / 4)
         self._jac_pinv = np.linalg.pinv(K.tcp_jacobian(self.true_target.q, limits=False))
         self._frame = K.tool_rotation(self.true_target.approach, 0.0)
@@ -270,6 +271,7 @@ class DragonFruitPickEnv(gym.Env):
             "peak_torque": self.peak_torque.copy(),
             "contact_steps": int(self.contact_steps),
             "camera_valid": bool(self._cam_valid),
+            "stem_hidden": self.stem_hidden,
             "reward_terms": dict(terms),
             "time": self.steps * self.config.control_dt,
         }

@@ -53,6 +53,8 @@ class MLP:
 def _read(path: Path) -> tuple[dict[str, Any], MLP]:
     if not path.exists():
         raise FileNotFoundError(f"policy file {path} does not exist")
+    if not zipfile.is_zipfile(path):
+        raise PolicyFileError(f"{path}: not a .npz policy file (not a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as z:
             files = dict(z)

@@ -26,7 +26,8 @@ MARGIN = 0.012
 RESOLUTION = 0.002
 #: The planner stops after this many state checks (deterministic), or this much wall time.
 MAX_CHECKS = 40_000
-MAX_TIME = 5.0
+SIMPLIFY_CHECKS = 5_000
+MAX_TIME = 5.0  # a safety stop only: it makes a run depend on the machine's speed
 #: A waypoint counts as reached when every joint is this close and the arm has nearly stopped.
 WAYPOINT_TOL = 0.02
 
@@ -38,15 +39,21 @@ class RRTConnectPolicy:
 
     def __init__(self, seed: int = 0, margin: float = MARGIN, max_checks: int = MAX_CHECKS):
         self.margin, self.max_checks = margin, max_checks
-        if not getattr(RRTConnectPolicy, "_seeded", False):
-            ou.RNG.setSeed(seed)  # OMPL allows one global seed per process
-            RRTConnectPolicy._seeded = True
+        self.set_episode_seed(seed)
         self.model = load_scene_model()
         self.data = mujoco.MjData(self.model)
         self.h = SceneHandles(self.model)
         self.path: list[np.ndarray] = []
         self._stats: dict[str, Any] = {}
         self._i = 1
+
+    @staticmethod
+    def set_episode_seed(seed: int) -> None:
+        """Seed OMPL's generator: with the check budget as the stopping rule, a scene and a seed give
+        one path, whatever ran before in the process (OMPL warns about re-seeding; it holds here)."""
+        ou.setLogLevel(ou.LOG_NONE)
+        ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
+        ou.setLogLevel(ou.LOG_ERROR)
 
     # -- collision model of the scene as the camera sees it ---------------------------------------
     def _load_seen(self, view: RobotView) -> None:
@@ -105,7 +112,8 @@ class RRTConnectPolicy:
         stop = ob.PlannerTerminationCondition(lambda: self._checks > self.max_checks or time.perf_counter() > deadline)
         if not ss.solve(stop) or not ss.haveExactSolutionPath():
             return None
-        ss.simplifySolution(ob.PlannerTerminationCondition(lambda: time.perf_counter() > deadline))
+        budget = self._checks + SIMPLIFY_CHECKS
+        ss.simplifySolution(ob.PlannerTerminationCondition(lambda: self._checks > budget or time.perf_counter() > deadline))
         p = ss.getSolutionPath()
         return [np.array([p.getState(i)[j] for j in range(6)]) for i in range(p.getStateCount())]
 
@@ -119,12 +127,10 @@ class RRTConnectPolicy:
         if not self.path:
             return np.zeros(6)
         wp = self.path[self._i]
-        if self._i < len(self.path) - 1 and np.allclose(v.q_cmd, wp, atol=1e-9):
-            if np.max(np.abs(v.q - wp)) < WAYPOINT_TOL and np.max(np.abs(v.qd)) < 0.05:
-                self._i += 1
-                wp = self.path[self._i]
-            else:
-                return np.zeros(6)  # stop at the corner: the next piece starts from rest, on the path
+        # Corners are passed at rest, so that each piece is the straight line the planner checked.
+        if self._i < len(self.path) - 1 and np.max(np.abs(v.q - wp)) < WAYPOINT_TOL and np.max(np.abs(v.qd)) < 0.05:
+            self._i += 1
+            wp = self.path[self._i]
         return toward(wp, v.q_cmd, v.step_size)
 
     def stats(self) -> dict[str, Any]:

@@ -21,8 +21,10 @@ BASE = np.array([0.0, 0.0, P.BASE_HEIGHT])
 #: The paper's field mix (Sec. 6.5): 75 % of fruit unobstructed, 25 % obstructed by stems.
 DEFAULT_MIX = {"none": 1 - P.FIELD_OBSTRUCTED_FRACTION, "partial": P.FIELD_OBSTRUCTED_FRACTION / 2, "heavy": P.FIELD_OBSTRUCTED_FRACTION / 2}
 MIXES = {"default": DEFAULT_MIX, "clear": {"none": 1.0}, "heavy": {"heavy": 1.0}, "obstructed": {"partial": 0.5, "heavy": 0.5}}
-#: Joint box in which cut poses are drawn (around the paper's picking pose of Table 3).
-GOAL_LOW = np.array([-0.45, 0.15, -0.7, 0.05, -1.9, 0.0])
+#: Joint box in which cut poses are drawn (around the paper's picking pose of Table 3). J4 stays
+#: 20 deg clear of 0, where the upper arm lies on the J3 axis (a singularity: there a few mm of
+#: camera error leave the reachable set), and J2 clear of the lift's ends for the same reason.
+GOAL_LOW = np.array([-0.45, 0.15, -0.7, 0.35, -1.9, 0.0])
 GOAL_HIGH = np.array([0.45, 0.55, 0.7, 1.25, -0.3, 0.0])
 #: Cut poses closer than this to a singularity (smallest singular value of the TCP Jacobian, in
 #: mixed m/rad units) are not drawn: there a few mm of camera error move the IK joints by tenths.

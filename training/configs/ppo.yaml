@@ -5,7 +5,7 @@ seed: 0
 n_envs: 2
 vec_env: subproc
 residual: true
-residual_scale: 0.5
+residual_scale: 0.3
 eval_every: 50000
 eval_episodes: 20
 checkpoint_every: 25000
