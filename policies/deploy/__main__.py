@@ -1,0 +1,160 @@
+"""Run a policy on the arm's lower controller over a serial port, or plot a telemetry log.
+
+    python -m policies.deploy --policy P --port URL [--target-json F | --target "x y z ax ay az roll_deg"]
+                              [--baud B] [--log F] [--max-time S]
+    python -m policies.deploy replay LOG --out PNG
+
+--policy: "scripted", "rrt_connect", a zoo name or a .npz file (policies.registry). --port: any
+pyserial URL (/dev/ttyUSB0, the emulator's pty, socket://host:port). --target-json: a target file
+(the emulator's twin file, or written by hand: policies.deploy.adapter.FileTarget); --target: the cut
+pose in the base frame, metres, approach axis and claw roll in degrees. --max-time: seconds of control
+on the controller's clock (default: the environment's episode, max_steps * control_dt).
+
+Writes the telemetry log (CSV), its events (LOG.events.jsonl) and a summary (LOG.summary.json / .md).
+Exit status 0 when the run completed; 2 with a one-line error for bad input or a failure (wrong port,
+device gone mid-run, bad policy file, unreachable target, a fault of the controller), after commanding
+the arm to stop whenever the link was up; 130 when interrupted (the arm is stopped too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from policies.deploy import protocol as p
+
+DEFAULT_LOG = Path("runs/deploy/telemetry.csv")
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip() or type(e).__name__
+    return text.splitlines()[0]
+
+
+def _fail(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr, flush=True)
+    return 2
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m policies.deploy",
+        description="Run a picking policy on the lower controller over a serial link "
+        "(subcommand 'replay LOG --out PNG' plots a telemetry log).",
+    )
+    ap.add_argument("--policy", required=True, help="scripted | rrt_connect | zoo name | path/to/policy.npz")
+    ap.add_argument("--port", required=True, help="pyserial URL: /dev/ttyUSB0, a pty path, socket://host:port")
+    tgt = ap.add_mutually_exclusive_group(required=True)
+    tgt.add_argument("--target-json", type=Path, help="target file (the emulator's --target-out, or by hand)")
+    tgt.add_argument("--target", help='cut pose "x y z ax ay az roll_deg": base frame, m; approach axis; roll in degrees')
+    ap.add_argument("--baud", type=int, default=p.DEFAULT_BAUDRATE, help=f"baud rate (default {p.DEFAULT_BAUDRATE})")
+    ap.add_argument("--log", type=Path, default=DEFAULT_LOG, help=f"telemetry CSV (default {DEFAULT_LOG})")
+    ap.add_argument("--max-time", type=float, default=None, help="seconds of control on the controller's clock (default: one episode)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+def _replay(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="python -m policies.deploy replay", description="Plot a telemetry log to PNG.")
+    ap.add_argument("log", type=Path, help="telemetry CSV written by a run")
+    ap.add_argument("--out", type=Path, required=True, help="PNG to write")
+    args = ap.parse_args(argv)
+    from policies.deploy.adapter import replay
+
+    try:
+        out = replay(args.log, args.out)
+    except (ValueError, OSError) as e:
+        return _fail(_one_line(e))
+    print(f"wrote {out}")
+    return 0
+
+
+def _summary_md(s: dict) -> str:
+    err = s.get("estimated_errors") or {}
+    lines = [
+        f"# Deployment run: {s['policy']}",
+        "",
+        f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, {s['wall_s']:.2f} s wall",
+        f"- segments sent: {s['counters'].get('segments_sent', 0)}, NACKed: {s['counters'].get('nacks', 0)}, "
+        f"lost: {s['counters'].get('segments_lost', 0)}, clamps: {s['counters'].get('clamps', 0)}, stops: {s['counters'].get('stops', 0)}",
+        f"- policy time per step: {s['policy_time_ms']['mean']:.3f} ms mean, {s['policy_time_ms']['p95']:.3f} ms p95",
+    ]
+    if err:
+        lines.append(
+            f"- final TCP vs the camera's target: {err['position'] * 1000:.1f} mm, axis {err['axis'] * 57.2958:.1f} deg, "
+            f"roll {err['roll'] * 57.2958:.1f} deg ({'within' if s['estimated_reached'] else 'outside'} the tolerances)"
+        )
+    lines.append(f"- telemetry log: `{s['log']}`")
+    return "\n".join(lines) + "\n"
+
+
+def _run(argv: list[str]) -> int:
+    args = _run_parser().parse_args(argv)
+    from envs.config import PickConfig
+    from policies.deploy.adapter import Adapter, AdapterConfig, AdapterError, FileTarget, PoseTarget, TargetError
+    from policies.deploy.link import Link, LinkError
+
+    # Everything that can be checked before the port opens is checked first: the arm never moves
+    # for a run that cannot start.
+    if args.max_time is not None and not (args.max_time > 0):
+        return _fail(f"--max-time {args.max_time}: expected seconds > 0")
+    if args.baud <= 0:
+        return _fail(f"--baud {args.baud}: expected a positive rate")
+    try:
+        from policies.registry import make_policy
+
+        policy = make_policy(args.policy)
+    except Exception as e:  # noqa: BLE001 - every loader failure is a bad --policy
+        return _fail(f"policy {args.policy!r}: {_one_line(e)}")
+    try:
+        if args.target_json is not None:
+            source = FileTarget(args.target_json)
+            if not args.target_json.is_file():
+                raise TargetError(f"target file not found: {args.target_json}")
+        else:
+            source = PoseTarget.parse(args.target)
+        config = AdapterConfig(pick=PickConfig(), max_time=args.max_time, log_path=args.log, progress=not args.no_progress).validate()
+    except (TargetError, ValueError) as e:
+        return _fail(_one_line(e))
+    try:
+        link = Link(args.port, baudrate=args.baud)
+    except LinkError as e:
+        return _fail(_one_line(e))
+    adapter = Adapter(link, policy, source, config)
+    try:
+        summary = adapter.run()
+    except KeyboardInterrupt:
+        adapter._safe_stop()
+        link.close()
+        print("interrupted: arm stopped", file=sys.stderr)
+        return 130
+    except (LinkError, AdapterError, TargetError) as e:
+        link.close()  # STOP first when the port still works (the adapter stopped the arm already)
+        return _fail(_one_line(e))
+    except Exception as e:  # noqa: BLE001 - stopped by the adapter; report in one line
+        link.close()
+        return _fail(f"{type(e).__name__}: {_one_line(e)}")
+    link.close()
+    base = Path(args.log)
+    base.with_suffix(".summary.json").write_text(json.dumps(summary, indent=1))
+    base.with_suffix(".summary.md").write_text(_summary_md(summary))
+    err = summary["estimated_errors"] or {}
+    print(
+        f"deploy: {summary['policy']} {summary['steps']} steps, {summary['counters'].get('segments_sent', 0)} segments, "
+        f"{summary['counters'].get('nacks', 0)} NACKs; TCP {err.get('position', float('nan')) * 1000:.1f} mm from the camera's "
+        f"target; log {args.log}"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "replay":
+        return _replay(argv[1:])
+    return _run(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
