@@ -29,7 +29,7 @@ MAX_CHECKS = 40_000
 SIMPLIFY_CHECKS = 5_000
 MAX_TIME = 5.0  # a safety stop only: it makes a run depend on the machine's speed
 #: A waypoint counts as reached when every joint is this close and the arm has nearly stopped.
-WAYPOINT_TOL = 0.02
+WAYPOINT_TOL = 0.004
 
 
 class RRTConnectPolicy:
@@ -128,7 +128,7 @@ class RRTConnectPolicy:
             return np.zeros(6)
         wp = self.path[self._i]
         # Corners are passed at rest, so that each piece is the straight line the planner checked.
-        if self._i < len(self.path) - 1 and np.max(np.abs(v.q - wp)) < WAYPOINT_TOL and np.max(np.abs(v.qd)) < 0.05:
+        if self._i < len(self.path) - 1 and np.max(np.abs(v.q - wp)) < WAYPOINT_TOL and np.max(np.abs(v.qd)) < 0.01:
             self._i += 1
             wp = self.path[self._i]
         return toward(wp, v.q_cmd, v.step_size)

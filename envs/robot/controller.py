@@ -81,6 +81,7 @@ class LowerController:
         self.data.qpos[self.qadr] = q
         self.data.qvel[self.dadr] = 0.0
         self.data.ctrl[:6] = q
+        self.data.ctrl[6:12] = 0.0
         self.queue.clear()
         self.segment, self.t_seg, self.hold, self.time = None, 0.0, q.copy(), 0.0
         self.record = Record()
@@ -167,13 +168,17 @@ class LowerController:
         sl = self._sl
         tau = np.empty((n, 6))
         qd = np.empty((n, 6))
-        setpoints = self._setpoints(n)
+        setpoints, velocities = self._setpoints(n)
         if self.recording:
             q = np.empty((n, 6))
             q_sets = np.empty((n, 6))
         for k in range(n):
-            q_set = setpoints[k] if setpoints is not None else self._next_setpoint()
+            if setpoints is not None:
+                q_set, v_set = setpoints[k], velocities[k]
+            else:
+                q_set, v_set = self._next_setpoint()
             d.ctrl[:6] = q_set
+            d.ctrl[6:12] = v_set
             mujoco.mj_step(m, d)
             tau[k] = d.qfrc_actuator[sl]
             qd[k] = d.qvel[sl]
@@ -196,31 +201,31 @@ class LowerController:
                 self.hold, self.segment, self.t_seg = self.segment.q1.copy(), None, 0.0
         return StepStats(np.abs(tau * qd).sum(axis=0) * self.dt, np.abs(tau).max(axis=0), flagged)
 
-    def _setpoints(self, n: int) -> np.ndarray | None:
-        """All n setpoints at once when no queued segment can start meanwhile (the fast path)."""
+    def _setpoints(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """All n setpoints (and their velocities) at once when no queued segment can start meanwhile."""
         if self.queue:
-            return None
+            return None, None
         if self.segment is None and self.step_mode and self.step_speed is not None:
             k = np.arange(1, n + 1)[:, None] * (self.step_speed * self.dt)
             ramp = self.hold + np.clip(self.step_target - self.hold, -k, k)
             self.hold = ramp[-1].copy()
-            return ramp
+            return ramp, np.zeros((n, 6))  # the motor's own step mode: no velocity feed-forward
         if self.segment is None:
-            return np.broadcast_to(self.hold, (n, 6))
-        return self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1))[0]
+            return np.broadcast_to(self.hold, (n, 6)), np.zeros((n, 6))
+        q, qd, _ = self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1))
+        return q, qd
 
-    def _next_setpoint(self) -> np.ndarray:
+    def _next_setpoint(self) -> tuple[np.ndarray, np.ndarray]:
         """One physics step along the active segment, moving on to the queue at its end."""
         self.t_seg += self.dt
         if self.segment is None:
-            return self.hold
-        q_set = self.segment.sample(self.t_seg)[0]
+            return self.hold, np.zeros(6)
+        q_set, v_set, _ = self.segment.sample(self.t_seg)
         if self.t_seg >= self.segment.duration - 1e-12:
             self.hold = self.segment.q1.copy()
             self.segment = self.queue.popleft() if self.queue else None
             self.t_seg = 0.0
-        return q_set
-
+        return q_set, v_set
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
     """A slice for contiguous indices (cheap views), else the index array itself."""

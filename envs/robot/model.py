@@ -138,14 +138,17 @@ def arm_defaults_xml() -> str:
 
 
 def arm_actuators_xml() -> str:
-    """Position servos j1..j6 with the motors' torque limits and the controller's gravity feed-forward."""
+    """Per joint a position servo (ctrl 0-5: the setpoint) and a velocity loop (ctrl 6-11: the
+    setpoint's velocity, fed forward), so the arm tracks a moving setpoint without lag; the torque
+    limit of the joint (actuatorfrcrange) caps their sum and the gravity feed-forward together."""
     rows = []
     for i, name in enumerate(P.JOINT_NAMES):
         rows.append(
-            f'<position name="{name}" joint="{name}" kp="{P.SERVO_KP[i]:.9g}" kv="{P.SERVO_KV[i]:.9g}" '
-            f'ctrlrange="{P.JOINT_LOWER[i]:.9g} {P.JOINT_UPPER[i]:.9g}" '
-            f'forcerange="{-P.TORQUE_LIMIT[i]:.9g} {P.TORQUE_LIMIT[i]:.9g}" forcelimited="true"/>'
+            f'<position name="{name}" joint="{name}" kp="{P.SERVO_KP[i]:.17g}" '
+            f'ctrlrange="{P.JOINT_LOWER[i]:.17g} {P.JOINT_UPPER[i]:.17g}"/>'
         )
+    for i, name in enumerate(P.JOINT_NAMES):
+        rows.append(f'<velocity name="{name}_v" joint="{name}" kv="{P.SERVO_KV[i]:.17g}" ctrlrange="{-4 * P.V_MAX[i]:.17g} {4 * P.V_MAX[i]:.17g}"/>')
     return "<actuator>\n  " + "\n  ".join(rows) + "\n</actuator>"
 
 
@@ -170,7 +173,7 @@ def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.00
   </worldbody>
   {arm_actuators_xml()}
   <keyframe>
-    <key name="pre_picking" qpos="{_fmt(P.Q_PRE_PICK)}" ctrl="{_fmt(P.Q_PRE_PICK)}"/>
+    <key name="pre_picking" qpos="{_fmt(P.Q_PRE_PICK)}" ctrl="{_fmt(np.concatenate([P.Q_PRE_PICK, np.zeros(6)]))}"/>
   </keyframe>
 </mujoco>"""
 

@@ -343,9 +343,35 @@ def plan(
     if v0 is None or not v0.any():
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
         v0 = np.zeros(n)
+    elif (rate := _rate_along(dist, v0)) is not None:
+        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _along_line(dist, rate, v_max, a_max, tick)
     else:
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _moving(dist, v0, v_max, a_max, tick)
     return Segment(q0, v0, q1, T, t_acc, t_dec, a_acc, v_cruise, a_dec)
+
+
+def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-7) -> float | None:
+    """s' if v0 = dist * s' with s' > 0 (moving along the line toward q1), else None."""
+    moving = np.abs(dist) > 1e-9  # below this the per-joint law is the better conditioned one
+    if not moving.any() or np.any(v0[~moving] != 0.0) or np.any(dist[~moving] != 0.0):
+        return None
+    rates = v0[moving] / dist[moving]
+    rate = float(np.mean(rates))
+    if rate <= 0.0 or np.max(np.abs(rates - rate)) > tol * rate:
+        return None
+    return rate
+
+
+def _along_line(dist, rate, v_max, a_max, tick):
+    """Re-plan from a state moving along the line to q1: one law s(t) for q0 + dist * s, so the path
+    stays the straight line (streamed targets on a line neither stop and go nor cut corners)."""
+    moving = dist != 0.0
+    ad = np.abs(dist[moving])
+    v_line = float(np.min(v_max[moving] / ad))
+    a_line = float(np.min(a_max[moving] / ad))
+    T, ta, td, aa, vc, adec = _moving(np.ones(1), np.array([min(rate, v_line)]), np.array([v_line]), np.array([a_line]), tick)
+    n = dist.shape[0]
+    return T, np.full(n, ta[0]), np.full(n, td[0]), dist * aa[0], dist * vc[0], dist * adec[0]
 
 
 def plan_batch(

@@ -87,7 +87,7 @@ def test_gravcomp_goes_through_the_actuators_not_passive_forces(mj_free):
     q = random_states(1, seed=2)[0][0]
     d.qpos[:] = q
     d.qvel[:] = 0
-    d.ctrl[:] = q  # servos at their targets: zero servo force
+    d.ctrl[:6], d.ctrl[6:] = q, 0.0  # servos at their targets, no velocity command: zero servo force
     mujoco.mj_forward(m, d)
     assert np.allclose(d.qfrc_passive, 0)
     assert np.abs(d.qfrc_gravcomp - D.gravity_torque(q)).max() < TOL

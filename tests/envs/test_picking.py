@@ -47,12 +47,16 @@ def clear_scene(env):
 
 
 def corridor_scene(env):
-    """A branch across the middle of the straight approach, through the forearm."""
-    line = arm_polylines(P.Q_PRE_PICK + 0.5 * (Q_GOAL - P.Q_PRE_PICK)) + BASE
-    point = 0.5 * (line[2] + line[3])
-    row_x = clear_scene(env).layout.row_x
-    branch = env.sampler.branch_through(point, row_x, np.random.default_rng(1))
-    return env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [branch], np.random.default_rng(0))
+    """A branch across the straight approach (through the cutter part-way), clear of start and goal."""
+    row_x = env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [], np.random.default_rng(0)).layout.row_x
+    for k in range(50):
+        u = 0.4 + 0.3 * (k % 5) / 4
+        line = arm_polylines(P.Q_PRE_PICK + u * (Q_GOAL - P.Q_PRE_PICK)) + BASE
+        branch = env.sampler.branch_through(0.5 * (line[3] + line[4]), row_x, np.random.default_rng(k))
+        scene = env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [branch], np.random.default_rng(0))
+        if not env.sampler.arm_hits_branch(P.Q_PRE_PICK) and not env.sampler.arm_hits_branch(scene.q_goal):
+            return scene
+    raise AssertionError("no corridor branch clear of the start and goal poses")
 
 
 def test_gymnasium_check_env():

@@ -1,0 +1,528 @@
+"""The STM32 emulator over a real pty: protocol answers and refusals, telemetry, watchdog on link loss,
+latched e-stop, a fuzzed frame stream that must never get an invalid command executed, and the CLI.
+
+The emulator runs in-process (a thread) at a time scale above 1 with the real physics; a raw host
+(pyserial on the slave end, no heartbeat thread unless asked) drives it frame by frame."""
+
+from __future__ import annotations
+
+import json
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+from cobs import cobs
+
+from envs.robot import params as P
+from envs.robot.trapezoid import plan
+from policies.deploy import protocol as p
+from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation, phase_error
+from policies.deploy.link import Link
+
+ROOT = Path(__file__).resolve().parents[3]
+PY = sys.executable
+SCALE = 2.0
+CONFIG = p.Config.from_params()
+#: A direction away from the joint limits at the pre-picking pose (J4 starts at its +90 deg limit).
+AWAY = np.array([1.0, 0.2, 1.0, -1.0, 1.0, 1.0])
+
+
+def wait_for(cond: Callable[[], bool], timeout: float = 5.0, step: float = 0.005) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(step)
+    return cond()
+
+
+@pytest.fixture(autouse=True)
+def fast_thread_switch() -> Iterator[None]:
+    """The emulator shares the GIL with the host threads in these tests: switch often."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(old)
+
+
+@pytest.fixture
+def emulator() -> Iterator[Callable[..., Emulator]]:
+    started: list[Emulator] = []
+
+    def make(**kw: object) -> Emulator:
+        kw.setdefault("scene_seed", 1)
+        kw.setdefault("mix", "clear")
+        kw.setdefault("time_scale", SCALE)
+        em = Emulator(EmulatorConfig(**kw)).start()  # type: ignore[arg-type]
+        started.append(em)
+        return em
+
+    yield make
+    for em in started:
+        em.stop()
+
+
+def raw_frame(mtype: int, seq: int, payload: bytes) -> bytes:
+    """A frame with a correct CRC around any payload (to reach the receiver's value checks)."""
+    body = p.HEADER.pack(p.PROTOCOL_VERSION, mtype, seq, len(payload), 0) + payload
+    return cobs.encode(body + p.CRC.pack(p.crc32_mpeg2(body))) + b"\x00"
+
+
+def segment_payload(cmd: p.SegmentCmd, patch: dict[str, tuple[int, float]] | None = None) -> bytes:
+    """SEGMENT payload bytes with array entries patched (no validation: NaN and friends allowed)."""
+    arrays = {k: list(getattr(cmd, k)) for k in p.SEGMENT_ARRAYS}
+    duration = cmd.duration
+    for key, (j, v) in (patch or {}).items():
+        if key == "duration":
+            duration = v
+        else:
+            arrays[key][j] = v
+    out = struct.pack("<BBHf", 6, int(cmd.start_mode), 0, duration)
+    for k in p.SEGMENT_ARRAYS:
+        out += np.asarray(arrays[k], "<f4").tobytes()
+    return out
+
+
+class RawHost:
+    """A host without the Link's machinery: explicit frames, optional heartbeat, all replies kept."""
+
+    def __init__(self, port: str) -> None:
+        self.ser = serial.serial_for_url(port, baudrate=921600, timeout=0.01)
+        self.decoder = p.Decoder()
+        self.seq = 0
+        self.frames: list[tuple[float, p.Frame]] = []
+        self.last_sent = time.monotonic()
+        self._halt = threading.Event()
+        self.beating = threading.Event()
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._beater = threading.Thread(target=self._beat, daemon=True)
+        self._reader.start()
+        self._beater.start()
+
+    def close(self) -> None:
+        self._halt.set()
+        self._reader.join(1)
+        self._beater.join(1)
+        self.ser.close()
+
+    def _read(self) -> None:
+        while not self._halt.is_set():
+            try:
+                data = self.ser.read(4096)
+            except (serial.SerialException, OSError, TypeError):
+                return
+            now = time.monotonic()
+            for f in self.decoder.feed(data):
+                self.frames.append((now, f))
+
+    def _beat(self) -> None:
+        while not self._halt.wait(0.05):
+            if self.beating.is_set():
+                self.send(p.Heartbeat(host_time_ms=int(time.monotonic() * 1000) & 0xFFFFFFFF))
+
+    def write(self, data: bytes) -> None:
+        with self._lock:
+            self.ser.write(data)
+            self.last_sent = time.monotonic()
+
+    def send(self, msg: p.Message, seq: int | None = None) -> int:
+        with self._lock:
+            if seq is None:
+                self.seq = p.seq_next(self.seq)
+                seq = self.seq
+        self.write(p.encode(msg, seq))
+        return seq
+
+    def reply(self, seq: int, timeout: float = 2.0, since: float | None = None) -> p.Message | None:
+        """The first answer to seq received after `since` (default: when the last frame was sent)."""
+        found: list[p.Message] = []
+        since = self.last_sent if since is None else since
+
+        def got() -> bool:
+            for t, f in list(self.frames):
+                m = f.msg
+                if t >= since and isinstance(m, (p.Ack, p.Nack, p.HandshakeAck)) and m.ack_seq == seq:
+                    found.append(m)
+                    return True
+            return False
+
+        wait_for(got, timeout)
+        return found[0] if found else None
+
+    def telemetry(self, since: float = 0.0) -> list[tuple[float, p.Telemetry]]:
+        return [(t, f.msg) for t, f in list(self.frames) if isinstance(f.msg, p.Telemetry) and t >= since]
+
+    def latest(self) -> p.Telemetry:
+        assert wait_for(lambda: bool(self.telemetry())), "no telemetry"
+        return self.telemetry()[-1][1]
+
+    def open_session(self, heartbeat_period: float = 0.05) -> None:
+        seq = self.send(p.Handshake(heartbeat_period=heartbeat_period))
+        assert isinstance(self.reply(seq), p.HandshakeAck)
+        self.beating.set()
+        seq = self.send(CONFIG)
+        assert isinstance(self.reply(seq), p.Ack)
+
+
+@pytest.fixture
+def host_factory() -> Iterator[Callable[[str], RawHost]]:
+    hosts: list[RawHost] = []
+
+    def make(port: str) -> RawHost:
+        h = RawHost(port)
+        hosts.append(h)
+        return h
+
+    yield make
+    for h in hosts:
+        h.close()
+
+
+def segment_from(q0: np.ndarray, q1: np.ndarray, mode: p.StartMode = p.StartMode.IMMEDIATE) -> p.SegmentCmd:
+    return p.SegmentCmd.from_segment(plan(q0, q1), mode)
+
+
+# --- answers and refusals ---------------------------------------------------------------------------
+def test_telemetry_stream_and_session(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    time.sleep(0.1)
+    assert not host.telemetry()  # no telemetry before the handshake
+    seq = host.send(p.Handshake())
+    ack = host.reply(seq)
+    assert isinstance(ack, p.HandshakeAck) and ack.n_joints == 6 and ack.tick == np.float32(1e-3)
+    assert wait_for(lambda: len(host.telemetry()) >= 6)
+    tel = [m for _, m in host.telemetry()]
+    assert all(m.fault_bits & p.Fault.NOT_CONFIGURED for m in tel)
+    assert set(np.diff([m.tick for m in tel])) == {20}, ([m.tick for m in tel], host.decoder.stats, em.report()["wire"])  # 20 ms, whole ticks
+    m = tel[-1]
+    assert m.state == p.McuState.IDLE and m.last_applied_seq == 0 and m.queue_depth == 0
+    np.testing.assert_allclose(m.q, em.scene.q_start, atol=2e-3)
+    np.testing.assert_allclose(m.power, np.float32(np.asarray(m.tau) * np.asarray(m.qd)), rtol=1e-5, atol=1e-7)
+    seq = host.send(CONFIG)
+    assert isinstance(host.reply(seq), p.Ack)
+    t = time.monotonic()
+    assert wait_for(lambda: any(not (m.fault_bits & p.Fault.NOT_CONFIGURED) for _, m in host.telemetry(t)))
+    # the clock runs SCALE times faster than the wall
+    a, b = host.telemetry()[0], host.telemetry()[-1]
+    assert (b[1].tick - a[1].tick) * 1e-3 / (b[0] - a[0]) == pytest.approx(SCALE, rel=0.2)
+
+
+def test_segment_refusals(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    q = em.scene.q_start
+    good = segment_from(q, q + 0.1 * AWAY)
+
+    def answer(msg: p.Message | bytes, seq: int | None = None) -> p.Message | None:
+        t = time.monotonic()
+        if isinstance(msg, bytes):
+            host.write(msg)
+            return host.reply(seq, timeout=0.5, since=t)  # type: ignore[arg-type]
+        return host.reply(host.send(msg, seq), since=t)
+
+    r = answer(CONFIG)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.NOT_READY  # before HANDSHAKE
+    r = answer(p.Handshake(n_joints=5))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_JOINT_COUNT
+    assert isinstance(answer(p.Handshake()), p.HandshakeAck)
+    r = answer(good)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.NOT_READY  # before CONFIG
+    bad_cfg = p.Config(P.V_MAX * 2, P.A_MAX, P.JOINT_LOWER, P.JOINT_UPPER)
+    r = answer(bad_cfg)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE  # faster than the drives
+    assert isinstance(answer(CONFIG), p.Ack)
+    host.beating.set()
+
+    # NaN in a frame with a valid CRC: NACK BAD_VALUE, never executed
+    host.seq = p.seq_next(host.seq)
+    r = answer(raw_frame(p.MsgType.SEGMENT, host.seq, segment_payload(good, {"q1": (3, float("nan"))})), host.seq)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
+    # a bad CRC: dropped without an answer
+    host.seq = p.seq_next(host.seq)
+    frame = bytearray(p.encode(good, host.seq))
+    frame[20] ^= 0x40
+    assert answer(bytes(frame), host.seq) is None
+    assert em.report()["frames"]["crc_error"] + em.report()["frames"]["cobs_error"] >= 1
+    # past a joint limit
+    over = q.copy()
+    over[3] = P.JOINT_UPPER[3] + 0.05
+    seg = plan(q, over, limits=(P.JOINT_LOWER - 1, P.JOINT_UPPER + 1))
+    r = answer(p.SegmentCmd.from_segment(seg))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.LIMIT
+    # too fast
+    fast = plan(q, q + 0.2 * AWAY, v_max=P.V_MAX * 3, a_max=P.A_MAX * 3)
+    r = answer(p.SegmentCmd.from_segment(fast))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.LIMIT
+    # phases that do not end at q1 (a well-formed but inconsistent segment)
+    host.seq = p.seq_next(host.seq)
+    r = answer(raw_frame(p.MsgType.SEGMENT, host.seq, segment_payload(good, {"q1": (0, float(good.q1[0]) + 0.05)})), host.seq)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
+    # discontinuous start
+    jump = segment_from(q - np.array([0, 0, 0, 0.05, 0, 0]), q + 0.1 * AWAY)
+    r = answer(jump)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.DISCONTINUOUS
+    assert not em.applied
+    # a good one runs; an older seq after it is stale, a duplicate too
+    seq = host.send(good)
+    assert wait_for(lambda: host.latest().last_applied_seq == seq)
+    assert host.latest().state == p.McuState.MOVING
+    r = answer(good, seq)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.STALE_SEQ
+    r = answer(good, seq - 1)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.STALE_SEQ
+    # queue: QUEUED segments continue from the end of the one before, at most queue_size wait
+    t = time.monotonic()
+    chain, last = [], np.asarray(good.q1, float)
+    for _ in range(em.cfg.queue_size + 1):
+        nxt = last + 0.01 * AWAY
+        chain.append(host.send(segment_from(last, nxt, p.StartMode.QUEUED)))
+        last = nxt
+    r = host.reply(chain[-1], since=t)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.QUEUE_FULL
+    assert all(host.reply(s, timeout=0.01, since=t) is None for s in chain[:-1])  # accepted silently
+    assert wait_for(lambda: host.latest().queue_depth > 0)
+    assert wait_for(lambda: host.latest().last_applied_seq == chain[-2], timeout=10)
+    assert [a.seq for a in em.applied][-len(chain) + 1 :] == chain[:-1]
+    assert em.error is None and em.running
+
+
+def test_link_loss_stops_the_arm_within_three_heartbeat_periods(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session(heartbeat_period=0.05)
+    q = em.scene.q_start
+    seq = host.send(segment_from(q, q + 0.4 * AWAY))
+    assert wait_for(lambda: host.latest().last_applied_seq == seq)
+    assert wait_for(lambda: np.max(np.abs(host.latest().qd)) > 0.1)
+    host.beating.clear()  # the host goes quiet
+    quiet = host.last_sent
+    assert wait_for(lambda: host.latest().fault_bits & p.Fault.WATCHDOG, timeout=2.0)
+    first = next((t, m) for t, m in host.telemetry(quiet) if m.fault_bits & p.Fault.WATCHDOG)
+    # stop began within 3 heartbeat periods (+ one telemetry period and scheduling slack)
+    assert first[0] - quiet <= 3 * 0.05 + 0.02 / SCALE + 0.05
+    assert first[1].state == p.McuState.STOPPING
+    # it decelerates at a_max to rest and holds, fault latched
+    assert wait_for(lambda: host.latest().state == p.McuState.FAULT, timeout=8.0)
+    m = host.latest()
+    assert np.max(np.abs(m.qd)) < 5e-3 and m.fault_bits & p.Fault.WATCHDOG
+    speeds = [np.max(np.abs(t.qd)) for _, t in host.telemetry(first[0])]
+    assert speeds[-1] < speeds[0]
+    # while latched a segment is refused; CLEAR (or HANDSHAKE) lifts it
+    n_applied = len(em.applied)
+    r = host.reply(host.send(segment_from(np.asarray(m.q), np.asarray(m.q) + 0.05 * AWAY)))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.FAULT_ACTIVE
+    assert len(em.applied) == n_applied
+    host.beating.set()
+    assert isinstance(host.reply(host.send(p.Clear())), p.Ack)
+    assert wait_for(lambda: host.latest().state == p.McuState.IDLE and not host.latest().fault_bits & p.Fault.WATCHDOG)
+
+
+def test_estop_latches_until_clear(emulator) -> None:
+    em = emulator()
+    with Link(em.port, stale_after=1.0) as link:
+        link.handshake()
+        link.configure()
+        s = link.wait_telemetry()
+        q = np.asarray(s.msg.q, float)
+        seq = link.send_segment(plan(np.clip(q, P.JOINT_LOWER, P.JOINT_UPPER), q + 0.3 * AWAY))
+        assert wait_for(lambda: link.latest.msg.last_applied_seq == seq and np.max(np.abs(link.latest.msg.qd)) > 0.05)
+        link.estop()
+        assert wait_for(lambda: link.latest.msg.state == p.McuState.ESTOPPED)
+        assert link.latest.msg.fault_bits & p.Fault.ESTOP
+        assert wait_for(lambda: np.max(np.abs(link.latest.msg.qd)) < 5e-3, timeout=5)
+        n_applied = len(em.applied)
+        # segments are ignored while latched, even continuous ones; STOP does not unlatch
+        for _ in range(3):
+            qh = np.clip(np.asarray(link.latest.msg.q, float), P.JOINT_LOWER, P.JOINT_UPPER)
+            link.send_segment(plan(qh, qh + 0.1 * AWAY))
+            time.sleep(0.05)
+        link.stop(wait=True)
+        time.sleep(0.1)
+        assert link.latest.msg.state == p.McuState.ESTOPPED
+        assert len(em.applied) == n_applied
+        nacks = [f.msg for f in link.nacks if f.msg.ack_type == p.MsgType.SEGMENT]
+        assert len(nacks) == 3 and all(n.reason == p.NackReason.ESTOP_LATCHED for n in nacks)
+        link.clear()
+        assert wait_for(lambda: link.latest.msg.state == p.McuState.IDLE and link.latest.msg.fault_bits == 0)
+        qh = np.clip(np.asarray(link.latest.msg.q, float), P.JOINT_LOWER, P.JOINT_UPPER)
+        seq = link.send_segment(plan(qh, qh + 0.05 * AWAY))
+        assert wait_for(lambda: link.latest.msg.last_applied_seq == seq)
+        assert len(em.applied) == n_applied + 1
+    assert em.report()["faults"]["seen"].get("ESTOP") == 1
+
+
+# --- fuzz ---------------------------------------------------------------------------------------------
+def _valid_segments(rng: np.random.Generator, q: np.ndarray, k: int) -> list[p.SegmentCmd]:
+    out = []
+    for _ in range(k):
+        q1 = np.clip(q + rng.normal(0, 0.15, 6) * np.array([1, 0.2, 1, 1, 1, 1]), P.JOINT_LOWER, P.JOINT_UPPER)
+        out.append(segment_from(q, q1, p.StartMode(int(rng.integers(0, 2)))))
+    return out
+
+
+def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory) -> None:
+    em = emulator(queue_size=4)
+    host = host_factory(em.port)
+    host.open_session()
+    rng = np.random.default_rng(7)
+    q = em.scene.q_start
+    sent_valid: dict[int, p.SegmentCmd] = {}
+    history: list[bytes] = []
+    for i in range(400):
+        kind = rng.choice(["valid", "random", "truncated", "corrupt", "duplicate", "reorder", "nan", "limit", "joints", "phase", "jump"])
+        host.seq = p.seq_next(host.seq)
+        seq = host.seq
+        cmd = _valid_segments(rng, q, 1)[0]
+        if kind == "valid":
+            sent_valid[seq] = cmd
+            frame = p.encode(cmd, seq)
+        elif kind == "random":
+            frame = rng.bytes(int(rng.integers(1, 300)))
+        elif kind == "truncated":
+            full = p.encode(cmd, seq)
+            frame = full[: int(rng.integers(1, len(full) - 1))] + (b"\x00" if rng.random() < 0.5 else b"")
+        elif kind == "corrupt":
+            buf = bytearray(p.encode(cmd, seq))
+            for _ in range(int(rng.integers(1, 4))):
+                buf[int(rng.integers(0, len(buf) - 1))] ^= int(rng.integers(1, 256))
+            frame = bytes(buf)
+        elif kind in ("duplicate", "reorder") and history:
+            frame = history[-1] if kind == "duplicate" else history[int(rng.integers(0, len(history)))]
+        elif kind == "nan":
+            key = str(rng.choice(list(p.SEGMENT_ARRAYS) + ["duration"]))
+            frame = raw_frame(p.MsgType.SEGMENT, seq, segment_payload(cmd, {key: (int(rng.integers(0, 6)), float(rng.choice([np.nan, np.inf, -np.inf])))}))
+        elif kind == "limit":
+            over = q.copy()
+            j = int(rng.integers(0, 6))
+            over[j] = P.JOINT_UPPER[j] + rng.uniform(0.01, 0.3) if rng.random() < 0.5 else P.JOINT_LOWER[j] - rng.uniform(0.01, 0.3)
+            wide = (P.JOINT_LOWER - 1, P.JOINT_UPPER + 1)
+            frame = p.encode(p.SegmentCmd.from_segment(plan(q, over, limits=wide)), seq)
+        elif kind == "joints":
+            z = [0.0] * 5
+            frame = p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, 0.0, z, z, z, z, z, z, z, z), seq)
+        elif kind == "phase":
+            frame = raw_frame(p.MsgType.SEGMENT, seq, segment_payload(cmd, {"a_acc": (int(rng.integers(0, 6)), float(rng.uniform(-0.3, 0.3)))}))
+        else:  # jump
+            frame = p.encode(segment_from(q + rng.normal(0, 0.1, 6), q), seq)
+        history.append(frame)
+        host.write(frame)
+        if i % 20 == 0:
+            time.sleep(0.01)
+    host.write(b"\x00")
+    time.sleep(0.5)
+    assert em.error is None and em.running, em.error
+    assert em.applied, "some valid segments should have run"
+    lo, hi = P.JOINT_LOWER - 1e-6, P.JOINT_UPPER + 1e-6
+    prev = None
+    for a in em.applied:
+        assert a.seq in sent_valid, f"seq {a.seq} executed but never sent as a valid segment"
+        assert a.cmd == sent_valid[a.seq], "an executed command differs from the one sent"
+        assert prev is None or p.seq_newer(a.seq, prev), "newest wins violated"
+        prev = a.seq
+        assert limit_violation(a.cmd, CONFIG) is None
+        assert max(phase_error(a.cmd)) < 1e-4
+        seg = a.cmd.to_segment()
+        qs = seg.sample(np.linspace(0, a.cmd.duration, 200))[0]
+        assert np.all((qs >= lo) & (qs <= hi))
+        assert np.max(np.abs(np.asarray(a.cmd.q0) - a.setpoint_q)) <= em.cfg.pos_tol
+        if a.mode == "IMMEDIATE":
+            assert np.max(np.abs(np.asarray(a.cmd.v0) - a.setpoint_v)) <= em.cfg.vel_tol
+    rep = em.report()
+    assert rep["segments"]["rejected"] > 0 and rep["frames"]["crc_error"] + rep["frames"]["cobs_error"] > 0
+    # still serving
+    host.beating.set()
+    assert isinstance(host.reply(host.send(p.Handshake())), p.HandshakeAck)
+
+
+# --- fault injection and line rate -------------------------------------------------------------------
+def test_fault_injection_counts(emulator, host_factory) -> None:
+    em = emulator(corrupt=0.02, drop=0.1, latency=0.02, fault_seed=3)
+    host = host_factory(em.port)
+    t_sent = {}
+    for _ in range(60):
+        seq = host.send(p.Handshake())
+        t_sent[seq] = time.monotonic()
+        time.sleep(0.005)
+    time.sleep(0.4)
+    w = em.report()["wire"]
+    assert w["rx_frames_dropped"] > 0 and w["rx_bytes_corrupted"] > 0
+    assert w["tx_frames_dropped"] + w["tx_bytes_corrupted"] > 0
+    answered = [(t, f.msg) for t, f in host.frames if isinstance(f.msg, p.HandshakeAck)]
+    assert 10 < len(answered) < 60
+    delays = [t - t_sent[m.ack_seq] for t, m in answered if m.ack_seq in t_sent]
+    assert min(delays) >= 2 * 0.02  # latency each way
+
+
+def test_line_rate_follows_the_port_baud(emulator) -> None:
+    em = emulator()
+    ser = serial.serial_for_url(em.port, baudrate=115200, timeout=0.01)
+    try:
+        assert em.report()["baud"] == 115200
+        frame = p.encode(p.Handshake(), 1)
+        t0 = time.monotonic()
+        ser.write(frame * 100)  # 3000 bytes: 0.26 s at 115200 baud
+        assert wait_for(lambda: em.events["handshake"] >= 100, timeout=3)
+        assert time.monotonic() - t0 >= 0.8 * 10 * len(frame) * 100 / 115200
+    finally:
+        ser.close()
+
+
+# --- CLI ----------------------------------------------------------------------------------------------
+def test_cli_serves_until_sigterm_and_reports(tmp_path: Path) -> None:
+    out = tmp_path / "run.json"
+    proc = subprocess.Popen(
+        [PY, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--time-scale", "2", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("PORT /dev/"), line
+        port = line.split()[1]
+        target = Path(proc.stdout.readline().split()[1])
+        twin = json.loads(target.read_text())
+        assert set(twin["target"]) == {"point", "approach", "roll_ref", "q"} and "branches" in twin["layout"]
+        host = RawHost(port)
+        try:
+            host.open_session()
+            assert wait_for(lambda: len(host.telemetry()) > 3)
+        finally:
+            host.close()
+        time.sleep(0.4)  # > 3 heartbeat periods: the watchdog trips
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rep = json.loads(out.read_text())
+    assert rep["scene_seed"] == 2 and rep["sessions"] == 1
+    assert rep["faults"]["seen"].get("WATCHDOG") == 1  # the host left without a word
+    assert rep["target"]["reached"] is False and rep["segments"]["applied"] == 0
+    assert "emulator:" in proc.stdout.read()
+
+
+def test_cli_rejects_bad_options() -> None:
+    r = subprocess.run([PY, "-m", "policies.deploy.emulator", "--scene-seed", "0", "--corrupt", "2"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "corrupt" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_scene_is_the_environments(emulator) -> None:
+    from envs.config import PickConfig
+    from envs.picking import DragonFruitPickEnv
+
+    em = emulator(scene_seed=5, mix="default")
+    env = DragonFruitPickEnv(PickConfig(mix="default"))
+    env.reset(seed=5)
+    np.testing.assert_array_equal(em.scene.q_goal, env.scene.q_goal)
+    np.testing.assert_array_equal(em.camera_target.point, env.camera_target.point)
+    assert len(em.seen_layout.branches) == len(env.seen_layout().branches)

@@ -1,0 +1,66 @@
+"""RRT-Connect baseline on real scenes: around a branch that blocks the straight path."""
+
+import numpy as np
+
+from envs.config import PickConfig, VisionConfig
+from envs.picking import DragonFruitPickEnv
+from envs.robot import params as P
+from envs.scene.occlusion import arm_polylines
+from envs.scene.sampler import BASE
+from policies.planner import RRTConnectPolicy
+from policies.scripted import ScriptedPolicy
+
+Q_GOAL = np.array([0.15, 0.35, 0.2, 0.7, -0.9, 0.0])
+
+
+def corridor_scene(env):
+    """A branch across the straight approach (through the cutter part-way), clear of start and goal."""
+    row_x = env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [], np.random.default_rng(0)).layout.row_x
+    for k in range(50):
+        u = 0.4 + 0.3 * (k % 5) / 4
+        line = arm_polylines(P.Q_PRE_PICK + u * (Q_GOAL - P.Q_PRE_PICK)) + BASE
+        branch = env.sampler.branch_through(0.5 * (line[3] + line[4]), row_x, np.random.default_rng(k))
+        scene = env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [branch], np.random.default_rng(0))
+        if not env.sampler.arm_hits_branch(P.Q_PRE_PICK) and not env.sampler.arm_hits_branch(scene.q_goal):
+            return scene
+    raise AssertionError("no corridor branch clear of the start and goal poses")
+
+
+def episode(env, policy, scene):
+    obs, _ = env.reset(seed=0, options={"scene": scene})
+    policy.reset(env)
+    contacts = False
+    while True:
+        obs, _, term, trunc, info = env.step(policy.act(obs))
+        contacts |= info["collision"]
+        if term or trunc:
+            return info, contacts
+
+
+def test_rrt_connect_goes_around_the_branch_the_scripted_path_hits():
+    env = DragonFruitPickEnv(PickConfig(vision=VisionConfig.perfect(), max_steps=200))
+    scene = corridor_scene(env)
+    assert scene.occlusion.bucket == "heavy"
+    info, _ = episode(env, ScriptedPolicy(), scene)
+    assert info["collision"] and not info["is_success"]
+    planner = RRTConnectPolicy()
+    info, contacts = episode(env, planner, scene)
+    st = planner.stats()
+    assert st["planned"] and st["waypoints"] >= 3 and st["planning_time"] > 0
+    assert info["is_success"] and not contacts
+    # every waypoint and the straight pieces between them keep clear of the seen branches
+    for wp in planner.path:
+        assert planner.valid(wp)
+
+
+def test_same_seed_same_path():
+    env = DragonFruitPickEnv(PickConfig(vision=VisionConfig.perfect()))
+    scene = corridor_scene(env)
+    paths = []
+    for _ in range(2):
+        p = RRTConnectPolicy()
+        env.reset(seed=0, options={"scene": scene})
+        p.set_episode_seed(42)
+        p.reset(env)
+        paths.append(np.array(p.path))
+    assert paths[0].shape == paths[1].shape and np.array_equal(paths[0], paths[1])

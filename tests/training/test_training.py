@@ -1,0 +1,114 @@
+"""Training smoke run on the real environment: learns a little, saves, loads, resumes, fails fast."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from envs.config import PickConfig
+from policies.learned import load_policy
+from training.config import TrainConfig
+from training.train import main, train
+from training.wrappers import make_env
+
+SMOKE = {
+    "name": "smoke",
+    "total_steps": 2048,
+    "n_envs": 2,
+    "vec_env": "dummy",
+    "eval_every": 1_000_000,
+    "eval_episodes": 0,
+    "checkpoint_every": 1024,
+    "ppo": {"n_steps": 512, "batch_size": 128, "n_epochs": 2},
+    "env": {"max_steps": 60},
+}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    summary = train(TrainConfig.from_dict(SMOKE), out)
+    return out, summary
+
+
+def test_smoke_run_saves_policy_and_learning_signals(run_dir):
+    out, summary = run_dir
+    assert summary["steps"] == 2048
+    assert (out / "checkpoints" / "latest.zip").exists() and (out / "policy.npz").exists()
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    model = PPO.load(out / "checkpoints" / "latest.zip", device="cpu")
+    # PPO updated the policy: the log-std moved away from its initial value
+    assert not np.allclose(model.policy.log_std.detach().numpy(), TrainConfig.from_dict(SMOKE).ppo.log_std_init)
+
+
+def test_exported_policy_gives_the_same_actions_as_sb3(run_dir):
+    out, _ = run_dir
+    model = PPO.load(out / "checkpoints" / "latest.zip", device="cpu")
+    env_fn = lambda: make_env(PickConfig(max_steps=60), True, 0.3, 5, monitor=False)  # noqa: E731
+    vec = VecNormalize.load(str(out / "checkpoints" / "vecnormalize.pkl"), DummyVecEnv([env_fn]))
+    policy = load_policy(out / "policy.npz")
+    env = env_fn()
+    obs, _ = env.reset(seed=3)
+    for _ in range(10):
+        sb3, _ = model.predict(vec.normalize_obs(obs), deterministic=True)
+        ours = policy.mlp(obs)
+        assert np.allclose(np.clip(sb3, -1, 1), np.clip(ours, -1, 1), atol=1e-5)
+        obs, *_ = env.step(sb3)
+
+
+def test_resume_continues_the_step_count(run_dir, tmp_path):
+    out, _ = run_dir
+    cfg = tmp_path / "smoke.yaml"
+    cfg.write_text(json.dumps(SMOKE))  # JSON is YAML
+    assert main(["--config", str(cfg), "--out", str(out), "--resume", "--total-steps", "3072"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["started_at_steps"] == 2048 and summary["steps"] == 3072
+
+
+@pytest.mark.parametrize(
+    "patch, match",
+    [
+        ({"ppo": {"learning_rate": -1}}, "ppo.learning_rate"),
+        ({"n_envs": 0}, "n_envs"),
+        ({"env": {"max_steps": 0}}, "max_steps"),
+        ({"curriculum": {"start": 0.9, "end": 0.5}}, "curriculum.start"),
+        ({"gamma": 0.9}, "unknown training config field 'gamma'"),
+    ],
+)
+def test_bad_config_fails_before_training_naming_the_field(tmp_path, capsys, patch, match):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(json.dumps({**SMOKE, **patch}))
+    t = time.perf_counter()
+    assert main(["--config", str(cfg), "--out", str(tmp_path / "never")]) == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "never").exists() and time.perf_counter() - t < 30
+
+
+def test_ctrl_c_saves_a_checkpoint(tmp_path):
+    cfg = tmp_path / "long.yaml"
+    cfg.write_text(json.dumps({**SMOKE, "total_steps": 10_000_000, "checkpoint_every": 10_000_000}))
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "training", "--config", str(cfg), "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=Path(__file__).resolve().parents[2],
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "tb").exists():
+        time.sleep(0.5)
+    time.sleep(5)  # into the first rollout
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert (out / "checkpoints" / "latest.zip").exists()
+    assert json.loads((out / "summary.json").read_text())["interrupted"] is True
