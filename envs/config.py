@@ -74,7 +74,7 @@ class PickConfig:
 
     control_dt: float = 0.1
     physics_dt: float = 0.004  # 25 substeps per control step: stable with these servos, 1.7x faster than 2 ms
-    max_steps: int = 100
+    max_steps: int = 150  # 15 s: room for a detour around branches
     #: largest change of the joint target per control step (rad, J2 in m); actions in [-1, 1]
     #: scale it, values outside are clipped.
     action_step: tuple[float, ...] = (0.1, 0.03, 0.1, 0.1, 0.1, 0.1)

@@ -27,5 +27,4 @@ curriculum:
   step: 0.1
   threshold: 0.8
   window: 100
-env:
-  max_steps: 150
+env: {}
