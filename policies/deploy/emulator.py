@@ -73,6 +73,7 @@ from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot.trapezoid import Segment
 from envs.scene.sampler import MIXES
+from policies.deploy import adapter as _adapter  # noqa: F401  (makes protocol's CRC thread-safe)
 from policies.deploy import protocol as p
 
 N_JOINTS = P.N_JOINTS
