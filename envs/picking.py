@@ -282,9 +282,12 @@ class DragonFruitPickEnv(gym.Env):
             if self._renderer is None:
                 self._renderer = mujoco.Renderer(self.model, 480, 640)
                 self._cam_view = mujoco.MjvCamera()
-                self._cam_view.lookat[:] = (-0.75, 0.0, 0.95)
-                self._cam_view.distance, self._cam_view.azimuth, self._cam_view.elevation = 2.6, 135, -15
-            self._renderer.update_scene(self.data, self._cam_view)
+                self._vis = mujoco.MjvOption()
+                self._vis.geomgroup[:] = 1  # the fruit's group (3) is hidden by default
+            fruit = self.scene.layout.fruit.cut_point
+            self._cam_view.lookat[:] = (0.5 * (fruit[0] - 0.3), 0.5 * fruit[1], 0.5 * (fruit[2] + 1.2))
+            self._cam_view.distance, self._cam_view.azimuth, self._cam_view.elevation = 2.3, 230, -12
+            self._renderer.update_scene(self.data, self._cam_view, self._vis)
             return self._renderer.render()
         if self.render_mode == "human":
             if self._viewer is None:

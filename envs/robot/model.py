@@ -159,6 +159,7 @@ def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.00
   <option timestep="{timestep}" integrator="implicitfast" gravity="0 0 {-P.GRAVITY}"/>
   <visual><global offwidth="640" offheight="480"/><quality shadowsize="2048"/></visual>
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1=".55 .7 .9" rgb2=".95 .95 1" width="256" height="256"/>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1=".42 .36 .28" rgb2=".38 .32 .25"/>
     <material name="ground" texture="grid" texrepeat="8 8"/>
     {assets_xml}
