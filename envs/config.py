@@ -23,6 +23,28 @@ def _range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False
         raise ValueError(f"config field {name!r} = {value!r}, expected a number in {left}{lo}, {hi}]")
 
 
+def dataclass_from_dict(cls: type, raw: Any, sub: dict[str, type], what: str) -> Any:
+    """Instantiate dataclass `cls` from a mapping, with nested mappings for the fields in `sub`;
+    unknown keys and non-mappings raise ValueError naming the field (`what` prefixes messages)."""
+    if not isinstance(raw, dict):
+        raise ValueError(f"{what} must be a mapping, got {type(raw).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in names:
+            raise ValueError(f"unknown {what} field {key!r}, expected one of {sorted(names)}")
+        if key in sub:
+            if not isinstance(value, dict):
+                raise ValueError(f"{what} field {key!r} must be a mapping")
+            fields = {f.name for f in dataclasses.fields(sub[key])}
+            bad = [k for k in value if k not in fields]
+            if bad:
+                raise ValueError(f"unknown {what} field '{key}.{bad[0]}', expected one of {sorted(fields)}")
+            value = sub[key](**value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
 @dataclass
 class VisionConfig:
     """The depth camera's report of the target: per-episode bias, per-step jitter and dropouts."""
@@ -121,25 +143,7 @@ class PickConfig:
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "PickConfig":
         """Build and validate from a plain dict (unknown keys are errors)."""
-        if not isinstance(raw, dict):
-            raise ValueError(f"environment config must be a mapping, got {type(raw).__name__}")
-        raw = dict(raw)
-        sub = {"vision": VisionConfig, "reward": RewardConfig}
-        kwargs: dict[str, Any] = {}
-        names = {f.name for f in dataclasses.fields(cls)}
-        for key, value in raw.items():
-            if key not in names:
-                raise ValueError(f"unknown config field {key!r}, expected one of {sorted(names)}")
-            if key in sub:
-                if not isinstance(value, dict):
-                    raise ValueError(f"config field {key!r} must be a mapping")
-                fields = {f.name for f in dataclasses.fields(sub[key])}
-                for k in value:
-                    if k not in fields:
-                        raise ValueError(f"unknown config field '{key}.{k}', expected one of {sorted(fields)}")
-                value = sub[key](**value)
-            kwargs[key] = value
-        return cls(**kwargs).validate()
+        return dataclass_from_dict(cls, raw, {"vision": VisionConfig, "reward": RewardConfig}, "config").validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "PickConfig":

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from envs.config import PickConfig
+from envs.config import PickConfig, dataclass_from_dict
 
 
 def _num(name: str, v: Any, lo: float, hi: float, integer: bool = False) -> None:
@@ -111,24 +110,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
-        if not isinstance(raw, dict):
-            raise ValueError(f"training config must be a mapping, got {type(raw).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        sub = {"ppo": PPOConfig, "curriculum": CurriculumConfig}
-        kw: dict[str, Any] = {}
-        for k, v in raw.items():
-            if k not in names:
-                raise ValueError(f"unknown training config field {k!r}, expected one of {sorted(names)}")
-            if k in sub:
-                if not isinstance(v, dict):
-                    raise ValueError(f"training config field {k!r} must be a mapping")
-                fields = {f.name for f in dataclasses.fields(sub[k])}
-                bad = [x for x in v if x not in fields]
-                if bad:
-                    raise ValueError(f"unknown training config field '{k}.{bad[0]}', expected one of {sorted(fields)}")
-                v = sub[k](**v)
-            kw[k] = v
-        return cls(**kw).validate()
+        return dataclass_from_dict(cls, raw, {"ppo": PPOConfig, "curriculum": CurriculumConfig}, "training config").validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "TrainConfig":

@@ -216,6 +216,20 @@ class SceneSampler:
         """A cladode hanging from the cable through `point` (world), e.g. across the approach corridor."""
         return self._hanging(np.asarray(point, float), row_x, rng)
 
+    def corridor_scene(self, q_start: np.ndarray, q_goal: np.ndarray, rng_seed: int = 0) -> Scene:
+        """A hand-built heavy scene: one branch across the straight approach (through the cutter
+        part-way along it) that leaves the start and the cut pose free, so a detour exists."""
+        q_start, q_goal = np.asarray(q_start, float), np.asarray(q_goal, float)
+        row_x = self.compose(q_start, q_goal, [], np.random.default_rng(rng_seed)).layout.row_x
+        for k in range(50):
+            u = 0.4 + 0.3 * (k % 5) / 4
+            line = O.arm_polylines(q_start + u * (q_goal - q_start)) + BASE
+            branch = self.branch_through(0.5 * (line[3] + line[4]), row_x, np.random.default_rng(rng_seed + k))
+            scene = self.compose(q_start, q_goal, [branch], np.random.default_rng(rng_seed))
+            if not self.arm_hits_branch(q_start) and not self.arm_hits_branch(scene.q_goal):
+                return scene
+        raise RuntimeError("no branch across the straight approach leaves the start and the cut pose free")
+
     def _camera_pos(self, q: np.ndarray) -> np.ndarray:
         self.data.qpos[self.qadr] = q
         mujoco.mj_kinematics(self.model, self.data)

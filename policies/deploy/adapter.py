@@ -426,6 +426,8 @@ class McuClock:
     over the recent samples (1 on real hardware, time_scale on the emulator), offset from the least
     delayed of the newest samples."""
 
+    CALIBRATION_SPAN = 0.25  # s of telemetry before the rate is trusted
+
     def __init__(self, tick: float, window: int = 256) -> None:
         self.tick = tick
         self._samples: deque[tuple[float, float]] = deque(maxlen=window)
@@ -452,6 +454,11 @@ class McuClock:
     @property
     def ticks(self) -> int:
         return self._ticks
+
+    def span(self) -> float:
+        """Host seconds covered by the samples (the rate is trusted from CALIBRATION_SPAN on)."""
+        with self._lock:
+            return self._samples[-1][0] - self._samples[0][0] if len(self._samples) >= 2 else 0.0
 
     def rate(self) -> float:
         with self._lock:
@@ -646,6 +653,8 @@ class Adapter:
         telemetry period on the controller's clock (that report was lost)."""
         if self._latest_ticks >= tick:
             return True
+        if self.clock.span() < McuClock.CALIBRATION_SPAN:
+            return False
         grace = self.link.telemetry_period + 0.01
         return self.clock.now() >= tick * self.link.tick + grace
 
@@ -691,14 +700,17 @@ class Adapter:
         raise last
 
     def _setup_observer(self, layout: Layout) -> None:
-        model = load_scene_model(self.pick.physics_dt)
-        self._model, self._data = model, mujoco.MjData(model)
-        handles = SceneHandles(model)
+        """The seen scene in the adapter's own model (compiled once, then only moved)."""
+        if self._observer is None:
+            model = load_scene_model(self.pick.physics_dt)
+            self._model, self._data = model, mujoco.MjData(model)
+            self._handles = SceneHandles(model)
+            self._qadr, _ = joint_ids(model)
+            self._observer = Observer(model, self._data, self._handles)
+        handles = self._handles
         if len(layout.branches) > len(handles.branch_mocap):
             raise TargetError(f"the target's layout has {len(layout.branches)} branches, the model holds {len(handles.branch_mocap)}")
         handles.apply(self._data, layout)
-        self._qadr, _ = joint_ids(model)
-        self._observer = Observer(model, self._data, handles)
         self._visible = handles.branch_geoms[: len(layout.branches)].ravel().astype(int)
 
     def observe(self) -> np.ndarray:
@@ -719,9 +731,13 @@ class Adapter:
         try:
             self.connect()
             self._wait(lambda s: True, self.config.start_timeout, "the first telemetry")
-            s = self._wait(self._at_rest, self.config.start_timeout, "the arm to be at rest")
+            s = self._wait(lambda s: self._at_rest(s) and self.clock.span() >= McuClock.CALIBRATION_SPAN,
+                           self.config.start_timeout, "the arm to be at rest")  # fmt: skip
             self.begin(s)
-            next_tick = self._latest_ticks
+            # the grid starts at a report that arrives while the host is idle (so, read on time)
+            self._wait(lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout, "telemetry")
+            next_tick = self._latest_ticks + 1
+            first = True
             bar = _progress(self.max_steps, self.config.progress)
             while self.steps < self.max_steps:
                 if until is not None and until():
@@ -733,6 +749,8 @@ class Adapter:
                     self.counters["late_telemetry_steps"] += 1  # its report was lost: act on the newest
                 self.step(s)
                 bar.update(1)
+                if first:
+                    next_tick, first = ticks, False
                 next_tick += self.ctrl_ticks
                 if ticks >= next_tick:  # telemetry came late: skip to the next period on the grid
                     missed = (ticks - next_tick) // self.ctrl_ticks + 1
@@ -769,6 +787,9 @@ class Adapter:
             self.policy.reset(self)
         except Exception as e:  # noqa: BLE001
             raise AdapterError(f"policy {getattr(self.policy, 'name', '?')} failed in reset: {type(e).__name__}: {e}") from e
+        # warm up what the first period runs (first calls are slow), so that it starts on time
+        self.observe()
+        plan(self._q_cmd, self._q_cmd, self.v_max, self.a_max, v0=np.full(N, 1e-3), tick=self.link.tick)
 
     def _safe_stop(self) -> None:
         if self.link.error is None:

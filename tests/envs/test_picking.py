@@ -13,8 +13,6 @@ from envs.config import PickConfig, VisionConfig
 from envs.picking import DragonFruitPickEnv
 from envs.robot import kinematics as K
 from envs.robot import params as P
-from envs.scene.occlusion import arm_polylines
-from envs.scene.sampler import BASE
 
 # A cut pose in front of the robot, slightly to the side: the fruit points back at the robot.
 Q_GOAL = np.array([0.15, 0.35, 0.2, 0.7, -0.9, 0.0])
@@ -47,16 +45,7 @@ def clear_scene(env):
 
 
 def corridor_scene(env):
-    """A branch across the straight approach (through the cutter part-way), clear of start and goal."""
-    row_x = env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [], np.random.default_rng(0)).layout.row_x
-    for k in range(50):
-        u = 0.4 + 0.3 * (k % 5) / 4
-        line = arm_polylines(P.Q_PRE_PICK + u * (Q_GOAL - P.Q_PRE_PICK)) + BASE
-        branch = env.sampler.branch_through(0.5 * (line[3] + line[4]), row_x, np.random.default_rng(k))
-        scene = env.sampler.compose(P.Q_PRE_PICK, Q_GOAL, [branch], np.random.default_rng(0))
-        if not env.sampler.arm_hits_branch(P.Q_PRE_PICK) and not env.sampler.arm_hits_branch(scene.q_goal):
-            return scene
-    raise AssertionError("no corridor branch clear of the start and goal poses")
+    return env.sampler.corridor_scene(P.Q_PRE_PICK, Q_GOAL)
 
 
 def test_gymnasium_check_env():
