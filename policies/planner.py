@@ -28,7 +28,8 @@ RESOLUTION = 0.002
 MAX_CHECKS = 40_000
 SIMPLIFY_CHECKS = 5_000
 MAX_TIME = 5.0  # a safety stop only: it makes a run depend on the machine's speed
-#: A waypoint counts as reached when every joint is this close and the arm has nearly stopped.
+#: A waypoint counts as reached when every joint is this close [rad, m] and slower than
+#: `corner_speed` [rad/s]; the baseline is strict so that it runs the checked polyline.
 WAYPOINT_TOL = 0.004
 
 
@@ -37,8 +38,9 @@ class RRTConnectPolicy:
 
     name = "rrt_connect"
 
-    def __init__(self, seed: int = 0, margin: float = MARGIN, max_checks: int = MAX_CHECKS):
+    def __init__(self, seed: int = 0, margin: float = MARGIN, max_checks: int = MAX_CHECKS, corner_tol: float = WAYPOINT_TOL, corner_speed: float = 0.01):
         self.margin, self.max_checks = margin, max_checks
+        self.corner_tol, self.corner_speed = corner_tol, corner_speed
         self.set_episode_seed(seed)
         self.model = load_scene_model()
         self.data = mujoco.MjData(self.model)
@@ -128,7 +130,7 @@ class RRTConnectPolicy:
             return np.zeros(6)
         wp = self.path[self._i]
         # Corners are passed at rest, so that each piece is the straight line the planner checked.
-        if self._i < len(self.path) - 1 and np.max(np.abs(v.q - wp)) < WAYPOINT_TOL and np.max(np.abs(v.qd)) < 0.01:
+        if self._i < len(self.path) - 1 and np.max(np.abs(v.q - wp)) < self.corner_tol and np.max(np.abs(v.qd)) < self.corner_speed:
             self._i += 1
             wp = self.path[self._i]
         return toward(wp, v.q_cmd, v.step_size)

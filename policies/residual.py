@@ -15,6 +15,8 @@ from policies.planner import RRTConnectPolicy
 
 #: observation + (next waypoint - q) + base action
 AUG_DIM = OBS_DIM + 12
+CORNER_TOL = 0.03  # rad (J2: m)
+CORNER_SPEED = 0.05  # rad/s
 
 
 class ResidualComposer:
@@ -24,7 +26,9 @@ class ResidualComposer:
         if not (np.isfinite(scale) and 0 < scale <= 2):
             raise ValueError(f"residual scale {scale!r}, expected a number in (0, 2]")
         self.scale = float(scale)
-        self.planner = RRTConnectPolicy(seed=seed)
+        # The residual moves the joint target off the path, so corners count as passed nearby: the
+        # network, trained with the contact penalty, owns the deviation.
+        self.planner = RRTConnectPolicy(seed=seed, corner_tol=CORNER_TOL, corner_speed=CORNER_SPEED)
         self.view: RobotView | None = None
         self.base = np.zeros(6)
 
