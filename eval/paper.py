@@ -582,9 +582,9 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
           "- Mean powers. We integrate mechanical |tau qd|, which vanishes when a joint holds still; the HCA "
           "feedback is most likely electrical input power, which pays copper losses for every holding torque "
           "(J4 and J5 against gravity the whole time) and friction. Hence the paper's J4 41.4 W and J6 2.5 W "
-          "'in both modes' where our mechanical J6 power is near zero. Our unplanned means are large because "
-          "the work is done in a tenth of the time and more of it is done: the step overshoots and brakes at "
-          f"the torque limits (J4 over one pick: {eu[3]:.1f} J unplanned vs {ep[3]:.1f} J planned).",
+          "'in both modes' where our mechanical J6 power is near zero. Our unplanned means are higher mostly "
+          "because about the same work is done in less time "
+          f"(J4 over one pick: {eu[3]:.1f} J unplanned vs {ep[3]:.1f} J planned).",
           f"- The real arm has friction, backlash and structural resonance (Sec. 6.3 blames resonance for the "
           "unplanned torque spikes); the model is rigid and frictionless.",
           f"- The paper's own sums: 4.3 -> 11.4 W is indeed 62.28 %, but with the unplanned means of Sec. 6.2 J4 "
