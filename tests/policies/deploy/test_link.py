@@ -9,11 +9,11 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
+from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 from policies.deploy.link import Link, LinkError, TelemetrySample
 
@@ -29,22 +29,9 @@ def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
     return cond()
 
 
-@dataclass
-class StandInSegment:
-    q0: np.ndarray
-    v0: np.ndarray
-    q1: np.ndarray
-    duration: float
-    t_acc: np.ndarray
-    t_dec: np.ndarray
-    a_acc: np.ndarray
-    v_cruise: np.ndarray
-    a_dec: np.ndarray
-
-
-def segment(q1: float) -> StandInSegment:
+def segment(q1: float) -> Segment:
     z = np.zeros(6)
-    return StandInSegment(z, z, np.full(6, q1), 2.0, np.full(6, 0.5), np.full(6, 1.5),
+    return Segment(z, z, np.full(6, q1), 2.0, np.full(6, 0.5), np.full(6, 1.5),
                           np.full(6, q1 / 1.5), np.full(6, q1 / 1.5 * 0.5), np.full(6, -q1 / 1.5))  # fmt: skip
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import fields, make_dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,8 @@ from cobs import cobs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from envs.robot import trapezoid
+from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 
 DOC = Path(__file__).resolve().parents[3] / "docs" / "protocol.md"
@@ -102,17 +104,7 @@ def test_encoded_sizes_match_doc_budget() -> None:
 
 
 def test_from_segment_accepts_any_object_with_the_fields() -> None:
-    @dataclass
-    class StandIn:
-        q0: np.ndarray
-        v0: np.ndarray
-        q1: np.ndarray
-        duration: float
-        t_acc: np.ndarray
-        t_dec: np.ndarray
-        a_acc: np.ndarray
-        v_cruise: np.ndarray
-        a_dec: np.ndarray
+    StandIn = make_dataclass("StandIn", [f.name for f in fields(Segment)])
 
     ref = _segment_cmd()
     arrays = ref.arrays()
@@ -128,7 +120,6 @@ def test_from_segment_accepts_any_object_with_the_fields() -> None:
 
 
 def test_real_trapezoid_segment_round_trips() -> None:
-    trapezoid = pytest.importorskip("envs.robot.trapezoid")
     from envs.robot import params
 
     first = trapezoid.plan(params.Q_PRE_PICK, params.Q_PICK)
