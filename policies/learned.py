@@ -105,6 +105,11 @@ class LearnedPolicy:
         elif self.kind != "direct":
             raise PolicyFileError(f"{path}: unknown policy kind {self.kind!r}")
 
+    def set_episode_seed(self, seed: int) -> None:
+        """Seed the planner underneath a residual policy (the network itself is deterministic)."""
+        if self.composer is not None:
+            self.composer.planner.set_episode_seed(seed)
+
     def reset(self, view: RobotView) -> None:
         if self.composer is not None:
             self.composer.reset(view)
