@@ -548,6 +548,7 @@ class Adapter:
         self._step_size = np.asarray(self.pick.action_step, float)
         self.max_steps = int(math.ceil((cfg.max_time or self.pick.max_steps * self.pick.control_dt) / self.pick.control_dt - 1e-9))
         self.ctrl_ticks = int(round(self.pick.control_dt / link.tick))
+        self.tel_ticks = max(1, int(round(link.telemetry_period / link.tick)))
         self.counters: Counter[str] = Counter()
         self.events: list[dict[str, Any]] = []
         self.policy_times: list[float] = []
@@ -752,10 +753,12 @@ class Adapter:
                 if first:
                     next_tick, first = ticks, False
                 next_tick += self.ctrl_ticks
-                if ticks >= next_tick:  # telemetry came late: skip to the next period on the grid
-                    missed = (ticks - next_tick) // self.ctrl_ticks + 1
-                    next_tick += missed * self.ctrl_ticks
-                    self.counters["periods_missed"] += missed
+                # a step that came late (the host stalled, reports were lost) does not make the next
+                # ones come early: periods already past by a telemetry period are skipped
+                now = max(self._latest_ticks, int(self.clock.now() / self.link.tick))
+                while next_tick + self.tel_ticks <= now:
+                    next_tick += self.ctrl_ticks
+                    self.counters["periods_missed"] += 1
                 self._flush_log()
             bar.close()
             if ended == "max_time" and self.config.settle:

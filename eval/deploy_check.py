@@ -1,0 +1,229 @@
+"""Deployment check: a policy's success in the simulation and through the deployment stack, scene by scene.
+
+    python -m eval.deploy_check --policy SPEC --scenes 50 [--seed 0] [--mix default] [--time-scale 2]
+
+Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.runner's seeds). Each scene runs
+
+  env:       DragonFruitPickEnv + the policy, as eval.runner runs it (success as the env counts it);
+  deployed:  the STM32 emulator (policies.deploy.emulator) holding that very scene and camera report,
+             the policy behind the host adapter (policies.deploy.adapter), the serial link over a real
+             pty in between. Success is the environment's test, made by the emulator on the
+             environment's control grid from the first segment on: the true V-cut pose within the
+             tolerances, no contact in the last control period, no hard contact before, within the
+             env's max_steps * control_dt. The run ends there (or at the time limit).
+
+The emulator runs `--time-scale` times faster than the wall clock (the physics is the same); the host
+keeps step with the controller's clock. Faults can be injected (--corrupt, --drop, --latency).
+
+Writes docs/reports/deploy_check.json and .md (or --out PREFIX.{json,md}) with both success rates
+(Wilson 95 % intervals), their agreement and the per-scene results, and prints a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from eval.runner import _jsonable, episode_seed
+from eval.stats import rate
+
+DEFAULT_OUT = Path("docs/reports/deploy_check")
+
+
+def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, corrupt: float = 0.0, drop: float = 0.0,
+                 latency: float = 0.0, policy: Any = None) -> dict[str, Any]:  # fmt: skip
+    """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts."""
+    from envs.config import PickConfig
+    from policies.deploy.adapter import Adapter, AdapterConfig, AdapterError, DictTarget
+    from policies.deploy.emulator import Emulator, EmulatorConfig
+    from policies.deploy.link import Link, LinkError
+    from policies.registry import make_policy
+
+    pick = PickConfig(mix=mix).validate()
+    limit = pick.max_steps * pick.control_dt
+    em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency, fault_seed=seed))
+    error = None
+    summary: dict[str, Any] = {}
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)  # emulator and host share this process's GIL
+    t0 = time.perf_counter()
+    try:
+        em.start()
+        policy = make_policy(spec) if policy is None else policy
+        link = Link(em.port)
+        try:
+            cfg = AdapterConfig(pick=pick, max_time=limit + 2.0, settle=False)
+            adapter = Adapter(link, policy, DictTarget(em.twin(), "emulator twin"), cfg)
+
+            def done() -> bool:
+                el = em.elapsed
+                return em.reached_at is not None or em.hard_contact_at is not None or (el is not None and el > limit)
+
+            summary = adapter.run(until=done)
+        except (LinkError, AdapterError) as e:
+            error = str(e)
+        finally:
+            link.close()
+    finally:
+        em.stop()
+        sys.setswitchinterval(old_switch)
+    rep = em.report()
+    t = rep["target"]
+    c = summary.get("counters", {})
+    return {
+        "success": bool(em.success(limit)),
+        "reached_at": t["reached_at"],
+        "contact": t["contact"],
+        "hard_contact": t["hard_contact_at"] is not None,
+        "final_position_error": t["final_errors"]["position"],
+        "segments_sent": c.get("segments_sent", 0),
+        "segments_applied": rep["segments"]["applied"],
+        "rejected": rep["segments"]["rejected_by_reason"],
+        "segments_lost": c.get("segments_lost", 0),
+        "stops": c.get("stops", 0),
+        "policy_time_ms": (summary.get("policy_time_ms") or {}).get("mean"),
+        "bucket": rep["occlusion_bucket"],
+        "error": error or rep["error"],
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scale: float = 2.0, corrupt: float = 0.0,
+          drop: float = 0.0, latency: float = 0.0, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Run both sides on `scenes` scenes; the results structure that main() writes."""
+    from eval.runner import EpisodeRunner
+    from policies.registry import make_policy, policy_label
+
+    make_policy(spec)  # fail early on a bad spec
+    runner = EpisodeRunner(spec, mix)
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=scenes, desc="deploy_check", unit="scene")
+        except ImportError:
+            pass
+    rows = []
+    t0 = time.perf_counter()
+    for i in range(scenes):
+        s = episode_seed(seed, i)
+        env_rec = runner.run(i, s)
+        dep = run_deployed(spec, mix, s, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency)
+        rows.append({
+            "index": i,
+            "seed": s,
+            "bucket": env_rec["bucket"],
+            "env_success": bool(env_rec["success"]),
+            "env_time_s": env_rec["time_s"] if env_rec["success"] else None,
+            "env_failure": env_rec["failure"],
+            "deployed_success": dep["success"],
+            "deployed_time_s": dep["reached_at"],
+            "deployed": dep,
+        })  # fmt: skip
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    n = len(rows)
+    k_env = sum(r["env_success"] for r in rows)
+    k_dep = sum(r["deployed_success"] for r in rows)
+    same = sum(r["env_success"] == r["deployed_success"] for r in rows)
+    both = [r for r in rows if r["env_success"] and r["deployed_success"]]
+    dt = [r["deployed_time_s"] - r["env_time_s"] for r in both]
+    return _jsonable({
+        "policy": spec,
+        "label": policy_label(spec),
+        "scenes": n,
+        "seed": seed,
+        "mix": mix,
+        "time_scale": time_scale,
+        "faults": {"corrupt": corrupt, "drop": drop, "latency": latency},
+        "env": rate(k_env, n),
+        "deployed": rate(k_dep, n),
+        "agreement": same / n if n else None,
+        "only_env": [r["index"] for r in rows if r["env_success"] and not r["deployed_success"]],
+        "only_deployed": [r["index"] for r in rows if r["deployed_success"] and not r["env_success"]],
+        "time_to_success_diff_s": {"mean": sum(dt) / len(dt), "max_abs": max(abs(x) for x in dt)} if dt else None,
+        "nacks": sum(sum(r["deployed"]["rejected"].values()) for r in rows),
+        "segments_sent": sum(r["deployed"]["segments_sent"] for r in rows),
+        "errors": [{"index": r["index"], "error": r["deployed"]["error"]} for r in rows if r["deployed"]["error"]],
+        "per_scene": rows,
+        "wall": time.perf_counter() - t0,
+    })  # fmt: skip
+
+
+def _pct(r: dict) -> str:
+    if r["success_rate"] is None:
+        return "-"
+    lo, hi = r["ci95"]
+    return f"{100 * r['success_rate']:.1f} % ({r['successes']}/{r['episodes']}; 95 % CI {100 * lo:.1f}-{100 * hi:.1f})"
+
+
+def markdown(res: dict[str, Any]) -> str:
+    lines = [
+        f"# Deployment check: {res['label']}",
+        "",
+        f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`), each run in DragonFruitPick-v0 and through "
+        f"the STM32 emulator + host adapter over a pty (time scale {res['time_scale']}, faults {res['faults']}).",
+        "",
+        "| | success |",
+        "| --- | --- |",
+        f"| environment | {_pct(res['env'])} |",
+        f"| deployed (emulator + adapter) | {_pct(res['deployed'])} |",
+        "",
+        f"Agreement scene by scene: {100 * res['agreement']:.1f} %. Succeeded only in the env: {res['only_env'] or 'none'}; "
+        f"only deployed: {res['only_deployed'] or 'none'}. Segments sent {res['segments_sent']}, refused {res['nacks']}.",
+    ]
+    if res["time_to_success_diff_s"]:
+        d = res["time_to_success_diff_s"]
+        lines.append(f"Time to success, deployed minus env: mean {d['mean']:+.2f} s, largest {d['max_abs']:.2f} s.")
+    if res["errors"]:
+        lines.append(f"Runs that ended with an error: {res['errors']}")
+    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in res["per_scene"]:
+        f = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
+        lines.append(
+            f"| {r['index']} | {r['seed']} | {r['bucket']} | {'yes' if r['env_success'] else 'no'} | {f(r['env_time_s'])} | "
+            f"{'yes' if r['deployed_success'] else 'no'} | {f(r['deployed_time_s'])} | {sum(r['deployed']['rejected'].values())} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m eval.deploy_check", description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", required=True, help="scripted | rrt_connect | zoo name | path/to/policy.npz")
+    ap.add_argument("--scenes", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0, help="run seed (scene i: env seed episode_seed(seed, i))")
+    ap.add_argument("--mix", default="default", help="occlusion mix (envs.scene.sampler.MIXES)")
+    ap.add_argument("--time-scale", type=float, default=2.0, help="emulator seconds per wall second")
+    ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability on the pty")
+    ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability on the pty")
+    ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output prefix (default {DEFAULT_OUT})")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    if args.scenes < 1:
+        print("error: --scenes must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        res = check(args.policy, args.scenes, args.seed, args.mix, args.time_scale, args.corrupt, args.drop, args.latency,
+                    progress=not args.no_progress)  # fmt: skip
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    js, md = args.out.with_suffix(".json"), args.out.with_suffix(".md")
+    js.write_text(json.dumps(res, indent=1))
+    md.write_text(markdown(res))
+    print(f"deploy_check {res['label']}: env {_pct(res['env'])}; deployed {_pct(res['deployed'])}; agreement "
+          f"{100 * res['agreement']:.0f} %; wrote {js} and {md}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

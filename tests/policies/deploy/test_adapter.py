@@ -1,0 +1,465 @@
+"""The host adapter: the environment's observation, the gate (hypothesis over random and non-finite
+actions), target sources, the controller clock and setpoint mirror, and end to end over a real pty
+against the emulator: the scripted policy reaches the V-cut pose, also on a line with 1 % byte
+corruption and 5 % frame loss; the CLI's errors, replay, and eval.deploy_check on 3 scenes."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from envs.config import PickConfig, VisionConfig
+from envs.picking import DragonFruitPickEnv
+from envs.robot import params as P
+from policies.deploy import protocol as p
+from policies.deploy.adapter import (
+    Adapter,
+    AdapterConfig,
+    AdapterError,
+    DictTarget,
+    FileTarget,
+    Gate,
+    McuClock,
+    PoseTarget,
+    SetpointMirror,
+    TargetError,
+    read_log,
+    replay,
+)
+from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation, phase_error
+from policies.deploy.link import Link, TelemetrySample
+from policies.scripted import ScriptedPolicy
+
+SCALE = 2.0
+
+
+def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+@pytest.fixture(autouse=True)
+def fast_thread_switch() -> Iterator[None]:
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(old)
+
+
+@pytest.fixture
+def emulator() -> Iterator[Callable[..., Emulator]]:
+    started: list[Emulator] = []
+
+    def make(**kw: object) -> Emulator:
+        kw.setdefault("scene_seed", 1)
+        kw.setdefault("mix", "clear")
+        kw.setdefault("time_scale", SCALE)
+        em = Emulator(EmulatorConfig(**kw)).start()  # type: ignore[arg-type]
+        started.append(em)
+        return em
+
+    yield make
+    for em in started:
+        em.stop()
+
+
+# --- a link without a wire, for the adapter's own logic ---------------------------------------------
+class FakeLink:
+    tick = 1e-3
+    telemetry_period = 0.02
+    url = "fake://"
+
+    def __init__(self) -> None:
+        self.error = None
+        self.stats = {"stop_sent": 0}
+        self.nacks: deque = deque()
+        self.on_telemetry = None
+        self.decoder = p.Decoder()
+        self.sent: list[tuple[int, p.SegmentCmd, int]] = []  # seq, command, adapter step
+        self.stops: list[int] = []
+        self.seq = 0
+        self.adapter: Adapter | None = None
+
+    def send_segment(self, cmd: p.SegmentCmd) -> int:
+        self.seq = p.seq_next(self.seq)
+        self.sent.append((self.seq, cmd, self.adapter.steps if self.adapter else 0))
+        return self.seq
+
+    def stop(self, wait: bool = False) -> None:
+        self.stops.append(self.adapter.steps if self.adapter else 0)
+
+    def clear(self) -> None:
+        pass
+
+
+def sample(q, qd=None, tick: int = 0, t: float = 0.0, state=p.McuState.IDLE, last: int = 0, faults: int = 0) -> TelemetrySample:
+    qd = np.zeros(6) if qd is None else qd
+    z = np.zeros(6)
+    return TelemetrySample(p.Telemetry(tick, last, 0, faults, state, q, qd, z, z), t)
+
+
+class Scripted:
+    """A policy that plays a list of actions."""
+
+    name = "actions"
+
+    def __init__(self, actions) -> None:
+        self.actions = list(actions)
+
+    def reset(self, view) -> None:
+        self.view = view
+
+    def act(self, obs):
+        return self.actions.pop(0) if self.actions else np.zeros(6)
+
+    def stats(self):
+        return {}
+
+
+def _target_at(q: np.ndarray) -> DictTarget:
+    from envs.robot import kinematics as K
+
+    g = K.fk_unchecked(q)
+    return DictTarget({"target": {"point": g[:3, 3].tolist(), "approach": g[:3, 2].tolist(), "roll_ref": g[:3, 0].tolist(), "q": q.tolist()}})
+
+
+# --- observation --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("vision", ["env", "perfect"])
+def test_observation_is_the_environments(vision: str) -> None:
+    """Same scene, state and camera report: the adapter's vector equals DragonFruitPickEnv's."""
+    seed, mix = 4, "heavy"
+    pick = PickConfig(mix=mix, vision=VisionConfig.perfect() if vision == "perfect" else VisionConfig())
+    env = DragonFruitPickEnv(pick)
+    obs, _ = env.reset(seed=seed)
+    em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, vision=vision))
+    try:
+        twin = em.twin()
+    finally:
+        em.stop()
+    assert twin["layout"]["branches"], "a heavy scene whose camera sees branches"
+    link = FakeLink()
+    ad = Adapter(link, Scripted([]), DictTarget(twin), AdapterConfig(pick=pick))
+    ad.begin(sample(env.q, env.qd))
+    ad._q_cmd = env.q_cmd.copy()
+    np.testing.assert_allclose(ad.observe(), obs, atol=2e-5)
+    if vision == "perfect":  # the camera does not move: compare along a trajectory too
+        import mujoco
+
+        rng = np.random.default_rng(0)
+        for _ in range(6):
+            obs, *_ = env.step(rng.uniform(-1, 1, 6))
+            ad._take(sample(env.q, env.qd))
+            ad._q_cmd, ad.steps = env.q_cmd.copy(), env.steps
+            mine = ad.observe()
+            # After mj_step the geom poses are those of the step's start (MuJoCo integrates after
+            # its kinematics), so the env's clearances lag q by one physics step; with the poses
+            # made current the two vectors agree to float32.
+            np.testing.assert_allclose(mine, obs, atol=2e-2)
+            mujoco.mj_kinematics(env.model, env.data)
+            np.testing.assert_allclose(mine, env._obs(), atol=2e-5)
+
+
+# --- gate ---------------------------------------------------------------------------------------------
+_finite = st.floats(-4, 4, allow_nan=False)
+_any = st.floats(allow_nan=True, allow_infinity=True, width=64)
+ACTIONS = st.one_of(
+    st.lists(_finite, min_size=6, max_size=6),
+    st.lists(st.one_of(_finite, _any), min_size=6, max_size=6),
+    st.lists(_finite, min_size=0, max_size=8),  # wrong shapes
+    st.just([np.nan] * 6),
+)
+_GATE_ADAPTERS: dict[str, Adapter] = {}
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(start=st.lists(st.floats(0, 1), min_size=6, max_size=6), actions=st.lists(ACTIONS, min_size=1, max_size=25), narrow=st.booleans())
+def test_gate_never_lets_a_target_past_a_joint_limit(start, actions, narrow) -> None:
+    span = P.JOINT_UPPER - P.JOINT_LOWER
+    lo, hi = (P.JOINT_LOWER + 0.1 * span, P.JOINT_UPPER - 0.2 * span) if narrow else (P.JOINT_LOWER, P.JOINT_UPPER)
+    q = lo + np.asarray(start) * (hi - lo)
+    link = FakeLink()
+    key = str(narrow)
+    if key not in _GATE_ADAPTERS:  # one compiled scene model per limit set: the test stays fast
+        _GATE_ADAPTERS[key] = Adapter(link, Scripted([]), _target_at(q), AdapterConfig(q_min=tuple(lo), q_max=tuple(hi)))
+    ad = _GATE_ADAPTERS[key]
+    ad.link, ad.policy, ad.source = link, Scripted(actions), _target_at(q)
+    ad.events.clear()
+    ad.counters.clear()
+    link.adapter = ad
+    ad.clock = McuClock(link.tick)
+    t, tick = 100.0, 0
+    for k in range(5):  # a calibrated clock (rate 1)
+        ad._on_telemetry(sample(q, tick=tick, t=t))
+        t, tick = t + 0.1, tick + 100
+    ad.begin(sample(q, tick=tick, t=t))
+    cfg = p.Config(P.V_MAX, P.A_MAX, lo, hi)
+    for k in range(len(actions)):
+        # the arm follows the host's mirror (a perfect controller), at rest after a stop
+        if ad.mirror.valid:
+            qs, vs = ad.mirror.setpoint(ad.clock.now(t))
+            s = sample(np.clip(qs, lo, hi), vs, tick, t, p.McuState.MOVING, link.seq)
+        else:
+            s = sample(np.clip(ad.q, lo, hi), None, tick, t)
+        ad._on_telemetry(s)
+        n_sent, n_stops, n_clamps = len(link.sent), len(link.stops), ad.counters["position_clamp"]
+        prev = ad.q_cmd.copy()
+        ad.step(s)
+        a = np.asarray(actions[k], dtype=float)
+        if a.shape != (6,) or not np.all(np.isfinite(a)):
+            assert len(link.sent) == n_sent, "a segment was sent for a non-finite action"
+            assert len(link.stops) == n_stops + 1, "a non-finite action must stop the arm"
+            np.testing.assert_array_equal(ad.q_cmd, prev)
+        else:
+            raw = prev + np.clip(a, -1, 1) * ad.step_size
+            np.testing.assert_allclose(ad.q_cmd, np.clip(raw, lo, hi))  # the env's update, then the gate
+            if np.any((raw < lo) | (raw > hi)):
+                assert ad.counters["position_clamp"] == n_clamps + 1, "a clamp was not logged"
+        assert np.all(ad.q_cmd >= lo) and np.all(ad.q_cmd <= hi)
+        t, tick = t + 0.1, tick + 100
+    for _, cmd, _ in link.sent:
+        assert limit_violation(cmd, cfg) is None
+        assert max(phase_error(cmd)) < 1e-4
+        q1 = np.asarray(cmd.q1)
+        assert np.all(q1 >= np.float32(lo) - 1e-6) and np.all(q1 <= np.float32(hi) + 1e-6)
+
+
+def test_gate_refuses_segments_outside_the_limits() -> None:
+    from envs.robot.trapezoid import plan
+
+    gate = Gate(P.JOINT_LOWER, P.JOINT_UPPER, P.V_MAX, P.A_MAX)
+    q = P.Q_PRE_PICK.copy()
+    q[3] = 0.0
+    d = np.array([1.0, 0.2, 1.0, 1.0, 1.0, 1.0])
+    ok = p.SegmentCmd.from_segment(plan(q, q + 0.2 * d))
+    assert gate.check_segment(ok) is None
+    over = q.copy()
+    over[0] = P.JOINT_UPPER[0] + 0.1
+    bad = p.SegmentCmd.from_segment(plan(q, over, limits=(P.JOINT_LOWER - 1, P.JOINT_UPPER + 1)))
+    assert "outside" in gate.check_segment(bad)
+    fast = p.SegmentCmd.from_segment(plan(q, q + 0.3 * d, v_max=P.V_MAX * 2, a_max=P.A_MAX * 2))
+    assert "above its limit" in gate.check_segment(fast)
+    # moving toward a limit so fast that braking at a_max passes it: the turning point is caught
+    q0 = q.copy()
+    q0[0] = P.JOINT_UPPER[0] - 0.05
+    v0 = np.zeros(6)
+    v0[0] = P.V_MAX[0]
+    over_turn = p.SegmentCmd.from_segment(plan(q0, q0 - np.array([0.2, 0, 0, 0, 0, 0]), v0=v0))
+    assert "path of joint 1" in gate.check_segment(over_turn)
+    assert Gate.finite_action([0, 0, np.inf, 0, 0, 0]) is None and Gate.finite_action("x") is None
+    assert Gate.finite_action([1] * 5) is None and Gate.finite_action([0.5] * 6) is not None
+
+
+# --- clock and mirror -----------------------------------------------------------------------------------
+def test_clock_estimates_rate_and_offset() -> None:
+    c = McuClock(1e-3)
+    rng = np.random.default_rng(1)
+    for k in range(100):  # telemetry every 20 ms of a controller running 3x, received 0-3 ms late
+        mcu = 5.0 + 0.02 * k
+        c.observe(int(round(mcu * 1000)), (mcu - 5.0) / 3 + 10.0 + rng.uniform(0, 0.003))
+    assert c.rate() == pytest.approx(3.0, rel=0.02)
+    assert c.now(10.0 + 99 * 0.02 / 3) == pytest.approx(5.0 + 99 * 0.02, abs=0.004)
+    assert c.observe(5, 20.0) == 5  # a controller restart
+    assert c.span() == 0.0
+
+
+def test_mirror_drops_nacked_lost_and_overtaken_segments() -> None:
+    from envs.robot.trapezoid import plan
+
+    m = SetpointMirror()
+    q = P.Q_PRE_PICK.copy()
+    q[3] = 0.0
+    m.anchor(q)
+    np.testing.assert_array_equal(m.setpoint(1.0)[0], q)
+    s1, s2, s3 = (plan(q, q + d * np.array([1, 0.2, 1, 1, 1, 1])) for d in (0.1, 0.2, 0.3))
+    m.record(1, s1, 0.0)
+    m.record(2, s2, 0.1)
+    m.record(3, s3, 0.2)
+    np.testing.assert_allclose(m.setpoint(0.2)[0], q)  # newest believed running, at its start
+    assert m.reject(3)
+    assert m.resolve(last_applied=1, t_tel=0.13, margin=0.04) == []  # 2 still on its way
+    assert list(m.sent) == [1, 2]
+    assert m.resolve(last_applied=1, t_tel=0.15, margin=0.04) == [2]  # telemetry should show 2 by now
+    assert list(m.sent) == [1]
+    np.testing.assert_allclose(m.setpoint(0.3)[0], s1.sample(0.3)[0])
+    m.record(4, s2, 0.35)
+    m.resolve(last_applied=4, t_tel=0.4, margin=0.04)
+    assert list(m.sent) == [4]
+    m.invalidate()
+    assert not m.valid and not m.sent
+
+
+# --- target sources -------------------------------------------------------------------------------------
+def test_target_sources(tmp_path: Path, emulator) -> None:
+    em = emulator()
+    path = em.write_target(tmp_path / "twin.json")
+    info = FileTarget(path).get(em.scene.q_start)
+    np.testing.assert_allclose(info.target.q, em.camera_target.q)
+    assert len(info.layout.branches) == len(em.seen_layout.branches)
+    # by hand: degrees at the edge, no joint goal (IK, the solution closest to the arm)
+    g_point = em.true_target.point
+    approach = em.true_target.approach
+    hand = tmp_path / "hand.json"
+    hand.write_text(json.dumps({"target": {"point": g_point.tolist(), "approach": approach.tolist(), "roll_deg": 10.0}}))
+    info = FileTarget(hand).get(em.scene.q_start)
+    from envs.robot import kinematics as K
+
+    g = K.fk_unchecked(info.target.q)
+    np.testing.assert_allclose(g[:3, 3], g_point, atol=1e-6)
+    np.testing.assert_allclose(g[:3, 2], approach, atol=1e-6)
+    assert info.layout.branches == ()
+    cli = PoseTarget.parse(" ".join(f"{x:.9f}" for x in [*g_point, *approach]) + " 10")
+    np.testing.assert_allclose(cli.get(em.scene.q_start).target.q, info.target.q, atol=1e-6)
+    for bad in ("1 2 3", "a b c d e f g", "1 2 3 0 0 0 5", "nan 0 0 1 0 0 0"):
+        with pytest.raises(TargetError):
+            PoseTarget.parse(bad).get(em.scene.q_start)
+    with pytest.raises(TargetError, match="unreachable"):
+        PoseTarget.parse("-3 0 0.4 -1 0 0 0").get(em.scene.q_start)
+    with pytest.raises(TargetError, match="not found"):
+        FileTarget(tmp_path / "missing.json").get(em.scene.q_start)
+    (tmp_path / "broken.json").write_text("{not json")
+    with pytest.raises(TargetError):
+        FileTarget(tmp_path / "broken.json").get(em.scene.q_start)
+    (tmp_path / "short.json").write_text(json.dumps({"target": {"point": [1, 2], "approach": [1, 0, 0], "roll_deg": 0}}))
+    with pytest.raises(TargetError, match="point"):
+        FileTarget(tmp_path / "short.json").get(em.scene.q_start)
+
+
+# --- end to end over a pty ------------------------------------------------------------------------------
+def _run(em: Emulator, policy=None, max_time: float = 10.0, settle_after: float = 0.5, **cfg) -> tuple[dict, Adapter]:
+    with Link(em.port) as link:
+        ad = Adapter(link, policy or ScriptedPolicy(), DictTarget(em.twin()), AdapterConfig(max_time=max_time, settle=False, **cfg))
+        summary = ad.run(until=lambda: em.reached_at is not None and em.elapsed - em.reached_at > settle_after)
+    return summary, ad
+
+
+def test_scripted_policy_reaches_the_vcut_pose(emulator, tmp_path: Path) -> None:
+    em = emulator(scene_seed=1)
+    summary, ad = _run(em, log_path=tmp_path / "tel.csv")
+    assert em.reached_at is not None and em.reached_at <= 10.0
+    assert em.at_target(), em.pose_errors()
+    rep = em.report()
+    assert rep["target"]["success"] and not rep["target"]["contact"]
+    assert rep["segments"]["applied"] >= 20 and rep["segments"]["rejected"] <= 2
+    assert summary["counters"].get("clamps", 0) == 0 and summary["estimated_reached"]
+    assert summary["clock_rate"] == pytest.approx(SCALE, rel=0.1)
+    cols = read_log(tmp_path / "tel.csv")
+    assert len(cols["tick"]) > 100 and np.all(np.diff(cols["tick"]) > 0)
+    np.testing.assert_allclose(cols["power_j4"], cols["tau_j4"] * cols["qd_j4"], rtol=1e-4, atol=1e-6)
+    png = replay(tmp_path / "tel.csv", tmp_path / "tel.png")
+    assert png.stat().st_size > 10_000
+
+
+def test_reaches_with_corruption_and_frame_loss(emulator) -> None:
+    em = emulator(scene_seed=1, corrupt=0.01, drop=0.05, fault_seed=11, time_scale=3.0)
+    summary, ad = _run(em, max_time=30.0)
+    assert em.at_target(), (em.pose_errors(), summary["counters"])
+    w = em.report()["wire"]
+    assert w["rx_bytes_corrupted"] > 0 and w["rx_frames_dropped"] > 0 and w["tx_bytes_corrupted"] > 0
+    assert summary["counters"]["segments_lost"] > 0  # the mirror saw them go missing
+    assert not em.report()["target"]["contact"]
+
+
+# --- CLI -------------------------------------------------------------------------------------------------
+def _cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    from policies.deploy.__main__ import main
+
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_cli_run_and_replay(emulator, tmp_path: Path, capsys) -> None:
+    em = emulator(scene_seed=2)
+    twin = em.write_target(tmp_path / "twin.json")
+    log = tmp_path / "run" / "tel.csv"
+    rc, out, err = _cli(["--policy", "scripted", "--port", em.port, "--target-json", str(twin), "--log", str(log), "--max-time", "5", "--no-progress"], capsys)
+    assert rc == 0, err
+    assert "deploy: scripted" in out
+    assert em.at_target(), em.pose_errors()
+    summary = json.loads(log.with_suffix(".summary.json").read_text())
+    assert summary["steps"] == 50 and summary["estimated_reached"]
+    assert log.with_suffix(".summary.md").exists() and log.with_suffix(".events.jsonl").exists()
+    rc, out, err = _cli(["replay", str(log), "--out", str(tmp_path / "tel.png")], capsys)
+    assert rc == 0 and (tmp_path / "tel.png").stat().st_size > 10_000
+    rc, out, err = _cli(["replay", str(twin), "--out", str(tmp_path / "x.png")], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+
+
+def test_cli_bad_input_exits_2_with_one_line(emulator, tmp_path: Path, capsys) -> None:
+    target = ["--target", "-0.8 0 0.4 -1 0 0 0"]
+    rc, _, err = _cli(["--policy", "scripted", "--port", "/dev/no-such-port", *target], capsys)
+    assert rc == 2 and "/dev/no-such-port" in err and len(err.strip().splitlines()) == 1
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a policy")
+    rc, _, err = _cli(["--policy", str(bad), "--port", "/dev/null", *target], capsys)
+    assert rc == 2 and "bad.npz" in err and len(err.strip().splitlines()) == 1
+    rc, _, err = _cli(["--policy", "no_such_policy", "--port", "/dev/null", *target], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    rc, _, err = _cli(["--policy", "scripted", "--port", "/dev/null", "--target", "1 2 3"], capsys)
+    assert rc == 2 and "7" in err
+    # an unreachable target, found once the link is up: the arm is told to stop
+    em = emulator()
+    rc, _, err = _cli(["--policy", "scripted", "--port", em.port, "--target", "-3 0 0.4 -1 0 0 0", "--log", str(tmp_path / "u.csv")], capsys)
+    assert rc == 2 and "unreachable" in err and len(err.strip().splitlines()) == 1
+    assert wait_for(lambda: em.events["stop"] >= 1)
+
+
+class Failing(ScriptedPolicy):
+    name = "failing"
+
+    def __init__(self, after: int) -> None:
+        super().__init__()
+        self.after, self.n = after, 0
+
+    def act(self, obs):
+        self.n += 1
+        if self.n > self.after:
+            raise RuntimeError("policy blew up")
+        return super().act(obs)
+
+
+def test_policy_failure_and_vanishing_device_stop_the_arm(emulator, tmp_path: Path) -> None:
+    em = emulator()
+    with Link(em.port) as link:
+        ad = Adapter(link, Failing(after=8), DictTarget(em.twin()), AdapterConfig(max_time=5))
+        with pytest.raises(AdapterError, match="policy blew up"):
+            ad.run()
+        assert wait_for(lambda: em.state() in (p.McuState.STOPPING, p.McuState.IDLE) and em.events["stop"] >= 1)
+    assert wait_for(lambda: em.ctrl.idle, timeout=10)
+    # the device goes away mid-run: a LinkError naming the port, no hang
+    em2 = emulator()
+    from policies.deploy.__main__ import main
+
+    threading.Timer(1.5, em2.stop).start()
+    t0 = time.monotonic()
+    rc = main(["--policy", "scripted", "--port", em2.port, "--target-json", str(em2.write_target(tmp_path / "t.json")), "--log", str(tmp_path / "v.csv"), "--no-progress"])
+    assert rc == 2 and time.monotonic() - t0 < 8
+
+
+def test_deploy_check_three_scenes(tmp_path: Path) -> None:
+    from eval.deploy_check import main
+
+    out = tmp_path / "deploy_check"
+    assert main(["--policy", "scripted", "--scenes", "3", "--out", str(out), "--time-scale", "3", "--no-progress"]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())
+    assert res["scenes"] == 3 and len(res["per_scene"]) == 3
+    assert res["env"]["episodes"] == res["deployed"]["episodes"] == 3
+    assert res["env"]["successes"] >= 2  # the scripted pipeline on the default mix
+    assert abs(res["env"]["successes"] - res["deployed"]["successes"]) <= 1
+    assert not res["errors"]
+    md = out.with_suffix(".md").read_text()
+    assert "| environment |" in md and "| deployed" in md
