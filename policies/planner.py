@@ -22,8 +22,9 @@ ou.setLogLevel(ou.LOG_ERROR)
 
 #: Clearance the planner keeps from every seen branch [m] (tracking error and camera noise).
 MARGIN = 0.012
-#: Edge checking resolution as a fraction of the joint box's extent (about 2.5 cm of joint motion).
-RESOLUTION = 0.002
+#: Edge checking resolution as a fraction of the joint box's extent (about 1.2 cm of joint motion,
+#: under a wing's thickness plus the margins at the tool's lever).
+RESOLUTION = 0.001
 #: The planner stops after this many state checks (deterministic), or this much wall time.
 MAX_CHECKS = 40_000
 SIMPLIFY_CHECKS = 5_000

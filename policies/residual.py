@@ -15,8 +15,8 @@ from policies.planner import RRTConnectPolicy
 
 #: observation + (next waypoint - q) + base action
 AUG_DIM = OBS_DIM + 12
-CORNER_TOL = 0.03  # rad (J2: m)
-CORNER_SPEED = 0.05  # rad/s
+CORNER_TOL = 0.05  # rad (J2: m)
+CORNER_SPEED = 0.3  # rad/s: the base slows into corners without stopping
 
 
 class ResidualComposer:

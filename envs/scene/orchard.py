@@ -148,6 +148,17 @@ class SceneHandles:
         arm = self.is_arm_geom
         return bool(np.any((arm[g1] & other[g2]) | (arm[g2] & other[g1])))
 
+    def clearance(self, data: mujoco.MjData, q: np.ndarray, branches: range | list[int], distmax: float) -> float:
+        """Smallest distance (capped at distmax) from the arm at q to the wings of `branches` (pool indices)."""
+        data.qpos[:6] = q
+        mujoco.mj_kinematics(self.model, data)
+        best = distmax
+        for b in branches:
+            for gb in self.branch_geoms[b]:
+                for ga in self.arm_geoms:
+                    best = min(best, mujoco.mj_geomDistance(self.model, data, int(ga), int(gb), best, None))
+        return best
+
     def _set_box(self, g: int, half: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
         m = self.model
         m.geom_size[g] = half

@@ -29,6 +29,8 @@ GOAL_HIGH = np.array([0.45, 0.55, 0.7, 1.25, -0.3, 0.0])
 #: Cut poses closer than this to a singularity (smallest singular value of the TCP Jacobian, in
 #: mixed m/rad units) are not drawn: there a few mm of camera error move the IK joints by tenths.
 MIN_SIGMA = 0.04
+#: Free space [m] every occluder leaves around the arm at the start and at the cut pose.
+CLEARANCE = 0.03
 #: Occluder layouts drawn per fruit before a new fruit is drawn.
 OCCLUDER_DRAWS = 5
 START_NOISE = np.array([0.03, 0.01, 0.03, 0.03, 0.03, 0.03])  # around the pre-picking pose
@@ -88,7 +90,7 @@ def _perp(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 class SceneSampler:
     """Draws scenes into the pool of a compiled scene model (mutates model geoms and data mocaps)."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, max_tries: int = 40):
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, max_tries: int = 60):
         self.model, self.data, self.h = model, data, handles
         self.max_tries = max_tries
         self.qadr = np.arange(6)
@@ -137,9 +139,17 @@ class SceneSampler:
         return q, fruit, parent
 
     def _hanging(self, through: np.ndarray, row_x: float, rng: np.random.Generator, extra=(0.1, 0.35)) -> Branch:
-        """A cladode hanging from the cable and passing through `through` (world)."""
+        """A cladode passing through `through` (world): hanging from the cable, drooping from a
+        higher cladode, or rising from a lower one (the plant is a tangle along the row)."""
+        kind = rng.random()
         top = np.array([row_x + rng.uniform(-0.05, 0.05), through[1] + rng.uniform(-0.25, 0.25), P.CABLE_HEIGHT])
-        if through[2] > top[2] - 0.1:
+        if kind < 0.4:  # hangs from the cable
+            pass
+        elif kind < 0.7:  # droops from a cladode somewhat higher up
+            top[2] = min(P.CABLE_HEIGHT, through[2] + rng.uniform(0.2, 0.45))
+        else:  # rises from a cladode lower down
+            top[2] = max(0.3, through[2] - rng.uniform(0.25, 0.5))
+        if abs(through[2] - top[2]) < 0.1:
             top[2] = through[2] + 0.3
         d = _unit(through - top)
         length = np.linalg.norm(through - top) + rng.uniform(*extra)
@@ -149,11 +159,11 @@ class SceneSampler:
         out = []
         if bucket == "heavy":
             for _ in range(rng.integers(1, 3)):
-                u = rng.uniform(0.3, 0.8)
+                u = rng.uniform(0.3, 0.65)
                 line = O.arm_polylines(q_start + u * (q_goal - q_start)) + BASE
-                k = rng.integers(1, 4)
+                k = rng.integers(2, 4)  # the forearm or the cutter: they sweep the most
                 p = line[k] + rng.uniform(0.2, 0.8) * (line[k + 1] - line[k])
-                out.append(self._hanging(p, row_x, rng))
+                out.append(self._hanging(p, row_x, rng, extra=(0.03, 0.15)))
         elif bucket == "partial":
             centre = fruit.cut_point + fruit.axis * fruit.length / 2
             view = centre - camera
@@ -166,6 +176,12 @@ class SceneSampler:
             p = np.array([row_x + rng.uniform(-0.1, 0.05), y, rng.uniform(0.4, 1.1)])
             out.append(self._hanging(p, row_x, rng))
         return out
+
+    def _clear(self, layout: Layout, q_start: np.ndarray, q_goal: np.ndarray) -> bool:
+        """Occluders keep CLEARANCE from the arm at the start and at the cut pose, so that a cut pose
+        computed from a few mm of camera error is still free (the parent branch, 0, is excluded)."""
+        others = range(1, len(layout.branches))
+        return all(self.h.clearance(self.data, q, others, CLEARANCE) >= CLEARANCE for q in (q_start, q_goal))
 
     def arm_hits_branch(self, q: np.ndarray) -> bool:
         """True when the arm at joint configuration q touches a branch of the current layout."""
@@ -192,7 +208,7 @@ class SceneSampler:
                 branches = [parent, *self._occluders(bucket, fruit, q_start, q_goal, row_x, camera, rng)]
                 layout = Layout(fruit=fruit, row_x=row_x, branches=tuple(branches[: len(self.h.branch_mocap)]))
                 self.h.apply(self.data, layout)
-                if self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start):
+                if self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start) or not self._clear(layout, q_start, q_goal):
                     continue
                 occ = O.measure(self.model, self.data, camera, fruit, q_start, q_goal)
                 best = Scene(layout, q_start, q_goal, occ, bucket, tries)
