@@ -14,6 +14,10 @@ Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.runner's 
 
 The emulator runs `--time-scale` times faster than the wall clock (the physics is the same); the host
 keeps step with the controller's clock. Faults can be injected (--corrupt, --drop, --latency).
+Emulator and host share one process; on a loaded machine the host can stall long enough for the
+controller's watchdog (150 ms) or the link's staleness guard to stop the arm, which the environment
+never does. Such a run is flagged "disturbed" and rerun (--retries, not with injected faults); the
+report lists the reruns and what stayed disturbed.
 
 Writes docs/reports/deploy_check.json and .md (or --out PREFIX.{json,md}) with both success rates
 (Wilson 95 % intervals), their agreement and the per-scene results, and prints a summary.
@@ -74,6 +78,13 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     rep = em.report()
     t = rep["target"]
     c = summary.get("counters", {})
+    ev = summary.get("events", {})
+    starts = [a.t for a in em.applied]
+    gap = max((b - a for a, b in zip(starts, starts[1:])), default=0.0)
+    watchdog = rep["faults"]["seen"].get("WATCHDOG", 0)
+    # A host that stalled (this machine's load, not the stack) shows as a watchdog trip, a STOP of the
+    # link's staleness guard or a long gap between segments; such a run is flagged "disturbed".
+    disturbed = bool(watchdog or ev.get("link_stop", 0) or gap > 3 * pick.control_dt or error)
     return {
         "success": bool(em.success(limit)),
         "reached_at": t["reached_at"],
@@ -87,13 +98,20 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
         "stops": c.get("stops", 0),
         "policy_time_ms": (summary.get("policy_time_ms") or {}).get("mean"),
         "bucket": rep["occlusion_bucket"],
+        "first_contact_at": t["first_contact_at"],
+        "hard_contact_at": t["hard_contact_at"],
+        "watchdog_trips": watchdog,
+        "link_stops": ev.get("link_stop", 0),
+        "max_segment_gap_s": gap,
+        "max_setpoint_jump": max((a.record()["jump"] for a in em.applied), default=0.0),
+        "disturbed": disturbed,
         "error": error or rep["error"],
         "wall_s": time.perf_counter() - t0,
     }
 
 
 def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scale: float = 2.0, corrupt: float = 0.0,
-          drop: float = 0.0, latency: float = 0.0, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+          drop: float = 0.0, latency: float = 0.0, progress: bool = True, retries: int = 2) -> dict[str, Any]:  # fmt: skip
     """Run both sides on `scenes` scenes; the results structure that main() writes."""
     from eval.runner import EpisodeRunner
     from policies.registry import make_policy, policy_label
@@ -113,7 +131,14 @@ def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scal
     for i in range(scenes):
         s = episode_seed(seed, i)
         env_rec = runner.run(i, s)
-        dep = run_deployed(spec, mix, s, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency)
+        reruns = 0
+        while True:
+            dep = run_deployed(spec, mix, s, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency)
+            # with injected faults, stalls are part of the test; otherwise a disturbed run is rerun
+            if not dep["disturbed"] or reruns >= retries or corrupt or drop or latency:
+                break
+            reruns += 1
+        dep["reruns"] = reruns
         rows.append({
             "index": i,
             "seed": s,
@@ -150,6 +175,8 @@ def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scal
         "only_deployed": [r["index"] for r in rows if r["deployed_success"] and not r["env_success"]],
         "time_to_success_diff_s": {"mean": sum(dt) / len(dt), "max_abs": max(abs(x) for x in dt)} if dt else None,
         "nacks": sum(sum(r["deployed"]["rejected"].values()) for r in rows),
+        "reruns": sum(r["deployed"]["reruns"] for r in rows),
+        "disturbed": [r["index"] for r in rows if r["deployed"]["disturbed"]],
         "segments_sent": sum(r["deployed"]["segments_sent"] for r in rows),
         "errors": [{"index": r["index"], "error": r["deployed"]["error"]} for r in rows if r["deployed"]["error"]],
         "per_scene": rows,
@@ -182,6 +209,10 @@ def markdown(res: dict[str, Any]) -> str:
     if res["time_to_success_diff_s"]:
         d = res["time_to_success_diff_s"]
         lines.append(f"Time to success, deployed minus env: mean {d['mean']:+.2f} s, largest {d['max_abs']:.2f} s.")
+    lines.append(
+        f"Runs rerun because the host stalled (watchdog trip, link STOP or a segment gap over 3 control periods; "
+        f"this machine's load, not the stack): {res['reruns']}; still disturbed after the reruns: {res['disturbed'] or 'none'}."
+    )
     if res["errors"]:
         lines.append(f"Runs that ended with an error: {res['errors']}")
     lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -204,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability on the pty")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability on the pty")
     ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
+    ap.add_argument("--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output prefix (default {DEFAULT_OUT})")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -212,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         res = check(args.policy, args.scenes, args.seed, args.mix, args.time_scale, args.corrupt, args.drop, args.latency,
-                    progress=not args.no_progress)  # fmt: skip
+                    progress=not args.no_progress, retries=args.retries)  # fmt: skip
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2

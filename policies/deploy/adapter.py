@@ -101,6 +101,31 @@ LOG_COLUMNS = (
 )  # fmt: skip
 
 
+#: The host's predicted start state counts as moving along the line to the new target when its
+#: velocity is that close (|v0 - rate * dist| / |v0|) to a positive multiple of the distance. The
+#: motion law keeps streamed straight moves straight only for states on the line to 1e-7 (what the
+#: environment's float64 setpoint gives); the wire's float32 and the mirror's prediction leave the
+#: host's state ~1e-6 off it, which would switch it to the per-joint law and another path.
+LINE_SNAP = 1e-4
+LINE_STILL = 1e-6  # joints whose target is this close to their start are the line's still joints
+
+
+def snap_to_line(q0: np.ndarray, v0: np.ndarray, target: np.ndarray, v_max: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(q0, v0) put exactly on the line to `target` when they are within LINE_SNAP of it."""
+    if not np.any(v0):
+        return q0, v0, False
+    dist = target - q0
+    moving = np.abs(dist) > LINE_STILL
+    if not moving.any():
+        return q0, v0, False
+    d = np.where(moving, dist, 0.0)
+    rate = float(v0 @ d) / float(d @ d)
+    if not rate > 0.0 or np.linalg.norm(v0 - rate * d) > LINE_SNAP * np.linalg.norm(v0):
+        return q0, v0, False
+    rate = min(rate, float(np.min(v_max[moving] / np.abs(d[moving]))))
+    return np.where(moving, q0, target), rate * d, True
+
+
 class AdapterError(RuntimeError):
     """The deployment cannot go on (policy failure, MCU fault, e-stop, no telemetry)."""
 
@@ -732,8 +757,7 @@ class Adapter:
         try:
             self.connect()
             self._wait(lambda s: True, self.config.start_timeout, "the first telemetry")
-            s = self._wait(lambda s: self._at_rest(s) and self.clock.span() >= McuClock.CALIBRATION_SPAN,
-                           self.config.start_timeout, "the arm to be at rest")  # fmt: skip
+            s = self._wait_start()
             self.begin(s)
             # the grid starts at a report that arrives while the host is idle (so, read on time)
             self._wait(lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout, "telemetry")
@@ -769,6 +793,7 @@ class Adapter:
                     self._event("settle_timeout", error=str(e))
         except _Stopped:
             ended = "stopped"
+            self._safe_stop()
         except BaseException:
             self._safe_stop()
             raise
@@ -842,14 +867,49 @@ class Adapter:
         self._q_cmd = target
         self._send_toward(target, s)
 
-    def _supervise(self, s: TelemetrySample) -> None:
-        """React to what TELEMETRY and the link say: stops, faults, NACKs, lost segments."""
+    def _recover(self, s: TelemetrySample) -> bool:
+        """E-stop and drive faults end the run; a WATCHDOG fault at rest (the link went quiet for a
+        moment) is cleared, up to watchdog_recoveries times. True if a CLEAR was sent."""
         m = s.msg
         faults = p.Fault(m.fault_bits & 0xFF)
         if faults & p.Fault.ESTOP or m.state == p.McuState.ESTOPPED:
             raise AdapterError("the lower controller is e-stopped: CLEAR it by hand before a new run")
         if faults & DRIVE_FAULTS:
             raise AdapterError(f"lower controller fault {_fault_names(faults & DRIVE_FAULTS)}: arm stopped")
+        if not (faults & p.Fault.WATCHDOG and m.state == p.McuState.FAULT):
+            return False
+        if self._recoveries >= self.config.watchdog_recoveries:
+            raise AdapterError(f"watchdog fault {self._recoveries + 1} times: the link keeps going quiet")
+        self._recoveries += 1
+        self._event("watchdog_clear", n=self._recoveries)
+        try:
+            self.link.clear()
+        except LinkError as e:
+            if self.link.error is not None:
+                raise
+            self._event("clear_failed", error=str(e))  # tried again with the next report
+        return True
+
+    def _wait_start(self) -> TelemetrySample:
+        """The arm at rest (recovering a watchdog fault from a slow start) and the clock calibrated."""
+        deadline = time.monotonic() + self.config.start_timeout
+        while True:
+            s = self._wait(lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout + 1, "telemetry")
+            if self._at_rest(s) and self.clock.span() >= McuClock.CALIBRATION_SPAN:
+                return s
+            self._recover(s)
+            if time.monotonic() > deadline:
+                m = s.msg
+                raise AdapterError(
+                    f"timed out after {self.config.start_timeout:.1f} s waiting for the arm to be at rest "
+                    f"(state {p.McuState(m.state).name}, faults {_fault_names(p.Fault(m.fault_bits & 0xFF))}, "
+                    f"max |qd| {float(np.max(np.abs(m.qd))):.3g})"
+                )
+
+    def _supervise(self, s: TelemetrySample) -> None:
+        """React to what TELEMETRY and the link say: stops, faults, NACKs, lost segments."""
+        m = s.msg
+        faults = p.Fault(m.fault_bits & 0xFF)
         stops = self.link.stats["stop_sent"]
         if stops != self._stops_seen:
             self._stops_seen = stops
@@ -860,17 +920,7 @@ class Adapter:
             if self.mirror.valid:
                 self._event("mcu_stopping", state=p.McuState(m.state).name, faults=_fault_names(faults))
             self.mirror.invalidate()
-        if faults & p.Fault.WATCHDOG and m.state == p.McuState.FAULT:
-            if self._recoveries >= self.config.watchdog_recoveries:
-                raise AdapterError(f"watchdog fault {self._recoveries + 1} times: the link keeps going quiet")
-            self._recoveries += 1
-            self._event("watchdog_clear", n=self._recoveries)
-            try:
-                self.link.clear()
-            except LinkError as e:
-                if self.link.error is not None:
-                    raise
-                self._event("clear_failed", error=str(e))  # tried again next period
+        self._recover(s)
         for f in list(self.link.nacks):
             nack = f.msg
             if f.seq in self._nacks_seen or not isinstance(nack, p.Nack):
@@ -905,6 +955,8 @@ class Adapter:
         v0c = np.clip(v0, -self.v_max, self.v_max)
         if np.any(np.abs(v0c - v0) > 1e-6 * self.v_max):
             self._event("speed_clamp", joints=_joint_list(v0c != v0), v0=v0.tolist())
+        q0, v0c, snapped = snap_to_line(q0, v0c, target, self.v_max)
+        self.counters["on_line"] += int(snapped)
         try:
             seg = plan(q0, target, self.v_max, self.a_max, v0=v0c, tick=self.link.tick, limits=(self.q_min, self.q_max))
             cmd = p.SegmentCmd.from_segment(seg)

@@ -71,7 +71,7 @@ from envs.config import PickConfig, VisionConfig
 from envs.observation import Target, pose_errors
 from envs.robot import kinematics as K
 from envs.robot import params as P
-from envs.robot.trapezoid import Segment
+from envs.robot.trapezoid import Segment, plan
 from envs.scene.sampler import MIXES
 from policies.deploy import adapter as _adapter  # noqa: F401  (makes protocol's CRC thread-safe)
 from policies.deploy import protocol as p
@@ -170,7 +170,12 @@ class _Wire:
         self.stats = Counter()
 
     def baud(self) -> int | None:
-        return self.cfg.baud or termios_baud(self.slave)
+        if self.cfg.baud:
+            return self.cfg.baud
+        b = termios_baud(self.slave)
+        if b is not None:
+            self._baud = b
+        return b if b is not None else getattr(self, "_baud", None)
 
     def _line_time(self, n: int) -> float:
         baud = self.baud() if self.cfg.line_rate else None
@@ -416,6 +421,7 @@ class Emulator:
         self._pending_cmds: dict[int, p.SegmentCmd] = {}  # id(queued Segment) -> its command
         self._running: Segment | None = None
         self._torque_time = 0.0
+        self._frac = 0.0  # s into the current physics step at which the frame being handled arrived
         # simulated time
         self.steps = 0
         self._next_tel: int | None = None
@@ -677,6 +683,10 @@ class Emulator:
                 self._nack(seq, mtype, p.NackReason.BAD_VALUE, "values not acceptable (NaN, Inf, enum)")
             return
         seq, msg = item
+        # where in the current physics step the frame arrived, on the controller's 1 ms tick: an
+        # IMMEDIATE segment replaces the motion from that tick on, not from the next physics step
+        t_tick = math.ceil((wall - self._wall0) * self.cfg.time_scale / self.tick - 1e-6) * self.tick
+        self._frac = min(max(t_tick - self.steps * self.dt, 0.0), self.dt)
         if msg.TYPE not in HOST_TYPES:
             self.events["unexpected"] += 1
             return
@@ -766,7 +776,18 @@ class Emulator:
         a_max = ctrl.a_max
         try:
             ctrl.a_max = a_max * decel
-            ctrl.stop()
+            try:
+                ctrl.stop()
+            except ValueError:
+                # LowerController.stop (unlike command) does not clip the setpoint into the range, and
+                # a float32 q0 at a limit lies a hair past it: plan the same stop from the clipped one
+                self.events["stop_clipped"] += 1
+                q0, v0 = ctrl.setpoint()
+                q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)
+                target = np.clip(q0 + v0 * np.abs(v0) / (2 * ctrl.a_max), P.JOINT_LOWER, P.JOINT_UPPER)
+                ctrl.queue.clear()
+                ctrl.segment = None
+                ctrl.enqueue(plan(q0, target, ctrl.v_max, ctrl.a_max, v0=v0, tick=ctrl.tick))
         finally:
             ctrl.a_max = a_max
         self._stop_seg = ctrl.segment
@@ -796,7 +817,7 @@ class Emulator:
             q_ref = self._queued[-1][0].q1 if self._queued else self.ctrl.segment.q1
             v_ref = np.zeros(N_JOINTS)
         else:
-            q_ref, v_ref = self.ctrl.setpoint()
+            q_ref, v_ref = self._arrival_setpoint()
         dq0 = np.abs(np.asarray(cmd.q0) - q_ref)
         dv0 = np.abs(np.asarray(cmd.v0) - v_ref)
         if np.any(dq0 > self.cfg.pos_tol) or np.any(dv0 > self.cfg.vel_tol):
@@ -819,19 +840,29 @@ class Emulator:
             self._pending_cmds[id(seg)] = cmd
             ctrl.enqueue(seg)
             return
-        q_set, v_set = ctrl.setpoint()
+        q_set, v_set = self._arrival_setpoint()
         ctrl.queue.clear()
         self._queued.clear()
         self._pending_cmds.clear()
         ctrl.segment = None
-        ctrl.enqueue(seg)  # idle now: starts at once, from the next physics step
+        ctrl.enqueue(seg)  # idle now: starts at once ...
+        ctrl.t_seg = -self._frac  # ... at the tick it arrived (the next physics step samples dt - frac)
         self._running = seg
         self._stop_seg = None
         self.last_applied = seq
         self._log_applied(seq, cmd, cmd.start_mode.name, q_set, v_set)
 
+    def _arrival_setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's setpoint at the tick the current frame arrived."""
+        ctrl = self.ctrl
+        if ctrl.segment is None:
+            return ctrl.hold.copy(), np.zeros(N_JOINTS)
+        q, qd, _ = ctrl.segment.sample(ctrl.t_seg + self._frac)
+        return q, qd
+
     def _log_applied(self, seq: int, cmd: p.SegmentCmd, mode: str, q_set: np.ndarray, v_set: np.ndarray) -> None:
-        self.applied.append(AppliedSegment(seq, self.sim_time, mode, cmd, np.array(q_set), np.array(v_set), self.config))
+        t = self.sim_time + (self._frac if mode != "QUEUED" else 0.0)
+        self.applied.append(AppliedSegment(seq, t, mode, cmd, np.array(q_set), np.array(v_set), self.config))
 
     def _watchdog(self, now: float) -> None:
         if self._wd_last is None or self.faults & p.Fault.WATCHDOG:

@@ -527,3 +527,26 @@ def test_scene_is_the_environments(emulator) -> None:
     np.testing.assert_array_equal(em.scene.q_goal, env.scene.q_goal)
     np.testing.assert_array_equal(em.camera_target.point, env.camera_target.point)
     assert len(em.seen_layout.branches) == len(env.seen_layout().branches)
+
+
+def test_stop_right_after_a_moving_start_at_a_limit(emulator, host_factory) -> None:
+    """q_start has J4 at its +90 deg limit, whose float32 lies a hair past it. A STOP landing on the
+    first step of a segment that leaves from there with a velocity must still decelerate (the
+    controller's stop() does not clip that setpoint and its planner refuses it)."""
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q0 = em.scene.q_start.copy()
+    q0[3] = P.JOINT_UPPER[3]
+    v0 = np.zeros(6)
+    v0[3] = -0.2
+    cmd = p.SegmentCmd.from_segment(plan(q0, q0 - 0.1 * np.abs(AWAY), v0=v0))
+    assert cmd.q0[3] > P.JOINT_UPPER[3]  # float32 round-off
+    with em._lock:
+        em.ctrl.queue.clear()
+        em.ctrl.segment, em.ctrl.t_seg = cmd.to_segment(), 0.0
+        em._stop(decel=1.0)
+        assert em.events["stop_clipped"] == 1
+        assert em.state() == p.McuState.STOPPING
+    assert wait_for(lambda: em.ctrl.idle and host.latest().state == p.McuState.IDLE, timeout=5)
+    assert em.running and em.error is None
