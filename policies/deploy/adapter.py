@@ -14,7 +14,9 @@ ticks, so the host keeps step with an MCU that runs faster or slower than the wa
      accelerations are checked against the limits sent in CONFIG; every clamp and refusal is logged;
   5. plans the trapezoid segment (envs.robot.trapezoid.plan, the environment's motion law) from the
      controller's setpoint, which the host mirrors from the segments it sent, the controller clock
-     and TELEMETRY's last_applied_seq, and sends it (IMMEDIATE, newest wins).
+     and TELEMETRY's last_applied_seq, and sends it (IMMEDIATE, newest wins). A predicted start that
+     moves along the line to the new target to within float32 noise is put exactly on it
+     (snap_to_line), so that the law keeps streamed straight moves straight as it does in the env.
 
 The mirror (SetpointMirror) predicts where the MCU's setpoint will be when the segment arrives: a
 constant latency cancels out (both starts are estimated with it), NACKed and lost segments are taken

@@ -21,6 +21,8 @@ MCU behaviour (docs/protocol.md Sections 4-7):
   - frames that fail checks 1-7 (COBS, length, CRC, version, header, type, size) are dropped and
     counted; a frame with a trusted header but unacceptable values (NaN, Inf, bad enum) is answered
     NACK BAD_VALUE and never executed;
+  - an IMMEDIATE SEGMENT replaces the motion from the 1 ms tick on which it arrived (inside the
+    physics step), its continuity checked against the setpoint at that tick;
   - SEGMENT is refused, in this order, with NACK BAD_JOINT_COUNT, NOT_READY (no HANDSHAKE/CONFIG),
     ESTOP_LATCHED, FAULT_ACTIVE, STALE_SEQ (newest wins), BAD_VALUE (phases that do not end at q1 at
     rest), LIMIT (positions q0, the phase-1 turning point, the phase ends and q1 against

@@ -463,3 +463,44 @@ def test_deploy_check_three_scenes(tmp_path: Path) -> None:
     assert not res["errors"]
     md = out.with_suffix(".md").read_text()
     assert "| environment |" in md and "| deployed" in md
+
+
+def test_streamed_line_stays_straight_through_the_float32_wire() -> None:
+    """The motion law keeps a re-plan along the line only for states on it to 1e-7; a start state
+    predicted from float32 segments is ~1e-6 off, and snap_to_line puts it back (the env's law)."""
+    from envs.robot.trapezoid import plan
+    from policies.deploy.adapter import snap_to_line
+
+    q0 = P.Q_PRE_PICK.copy()
+    q0[3] = 1.0
+    d = np.array([0.3, 0.02, 0.4, -0.3, 0.2, -0.25])
+    seg = p.SegmentCmd.from_segment(plan(q0, q0 + 0.3 * d)).to_segment()
+    q, v, _ = seg.sample(0.4)
+    target = q0 + 0.6 * d
+    assert len(set(np.round(plan(q, target, v0=v).t_acc, 9))) > 1  # unsnapped: per-joint profiles
+    qs, vs, ok = snap_to_line(q, v, target, P.V_MAX)
+    assert ok and np.max(np.abs(qs - q)) <= 1e-6 and np.linalg.norm(vs - v) <= 1e-4 * np.linalg.norm(v)
+    straight = plan(qs, target, v0=vs)
+    assert len(set(np.round(straight.t_acc, 12))) == 1  # one law for all joints: the straight line
+    ts = np.linspace(0, straight.duration, 50)
+    path = straight.sample(ts)[0]
+    frac = (path - qs) / (target - qs)
+    assert np.allclose(frac, frac[:, :1], atol=1e-9)
+    # a genuine change of direction is not snapped
+    turned = v + 0.05 * np.linalg.norm(v) * np.array([1, 0, -1, 0, 0, 0])
+    assert not snap_to_line(q, turned, target, P.V_MAX)[2]
+
+
+def test_watchdog_fault_before_the_first_step_is_cleared(emulator) -> None:
+    em = emulator(scene_seed=3)
+
+    class SlowStart(Adapter):
+        def connect(self) -> None:
+            super().connect()
+            with em._lock:  # as if the host had stalled for more than 3 heartbeat periods
+                em._raise_fault(p.Fault.WATCHDOG)
+
+    with Link(em.port) as link:
+        ad = SlowStart(link, ScriptedPolicy(), DictTarget(em.twin()), AdapterConfig(max_time=10, settle=False))
+        summary = ad.run(until=lambda: em.reached_at is not None)
+    assert summary["counters"]["watchdog_clear"] == 1 and em.reached_at is not None
