@@ -214,8 +214,15 @@ class SceneSampler:
                 best = Scene(layout, q_start, q_goal, occ, bucket, tries)
                 if occ.bucket == bucket:
                     return best
-        if best is None:
-            raise RuntimeError(f"no collision-free scene in {self.max_tries} tries")
+        while best is None:  # nothing collision-free for this bucket: a scene without occluders
+            q_start = np.clip(P.Q_PRE_PICK + rng.normal(0, START_NOISE), P.JOINT_LOWER, P.JOINT_UPPER)
+            q_goal, fruit, parent = self._fruit_and_parent(self._goal(rng), rng)
+            layout = Layout(fruit=fruit, row_x=parent.start[0], branches=(parent,))
+            self.h.apply(self.data, layout)
+            tries += 1
+            if not (self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start)):
+                occ = O.measure(self.model, self.data, self._camera_pos(q_start), fruit, q_start, q_goal)
+                best = Scene(layout, q_start, q_goal, occ, bucket, tries)
         self.h.apply(self.data, best.layout)
         return best
 
