@@ -240,6 +240,7 @@ class DragonFruitPickEnv(gym.Env):
 
     def _obs(self) -> np.ndarray:
         c = self.controller
+        mujoco.mj_kinematics(self.model, self.data)  # geom poses at the current q (mj_step leaves them one step old)
         return self.observer.build(
             c.q, c.qd, self.q_cmd, self._cam, self._cam_valid, self._cam_age, self._visible, 1.0 - self.steps / self.config.max_steps, g=self._tcp()
         )

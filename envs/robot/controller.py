@@ -144,6 +144,7 @@ class LowerController:
     def stop(self) -> None:
         """Controlled stop: decelerate along the current path at the acceleration limit."""
         q0, v0 = self.setpoint()
+        q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)  # sampling round-off at a limit
         if not np.any(v0):
             self.queue.clear()
             self.segment, self.hold = None, q0

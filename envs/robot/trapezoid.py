@@ -344,14 +344,16 @@ def plan(
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
         v0 = np.zeros(n)
     elif (rate := _rate_along(dist, v0)) is not None:
-        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _along_line(dist, rate, v_max, a_max, tick)
+        T, t_acc, t_dec, a_acc, v_cruise, a_dec, rate = _along_line(dist, rate, v_max, a_max, tick)
+        v0 = dist * rate  # v0 projected onto the line (it differed by at most the tolerance)
     else:
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _moving(dist, v0, v_max, a_max, tick)
     return Segment(q0, v0, q1, T, t_acc, t_dec, a_acc, v_cruise, a_dec)
 
 
-def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-7) -> float | None:
-    """s' if v0 = dist * s' with s' > 0 (moving along the line toward q1), else None."""
+def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-4) -> float | None:
+    """s' if v0 = dist * s' with s' > 0 (moving along the line toward q1), else None. The tolerance
+    admits states that went through float32 (the serial link) and are still on the line."""
     moving = np.abs(dist) > 1e-9  # below this the per-joint law is the better conditioned one
     if not moving.any() or np.any(v0[~moving] != 0.0) or np.any(dist[~moving] != 0.0):
         return None
@@ -369,9 +371,10 @@ def _along_line(dist, rate, v_max, a_max, tick):
     ad = np.abs(dist[moving])
     v_line = float(np.min(v_max[moving] / ad))
     a_line = float(np.min(a_max[moving] / ad))
-    T, ta, td, aa, vc, adec = _moving(np.ones(1), np.array([min(rate, v_line)]), np.array([v_line]), np.array([a_line]), tick)
+    rate = min(rate, v_line)
+    T, ta, td, aa, vc, adec = _moving(np.ones(1), np.array([rate]), np.array([v_line]), np.array([a_line]), tick)
     n = dist.shape[0]
-    return T, np.full(n, ta[0]), np.full(n, td[0]), dist * aa[0], dist * vc[0], dist * adec[0]
+    return T, np.full(n, ta[0]), np.full(n, td[0]), dist * aa[0], dist * vc[0], dist * adec[0], rate
 
 
 def plan_batch(

@@ -64,29 +64,6 @@ from policies.deploy.link import Link, LinkError, TelemetrySample
 log = logging.getLogger(__name__)
 
 
-class _LockedCrc:
-    """protocol.py's module-level crc.Calculator keeps its register between init/update/digest, so
-    two threads computing CRCs at once (a Link's reader, heartbeat and sender; an in-process
-    emulator) corrupt each other's results: valid frames fail their CRC, frames go out with a wrong
-    one. Until protocol.py serialises it, every user of the deploy package gets this wrapper."""
-
-    def __init__(self, calc: Any) -> None:
-        self._calc = calc
-        self._lock = threading.Lock()
-
-    def checksum(self, data: bytes) -> int:
-        with self._lock:
-            return self._calc.checksum(data)
-
-
-def _thread_safe_crc() -> None:
-    calc = getattr(p, "_CRC32_MPEG2", None)
-    if calc is not None and not isinstance(calc, _LockedCrc):
-        p._CRC32_MPEG2 = _LockedCrc(calc)
-
-
-_thread_safe_crc()
-
 N = P.N_JOINTS
 TARGET_FORMAT = "dragonpick-target/1"
 #: Row of the stakes and cable when a target file gives no layout (x of the row frame in the MJCF).

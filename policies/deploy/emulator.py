@@ -778,18 +778,7 @@ class Emulator:
         a_max = ctrl.a_max
         try:
             ctrl.a_max = a_max * decel
-            try:
-                ctrl.stop()
-            except ValueError:
-                # LowerController.stop (unlike command) does not clip the setpoint into the range, and
-                # a float32 q0 at a limit lies a hair past it: plan the same stop from the clipped one
-                self.events["stop_clipped"] += 1
-                q0, v0 = ctrl.setpoint()
-                q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)
-                target = np.clip(q0 + v0 * np.abs(v0) / (2 * ctrl.a_max), P.JOINT_LOWER, P.JOINT_UPPER)
-                ctrl.queue.clear()
-                ctrl.segment = None
-                ctrl.enqueue(plan(q0, target, ctrl.v_max, ctrl.a_max, v0=v0, tick=ctrl.tick))
+            ctrl.stop()  # clips a float32 setpoint that lies a hair past a limit
         finally:
             ctrl.a_max = a_max
         self._stop_seg = ctrl.segment

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import math
 import struct
+import zlib
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, NamedTuple
 
-import crc as _crc
 import numpy as np
 from cobs import cobs
 
@@ -37,22 +37,19 @@ ACK_RETRIES = 5  # tries before the host gives up
 DEFAULT_TICK = 1e-3  # s, matches envs.robot.params.CONTROL_TICK
 DEFAULT_BAUDRATE = 921_600
 
-_CRC32_MPEG2 = _crc.Calculator(
-    _crc.Configuration(
-        width=32,
-        polynomial=0x04C11DB7,
-        init_value=0xFFFFFFFF,
-        final_xor_value=0x00000000,
-        reverse_input=False,
-        reverse_output=False,
-    ),
-    optimized=True,
-)
+#: Byte bit-reversal table: CRC-32/MPEG-2 is zlib's (reflected) CRC-32 on bit-reversed input with
+#: the result bit-reversed and without its final xor, so zlib's C code computes it, with no shared state.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def _bitrev32(x: int) -> int:
+    return int(f"{x:032b}"[::-1], 2)
 
 
 def crc32_mpeg2(data: bytes) -> int:
-    """CRC-32/MPEG-2 of a byte string (poly 0x04C11DB7, init 0xFFFFFFFF, no reflection, no xor)."""
-    return int(_CRC32_MPEG2.checksum(bytes(data)))
+    """CRC-32/MPEG-2 of a byte string (poly 0x04C11DB7, init 0xFFFFFFFF, no reflection, no xor):
+    what the STM32F4's CRC unit computes. Thread-safe (zlib keeps no state between calls)."""
+    return _bitrev32(zlib.crc32(bytes(data).translate(_REV8)) ^ 0xFFFFFFFF)
 
 
 class MsgType(IntEnum):

@@ -372,3 +372,21 @@ def test_bad_input_without_names():
         plan_batch([[0.0], [np.inf]], [[1.0], [0.0]], 1.0, 1.0)
     with pytest.raises(ValueError, match=r"q1 has 1 segments, expected 2"):
         plan_batch([[0.0], [0.0]], [[1.0]], 1.0, 1.0)
+
+
+def test_replan_along_the_line_stays_on_it_and_arrives():
+    """Streaming targets further along one line (and a float32 round trip of the state) keeps the
+    straight line: every sample lies on it, and the segment ends at its target."""
+    q0 = np.array([0.0, 0.3, 0.1, 1.0, -1.0, 0.2])
+    q_far = q0 + np.array([0.5, 0.05, -0.3, -0.4, 0.6, 0.2])
+    first = plan(q0, q0 + 0.3 * (q_far - q0))
+    q, qd, _ = first.sample(0.5 * first.duration)
+    q32, qd32 = q.astype(np.float32).astype(float), qd.astype(np.float32).astype(float)
+    seg = plan(q32, q_far, v0=qd32)
+    assert np.allclose(seg.v0, qd32, rtol=1e-4, atol=1e-9)
+    qs, _, _ = seg.sample(np.linspace(0, seg.duration, 200))
+    d = q_far - q32
+    s = (qs - q32) @ d / (d @ d)
+    off = qs - (q32 + s[:, None] * d)
+    assert np.abs(off).max() < 1e-9
+    assert np.allclose(seg.sample(seg.duration)[0], q_far, atol=1e-9)

@@ -466,8 +466,8 @@ def test_deploy_check_three_scenes(tmp_path: Path) -> None:
 
 
 def test_streamed_line_stays_straight_through_the_float32_wire() -> None:
-    """The motion law keeps a re-plan along the line only for states on it to 1e-7; a start state
-    predicted from float32 segments is ~1e-6 off, and snap_to_line puts it back (the env's law)."""
+    """A start state predicted from float32 segments is ~1e-6 off the line; the motion law's
+    tolerance (1e-4) keeps the re-plan on the line, and snap_to_line projects it exactly."""
     from envs.robot.trapezoid import plan
     from policies.deploy.adapter import snap_to_line
 
@@ -477,7 +477,7 @@ def test_streamed_line_stays_straight_through_the_float32_wire() -> None:
     seg = p.SegmentCmd.from_segment(plan(q0, q0 + 0.3 * d)).to_segment()
     q, v, _ = seg.sample(0.4)
     target = q0 + 0.6 * d
-    assert len(set(np.round(plan(q, target, v0=v).t_acc, 9))) > 1  # unsnapped: per-joint profiles
+    assert len(set(np.round(plan(q, target, v0=v).t_acc, 12))) == 1  # unsnapped: still the line law
     qs, vs, ok = snap_to_line(q, v, target, P.V_MAX)
     assert ok and np.max(np.abs(qs - q)) <= 1e-6 and np.linalg.norm(vs - v) <= 1e-4 * np.linalg.norm(v)
     straight = plan(qs, target, v0=vs)

@@ -532,7 +532,7 @@ def test_scene_is_the_environments(emulator) -> None:
 def test_stop_right_after_a_moving_start_at_a_limit(emulator, host_factory) -> None:
     """q_start has J4 at its +90 deg limit, whose float32 lies a hair past it. A STOP landing on the
     first step of a segment that leaves from there with a velocity must still decelerate (the
-    controller's stop() does not clip that setpoint and its planner refuses it)."""
+    controller's stop() clips that setpoint before planning)."""
     em = emulator()
     host = host_factory(em.port)
     host.open_session()
@@ -546,7 +546,6 @@ def test_stop_right_after_a_moving_start_at_a_limit(emulator, host_factory) -> N
         em.ctrl.queue.clear()
         em.ctrl.segment, em.ctrl.t_seg = cmd.to_segment(), 0.0
         em._stop(decel=1.0)
-        assert em.events["stop_clipped"] == 1
         assert em.state() == p.McuState.STOPPING
     assert wait_for(lambda: em.ctrl.idle and host.latest().state == p.McuState.IDLE, timeout=5)
     assert em.running and em.error is None
