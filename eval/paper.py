@@ -585,7 +585,7 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
           "'in both modes' where our mechanical J6 power is near zero. Our unplanned means are higher mostly "
           "because about the same work is done in less time "
           f"(J4 over one pick: {eu[3]:.1f} J unplanned vs {ep[3]:.1f} J planned).",
-          f"- The real arm has friction, backlash and structural resonance (Sec. 6.3 blames resonance for the "
+          "- The real arm has friction, backlash and structural resonance (Sec. 6.3 blames resonance for the "
           "unplanned torque spikes); the model is rigid and frictionless.",
           f"- The paper's own sums: 4.3 -> 11.4 W is indeed 62.28 %, but with the unplanned means of Sec. 6.2 J4 "
           f"is 41.4 / {paper_sum:.1f} W = {100 * 41.4 / paper_sum:.0f} % of J3-J6, not 'more than 65 %' (our "

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.jsonable import jsonable as _jsonable
 from eval.stats import describe, rate, wilson
 
 SEED_STRIDE = 100003
@@ -69,23 +70,6 @@ STAGES = ("p1", "cut", "p2", "p3")
 def episode_seed(seed: int, index: int) -> int:
     """Environment seed of episode `index` in a run with seed `seed`."""
     return int(seed) * SEED_STRIDE + int(index)
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
 
 
 def strip_timing(obj: Any) -> Any:

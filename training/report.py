@@ -65,7 +65,7 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         "",
         "| item | value |",
         "| --- | --- |",
-        f"| file | policy.npz (weights + observation normalization, pickle-free; policies/learned.py) |",
+        "| file | policy.npz (weights + observation normalization, pickle-free; policies/learned.py) |",
         f"| steps | {summary['steps']:,} |",
         f"| wall time | {summary['wall_s'] / 60:.1f} min |",
         f"| machine | {summary['machine']} |",

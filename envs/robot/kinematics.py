@@ -212,7 +212,7 @@ def _candidates(p: np.ndarray, R: np.ndarray, n_grid: int) -> list[np.ndarray]:
 
     def plane(t1):
         c1, s1 = np.cos(t1), np.sin(t1)
-        ax, ay = c1 * a[0] + s1 * a[1], -s1 * a[0] + c1 * a[1]
+        ay = -s1 * a[0] + c1 * a[1]
         wx, wy = c1 * w[0] + s1 * w[1], -s1 * w[0] + c1 * w[1]
         th3 = np.arctan2(ay, a[2])
         s3, c3 = np.sin(th3), np.cos(th3)

@@ -74,7 +74,7 @@ def arm_body_xml() -> str:
 
     lo, hi = P.JOINT_LOWER, P.JOINT_UPPER
     r = LINK_RADIUS
-    arm = f'class="arm"'
+    arm = 'class="arm"'
     claws = []
     for k in range(4):  # the four claws, 90 degrees apart around the tool axis
         ang = k * np.pi / 2 + np.pi / 4

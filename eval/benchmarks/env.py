@@ -12,7 +12,6 @@ import time
 
 import gymnasium as gym
 import mujoco
-import numpy as np
 
 import envs  # noqa: F401
 from envs.picking import DragonFruitPickEnv

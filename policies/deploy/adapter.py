@@ -50,6 +50,7 @@ from typing import Any, Callable
 import mujoco
 import numpy as np
 
+from envs.jsonable import jsonable as _jsonable
 from envs.config import PickConfig
 from envs.observation import Observer, Target, pose_errors
 from envs.robot import kinematics as K
@@ -1033,22 +1034,6 @@ def _listable(x: Any) -> bool:
         return True
     except Exception:  # noqa: BLE001
         return False
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(float(x)) else repr(float(x))
-    return x if isinstance(x, str) or x is None else repr(x)
 
 
 # --- replay ------------------------------------------------------------------------------------------

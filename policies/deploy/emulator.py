@@ -61,7 +61,7 @@ import threading
 import time
 import tty
 from collections import Counter, deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,13 +69,13 @@ import mujoco
 import numpy as np
 from cobs import cobs
 
+from envs.jsonable import jsonable as _jsonable
 from envs.config import PickConfig, VisionConfig
 from envs.observation import Target, pose_errors
 from envs.robot import kinematics as K
 from envs.robot import params as P
-from envs.robot.trapezoid import Segment, plan
+from envs.robot.trapezoid import Segment
 from envs.scene.sampler import MIXES
-from policies.deploy import adapter as _adapter  # noqa: F401  (makes protocol's CRC thread-safe)
 from policies.deploy import protocol as p
 
 N_JOINTS = P.N_JOINTS
@@ -946,18 +946,6 @@ class Emulator:
 
 def _fault_names(f: p.Fault) -> list[str]:
     return [x.name for x in p.Fault if x & f]
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 # --- CLI ------------------------------------------------------------------------------------------
