@@ -89,7 +89,8 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
             f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {r['success_none']:.2f} | {r['success_partial']:.2f} | "
             f"{r['success_heavy']:.2f} | {r['success_all']:.2f} |"
         )
-    L += ["", "![learning curve](learning_curve.png)", ""]
+    if curve:
+        L += ["", "![learning curve](learning_curve.png)", ""]
     if last:
         L += [f"Final training-time evaluation: {last['success_all']:.2f} over all buckets.", ""]
     ev = _eval_rows(eval_dirs)
@@ -106,15 +107,17 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         summary = json.loads((args.run / "summary.json").read_text())
-        curve = read_curve(args.run / "learning_curve.csv")
+        curve_csv = args.run / "learning_curve.csv"
+        curve = read_curve(curve_csv) if curve_csv.exists() else []
     except (OSError, ValueError) as e:
         print(f"python -m training.report: error: {e}", file=sys.stderr)
         return 2
     dest = args.zoo / summary["name"]
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(args.run / "policy.npz", dest / "policy.npz")
-    plot_curve(curve, dest / "learning_curve.png", f"{summary['name']}: success per occlusion bucket")
-    (dest / "learning_curve.csv").write_text((args.run / "learning_curve.csv").read_text())
+    if curve:
+        plot_curve(curve, dest / "learning_curve.png", f"{summary['name']}: success per occlusion bucket")
+        (dest / "learning_curve.csv").write_text(curve_csv.read_text())
     (dest / "MODEL_CARD.md").write_text(model_card(summary, curve, args.eval))
     print(f"shipped {summary['name']} -> {dest}")
     return 0

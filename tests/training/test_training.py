@@ -112,3 +112,16 @@ def test_ctrl_c_saves_a_checkpoint(tmp_path):
     assert proc.returncode == 130, err.decode()[-2000:]
     assert (out / "checkpoints" / "latest.zip").exists()
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+
+
+def test_report_ships_the_policy_with_a_model_card(run_dir, tmp_path):
+    from policies.learned import load_policy as load
+    from training.report import main as report
+
+    out, _ = run_dir
+    assert report(["--run", str(out), "--zoo", str(tmp_path / "zoo")]) == 0
+    dest = tmp_path / "zoo" / "smoke"
+    card = (dest / "MODEL_CARD.md").read_text()
+    assert "| steps |" in card and "machine" in card
+    assert load(dest / "policy.npz").kind == "residual"
+    assert report(["--run", str(tmp_path / "nothing")]) == 2
