@@ -1,6 +1,8 @@
 """DragonFruitPick-v0 on the real MuJoCo scene: API conformance, determinism, task semantics."""
 
 import dataclasses
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -200,8 +202,24 @@ def test_privileged_state_is_kept_apart():
 
 
 def test_rgb_array_render_headless():
-    env = DragonFruitPickEnv(render_mode="rgb_array")
-    env.reset(seed=0)
-    img = env.render()
-    env.close()
-    assert img.shape == (480, 640, 3) and img.dtype == np.uint8 and img.std() > 5
+    # In a child process: Mesa's llvmpipe and the LLVM inside triton (imported by torch's optimizers
+    # later in this test session) crash when Mesa is loaded first (README, "Rendering").
+    code = (
+        "import envs; from envs.picking import DragonFruitPickEnv; "
+        "e = DragonFruitPickEnv(render_mode='rgb_array'); e.reset(seed=0); img = e.render(); e.close(); "
+        "print(img.shape, img.dtype, float(img.std()))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    shape, dtype, std = out.stdout.strip().rsplit(" ", 2)[0], out.stdout.split()[-2], float(out.stdout.split()[-1])
+    assert shape.startswith("(480, 640, 3)") and dtype == "uint8" and std > 5
+
+
+def test_view_cli_writes_png_and_mp4(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "envs.view", "--seed", "3", "--bucket", "heavy", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "scene.png").stat().st_size > 10_000 and (tmp_path / "episode.mp4").stat().st_size > 10_000
+    assert "heavy" in out.stdout
