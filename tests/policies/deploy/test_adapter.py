@@ -6,11 +6,10 @@ corruption and 5 % frame loss; the CLI's errors, replay, and eval.deploy_check o
 from __future__ import annotations
 
 import json
-import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +39,7 @@ from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation, 
 from policies.deploy.link import Link, TelemetrySample
 from policies.scripted import ScriptedPolicy
 
-SCALE = 2.0
+SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -50,31 +49,6 @@ def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
             return True
         time.sleep(0.005)
     return cond()
-
-
-@pytest.fixture(autouse=True)
-def fast_thread_switch() -> Iterator[None]:
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    yield
-    sys.setswitchinterval(old)
-
-
-@pytest.fixture
-def emulator() -> Iterator[Callable[..., Emulator]]:
-    started: list[Emulator] = []
-
-    def make(**kw: object) -> Emulator:
-        kw.setdefault("scene_seed", 1)
-        kw.setdefault("mix", "clear")
-        kw.setdefault("time_scale", SCALE)
-        em = Emulator(EmulatorConfig(**kw)).start()  # type: ignore[arg-type]
-        started.append(em)
-        return em
-
-    yield make
-    for em in started:
-        em.stop()
 
 
 # --- a link without a wire, for the adapter's own logic ---------------------------------------------

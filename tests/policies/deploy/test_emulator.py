@@ -24,12 +24,12 @@ from cobs import cobs
 from envs.robot import params as P
 from envs.robot.trapezoid import plan
 from policies.deploy import protocol as p
-from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation, phase_error
+from policies.deploy.emulator import limit_violation, phase_error
 from policies.deploy.link import Link
 
 ROOT = Path(__file__).resolve().parents[3]
 PY = sys.executable
-SCALE = 2.0
+SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
 CONFIG = p.Config.from_params()
 #: A direction away from the joint limits at the pre-picking pose (J4 starts at its +90 deg limit).
 AWAY = np.array([1.0, 0.2, 1.0, -1.0, 1.0, 1.0])
@@ -42,32 +42,6 @@ def wait_for(cond: Callable[[], bool], timeout: float = 5.0, step: float = 0.005
             return True
         time.sleep(step)
     return cond()
-
-
-@pytest.fixture(autouse=True)
-def fast_thread_switch() -> Iterator[None]:
-    """The emulator shares the GIL with the host threads in these tests: switch often."""
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    yield
-    sys.setswitchinterval(old)
-
-
-@pytest.fixture
-def emulator() -> Iterator[Callable[..., Emulator]]:
-    started: list[Emulator] = []
-
-    def make(**kw: object) -> Emulator:
-        kw.setdefault("scene_seed", 1)
-        kw.setdefault("mix", "clear")
-        kw.setdefault("time_scale", SCALE)
-        em = Emulator(EmulatorConfig(**kw)).start()  # type: ignore[arg-type]
-        started.append(em)
-        return em
-
-    yield make
-    for em in started:
-        em.stop()
 
 
 def raw_frame(mtype: int, seq: int, payload: bytes) -> bytes:
