@@ -72,7 +72,7 @@ class TrainConfig:
     total_steps: int = 600_000
     seed: int = 0
     n_envs: int = 2
-    vec_env: str = "subproc"  # measured faster here than dummy for this env (docs/reports/training.md)
+    vec_env: str = "dummy"  # measured 1.8x faster than subproc on 2 cores (docs/reports/bench.txt)
     residual: bool = True
     residual_scale: float = 0.5
     eval_every: int = 50_000
