@@ -75,6 +75,8 @@ class TrainConfig:
     vec_env: str = "dummy"  # measured 1.8x faster than subproc on 2 cores (docs/reports/bench.txt)
     residual: bool = True
     residual_scale: float = 0.5
+    #: reward progress along the planner's path instead of the straight line (training/wrappers.py)
+    path_shaping: bool = False
     eval_every: int = 50_000
     eval_episodes: int = 30  # per bucket
     checkpoint_every: int = 50_000
@@ -92,6 +94,8 @@ class TrainConfig:
         if not isinstance(self.residual, bool):
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)
+        if not isinstance(self.path_shaping, bool):
+            raise ValueError(f"training config field 'path_shaping' = {self.path_shaping!r}, expected true or false")
         _num("eval_every", self.eval_every, 1, 1e9, True)
         _num("eval_episodes", self.eval_episodes, 0, 10_000, True)
         _num("checkpoint_every", self.checkpoint_every, 1, 1e9, True)

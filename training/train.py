@@ -28,7 +28,7 @@ from training.wrappers import make_env
 def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
     def f():
         torch.set_num_threads(1)
-        return make_env(cfg.env_config(), cfg.residual, cfg.residual_scale, seed=cfg.seed * 1000 + rank, monitor=monitor)
+        return make_env(cfg.env_config(), cfg.residual, cfg.residual_scale, seed=cfg.seed * 1000 + rank, monitor=monitor, path_shaping=cfg.path_shaping)
 
     return f
 

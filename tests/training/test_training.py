@@ -125,3 +125,24 @@ def test_report_ships_the_policy_with_a_model_card(run_dir, tmp_path):
     assert "| steps |" in card and "machine" in card
     assert load(dest / "policy.npz").kind == "residual"
     assert report(["--run", str(tmp_path / "nothing")]) == 2
+
+
+def test_path_to_go_measures_the_path_left():
+    from training.wrappers import path_to_go
+
+    path = np.array([[0, 0.3, 0, 0, 0, 0], [1, 0.3, 0, 0, 0, 0], [1, 0.3, 1, 0, 0, 0]], float)
+    assert path_to_go(path, path[0]) == pytest.approx(2.0)
+    assert path_to_go(path, path[-1]) == pytest.approx(0.0)
+    assert path_to_go(path, np.array([0.5, 0.3, 0, 0, 0, 0])) == pytest.approx(1.5)
+    off = np.array([0.5, 0.3, 0, 0.1, 0, 0])  # 0.1 off the path counts as distance to it
+    assert path_to_go(path, off) == pytest.approx(1.6)
+
+
+def test_path_shaping_replaces_the_progress_term_and_keeps_the_sum():
+    env = make_env(PickConfig(mix="heavy"), True, 0.3, 0, monitor=False, path_shaping=True)
+    env.reset(seed=3)
+    assert len(env.composer.planner.path) > 1
+    for _ in range(10):
+        _, r, term, trunc, info = env.step(np.zeros(6))
+        assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
+        assert info["reward_terms"]["progress"] >= -1e-9  # following the path never loses progress
