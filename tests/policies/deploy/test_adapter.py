@@ -9,7 +9,6 @@ import json
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -38,17 +37,10 @@ from policies.deploy.adapter import (
 from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation, phase_error
 from policies.deploy.link import Link, TelemetrySample
 from policies.scripted import ScriptedPolicy
+from waiting import wait_for
 
 SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
 
-
-def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
 
 
 # --- a link without a wire, for the adapter's own logic ---------------------------------------------

@@ -26,6 +26,7 @@ from envs.robot.trapezoid import plan
 from policies.deploy import protocol as p
 from policies.deploy.emulator import limit_violation, phase_error
 from policies.deploy.link import Link
+from waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
 PY = sys.executable
@@ -34,14 +35,6 @@ CONFIG = p.Config.from_params()
 #: A direction away from the joint limits at the pre-picking pose (J4 starts at its +90 deg limit).
 AWAY = np.array([1.0, 0.2, 1.0, -1.0, 1.0, 1.0])
 
-
-def wait_for(cond: Callable[[], bool], timeout: float = 5.0, step: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(step)
-    return cond()
 
 
 def raw_frame(mtype: int, seq: int, payload: bytes) -> bytes:

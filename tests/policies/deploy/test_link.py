@@ -16,17 +16,10 @@ import pytest
 from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 from policies.deploy.link import Link, LinkError, TelemetrySample
+from waiting import wait_for
 
 CONFIG = p.Config(v_max=[0.5] * 6, a_max=[0.3] * 6, q_min=[-3.0] * 6, q_max=[3.0] * 6)
 
-
-def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
 
 
 def segment(q1: float) -> Segment:
