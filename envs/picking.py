@@ -9,6 +9,7 @@ state for a critic is kept apart in `privileged_observation()`.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -131,8 +132,6 @@ class DragonFruitPickEnv(gym.Env):
 
     def set_mix(self, mix: dict[str, float] | str) -> None:
         """Change the occlusion mix of future resets (a curriculum uses it); validated."""
-        import dataclasses
-
         self.config = dataclasses.replace(self.config, mix=mix).validate()
 
     # -- what the robot knows (the view a policy gets; the deployment adapter offers the same) ----

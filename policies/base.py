@@ -7,6 +7,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from envs.observation import Target
+from envs.robot.kinematics import tool_rotation
 from envs.scene.orchard import Layout
 
 
@@ -41,8 +42,6 @@ class Policy(Protocol):
 
 def roll_for(cam: Target) -> float:
     """Roll about the approach axis that lines the claws up with the seen stem direction (mod 90 deg)."""
-    from envs.robot.kinematics import tool_rotation
-
     R0 = tool_rotation(cam.approach, 0.0)
     psi = np.arctan2(cam.roll_ref @ R0[:, 1], cam.roll_ref @ R0[:, 0])
     return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)

@@ -194,7 +194,7 @@ def test_segment_refusals(emulator, host_factory) -> None:
         t = time.monotonic()
         if isinstance(msg, bytes):
             host.write(msg)
-            return host.reply(seq, timeout=0.5, since=t)  # type: ignore[arg-type]
+            return host.reply(seq, since=t)  # type: ignore[arg-type]
         return host.reply(host.send(msg, seq), since=t)
 
     r = answer(CONFIG)
