@@ -110,6 +110,9 @@ class EmulatorConfig:
     mix: str = "default"
     vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
     time_scale: float = 1.0  # simulated seconds per wall-clock second
+    #: heartbeat periods without a valid frame before the watchdog stops the arm (protocol: 3);
+    #: more only for tests whose subject is not the watchdog, on a loaded machine
+    watchdog_misses: int = p.WATCHDOG_MISSES
     corrupt: float = 0.0  # per byte, both directions
     drop: float = 0.0  # per frame, both directions
     latency: float = 0.0  # s added to every frame, each direction
@@ -546,7 +549,7 @@ class Emulator:
             if self._next_tel is not None:
                 due = min(due, self._wall0 + self._next_tel * self.dt / self.cfg.time_scale)
             if self._wd_last is not None and not (self.faults & p.Fault.WATCHDOG):
-                due = min(due, self._wd_last + p.WATCHDOG_MISSES * self.hb_period)
+                due = min(due, self._wd_last + self.cfg.watchdog_misses * self.hb_period)
             timeout = max(0.0, due - time.monotonic())
             try:
                 ready, _, _ = select.select([self._master], [], [], timeout)
@@ -858,7 +861,7 @@ class Emulator:
     def _watchdog(self, now: float) -> None:
         if self._wd_last is None or self.faults & p.Fault.WATCHDOG:
             return
-        if now - self._wd_last > p.WATCHDOG_MISSES * self.hb_period:
+        if now - self._wd_last > self.cfg.watchdog_misses * self.hb_period:
             self.events["watchdog"] += 1
             self._raise_fault(p.Fault.WATCHDOG)
 

@@ -185,7 +185,7 @@ def test_telemetry_stream_and_session(emulator, host_factory) -> None:
 
 
 def test_segment_refusals(emulator, host_factory) -> None:
-    em = emulator()
+    em = emulator(watchdog_misses=20)  # about refusals, not the watchdog: no trip from a stalled test host
     host = host_factory(em.port)
     q = em.scene.q_start
     good = segment_from(q, q + 0.1 * AWAY)
