@@ -134,6 +134,10 @@ class SceneHandles:
         # these geoms are moved inside their bodies at reset, so clear the flag.
         model.geom_sameframe[self.branch_geoms.ravel()] = 0
         model.geom_sameframe[[self.fruit_geom, self.stem_geom]] = 0
+        # The midphase culls with each body's geom tree (bvh_aabb), built at compile time from the
+        # pool's original boxes: with resized wings it dropped about half of the deep arm-branch
+        # contacts. The scene has few geoms per body, so the broadphase alone is cheap.
+        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
 
     def arm_touches_world(self, data: mujoco.MjData, q: np.ndarray, branches_only: bool = True) -> bool:
         """True when the arm at joint configuration q is in contact (within its geom margins) with a
