@@ -32,16 +32,40 @@ MAX_TIME = 5.0  # a safety stop only: it makes a run depend on the machine's spe
 #: A waypoint counts as reached when every joint is this close [rad, m] and slower than
 #: `corner_speed` [rad/s]; the baseline is strict so that it runs the checked polyline.
 WAYPOINT_TOL = 0.004
+STRICT_CORNER_SPEED = 0.01  # rad/s
+#: Corner rules, (corner_tol [rad, m], corner_speed [rad/s], corner_check [m]): "strict" stops on each
+#: corner (the paper's rest-to-rest trapezoids; the baseline); "loose" counts a corner passed within
+#: 5 cm-rad at under 0.3 rad/s (the first residual policies); "checked" is loose only where the line
+#: from the arm to the next waypoint keeps the planner's margin, strict elsewhere.
+CORNER_RULES = {
+    "strict": (WAYPOINT_TOL, STRICT_CORNER_SPEED, 0.0),
+    "loose": (0.05, 0.3, 0.0),
+    "checked": (0.05, 0.3, MARGIN),
+}
+#: Largest joint step [rad, m] between the configurations checked along a shortcut segment.
+SEGMENT_STEP = 0.01
 
 
 class RRTConnectPolicy:
-    """Plans once per episode from the first detection; follows the path, stopping at its corners."""
+    """Plans once per episode from the first detection; follows the path, stopping at its corners
+    (or cutting them, with another corner rule)."""
 
     name = "rrt_connect"
 
-    def __init__(self, seed: int = 0, margin: float = MARGIN, max_checks: int = MAX_CHECKS, corner_tol: float = WAYPOINT_TOL, corner_speed: float = 0.01):
+    def __init__(
+        self,
+        seed: int = 0,
+        margin: float = MARGIN,
+        max_checks: int = MAX_CHECKS,
+        corner_tol: float = WAYPOINT_TOL,
+        corner_speed: float = STRICT_CORNER_SPEED,
+        corner_check: float = 0.0,
+    ):
+        """corner_tol / corner_speed: how close and slow the arm must be to count a corner passed;
+        corner_check > 0 also requires, short of a strict arrival, that the straight line from the arm
+        to the next waypoint keeps that margin [m] (the corner is cut only where that is safe)."""
         self.margin, self.max_checks = margin, max_checks
-        self.corner_tol, self.corner_speed = corner_tol, corner_speed
+        self.corner_tol, self.corner_speed, self.corner_check = corner_tol, corner_speed, corner_check
         self.set_episode_seed(seed)
         self.model = load_scene_model()
         self.data = mujoco.MjData(self.model)
@@ -49,6 +73,19 @@ class RRTConnectPolicy:
         self.path: list[np.ndarray] = []
         self._stats: dict[str, Any] = {}
         self._i = 1
+        #: True while the arm is at a corner it may not cut and must settle on (checked rule)
+        self.settling = False
+
+    @classmethod
+    def with_corners(cls, rule: str, seed: int = 0) -> "RRTConnectPolicy":
+        """The baseline with a named corner rule (CORNER_RULES); "strict" is the baseline itself."""
+        if rule not in CORNER_RULES:
+            raise ValueError(f"corner rule {rule!r}, expected one of {sorted(CORNER_RULES)}")
+        tol, speed, check = CORNER_RULES[rule]
+        p = cls(seed=seed, corner_tol=tol, corner_speed=speed, corner_check=check)
+        if rule != "strict":
+            p.name = f"rrt_connect_{rule}"
+        return p
 
     @staticmethod
     def set_episode_seed(seed: int) -> None:
@@ -70,6 +107,35 @@ class RRTConnectPolicy:
         """A configuration keeps the margin from every seen branch and touches nothing else."""
         self._checks += 1
         return not self.h.arm_touches_world(self.data, q, branches_only=False)
+
+    def _all_clear(self, qs, margin: float) -> bool:
+        self._set_margin(margin)
+        try:
+            return not any(self.h.arm_touches_world(self.data, q, branches_only=False) for q in qs)
+        finally:
+            self._set_margin(0.0)
+
+    def keeps_clear(self, q: np.ndarray, margin: float) -> bool:
+        """Configuration q keeps `margin` from everything seen (not counted as a planning check)."""
+        return self._all_clear([q], margin)
+
+    def segment_clear(self, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+        """The straight joint-space line a -> b keeps `margin` from everything seen (checked every
+        SEGMENT_STEP of the largest joint's motion)."""
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / SEGMENT_STEP)))
+        return self._all_clear((a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]), margin)
+
+    def _corner_passed(self, v: RobotView, wp: np.ndarray) -> bool:
+        self.settling = False
+        err, speed = np.max(np.abs(v.q - wp)), np.max(np.abs(v.qd))
+        if not (err < self.corner_tol and speed < self.corner_speed):
+            return False
+        if self.corner_check <= 0 or (err < WAYPOINT_TOL and speed < STRICT_CORNER_SPEED):
+            return True
+        if self.segment_clear(v.q, self.path[self._i + 1], self.corner_check):
+            return True
+        self.settling = True  # this corner must be reached at rest
+        return False
 
     # -- policy -----------------------------------------------------------------------------------
     def reset(self, view: RobotView) -> None:
@@ -95,6 +161,7 @@ class RRTConnectPolicy:
             self._set_margin(0.0)
         self._stats.update(planned=planned, planning_time=time.perf_counter() - t0, checks=self._checks, waypoints=len(self.path))
         self._i = 1
+        self.settling = False
 
     def _plan(self, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray] | None:
         space = ob.RealVectorStateSpace(6)
@@ -125,13 +192,18 @@ class RRTConnectPolicy:
         """The path point being driven to (None when there is no path)."""
         return self.path[min(self._i, len(self.path) - 1)] if self.path else None
 
+    @property
+    def waypoint_after(self) -> np.ndarray | None:
+        """The path point after `waypoint` (the goal repeats at the end; None without a path)."""
+        return self.path[min(self._i + 1, len(self.path) - 1)] if self.path else None
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         v = self.view
         if not self.path:
             return np.zeros(6)
         wp = self.path[self._i]
-        # Corners are passed at rest, so that each piece is the straight line the planner checked.
-        if self._i < len(self.path) - 1 and np.max(np.abs(v.q - wp)) < self.corner_tol and np.max(np.abs(v.qd)) < self.corner_speed:
+        # Strict: corners are passed at rest, so each piece is the straight line the planner checked.
+        if self._i < len(self.path) - 1 and self._corner_passed(v, wp):
             self._i += 1
             wp = self.path[self._i]
         return toward(wp, v.q_cmd, v.step_size)

@@ -2,6 +2,8 @@
 
     make_policy("scripted")                   the paper's pipeline (policies.scripted)
     make_policy("rrt_connect")                OMPL RRT-Connect baseline (policies.planner)
+    make_policy("rrt_connect_checked")        the same planner cutting corners where that is clear
+                                              (the base of the shielded residual, for ablations)
     make_policy("<zoo name>")                 policies/zoo/<zoo name>/policy.npz
     make_policy("path/to/policy.npz")         a trained policy file (policies.learned.load_policy)
 
@@ -45,15 +47,22 @@ def _scripted() -> Policy:
     return ScriptedPolicy()
 
 
-def _rrt_connect() -> Policy:
-    try:
-        from policies.planner import RRTConnectPolicy
-    except ImportError as e:
-        raise PolicyUnavailableError(f"policy 'rrt_connect' is unavailable: {e}") from e
-    return RRTConnectPolicy()
+def _rrt_connect(rule: str) -> Callable[[], Policy]:
+    def make() -> Policy:
+        try:
+            from policies.planner import RRTConnectPolicy
+        except ImportError as e:
+            raise PolicyUnavailableError(f"policy 'rrt_connect' is unavailable: {e}") from e
+        return RRTConnectPolicy.with_corners(rule)
+
+    return make
 
 
-BUILTINS: dict[str, Callable[[], Policy]] = {"scripted": _scripted, "rrt_connect": _rrt_connect}
+BUILTINS: dict[str, Callable[[], Policy]] = {
+    "scripted": _scripted,
+    "rrt_connect": _rrt_connect("strict"),
+    "rrt_connect_checked": _rrt_connect("checked"),
+}
 
 
 def zoo_entries() -> list[str]:

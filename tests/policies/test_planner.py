@@ -53,3 +53,35 @@ def test_same_seed_same_path():
         p.reset(env)
         paths.append(np.array(p.path))
     assert paths[0].shape == paths[1].shape and np.array_equal(paths[0], paths[1])
+
+
+def test_segment_check_sees_the_branch_across_the_straight_line():
+    env = DragonFruitPickEnv(PickConfig(vision=VisionConfig.perfect()))
+    scene = corridor_scene(env)
+    p = RRTConnectPolicy()
+    env.reset(seed=0, options={"scene": scene})
+    p.reset(env)
+    assert not p.segment_clear(scene.q_start, scene.q_goal, 0.0)
+    assert all(p.segment_clear(a, b, 0.0) for a, b in zip(p.path[:-1], p.path[1:]))
+
+
+def test_checked_corners_pass_sooner_and_stay_clear():
+    env = DragonFruitPickEnv(PickConfig(vision=VisionConfig.perfect(), max_steps=200))
+    scene = corridor_scene(env)
+    first_pass = {}
+    for name in ("strict", "checked"):
+        p = RRTConnectPolicy.with_corners(name, seed=7)
+        p.set_episode_seed(7)
+        obs, _ = env.reset(seed=0, options={"scene": scene})
+        p.reset(env)
+        assert len(p.path) >= 3
+        contacts = False
+        while True:
+            obs, _, term, trunc, info = env.step(p.act(obs))
+            contacts |= info["collision"]
+            if p._i > 1 and name not in first_pass:
+                first_pass[name] = env.steps
+            if term or trunc:
+                break
+        assert info["is_success"] and not contacts, name
+    assert first_pass["checked"] < first_pass["strict"]
