@@ -99,9 +99,13 @@ class LearnedPolicy:
         self.kind = self.meta.get("kind", "direct")
         self.composer = None
         if self.kind == "residual":
-            from policies.residual import ResidualComposer
+            from policies.residual import ResidualComposer, ResidualSpec
 
-            self.composer = ResidualComposer(scale=float(self.meta["residual_scale"]))
+            try:
+                spec = ResidualSpec.from_meta(self.meta)
+            except (KeyError, TypeError, ValueError) as e:
+                raise PolicyFileError(f"{path}: bad residual settings in the header ({e})") from None
+            self.composer = ResidualComposer(spec)
         elif self.kind != "direct":
             raise PolicyFileError(f"{path}: unknown policy kind {self.kind!r}")
 

@@ -3,49 +3,121 @@
 The planner (which the paper's host already ran, Sec. 5.1) gives a base action toward its next
 waypoint; the network sees the observation plus that waypoint and the base action, and adds a
 bounded correction. Training and deployment both compose actions here, so they cannot drift apart.
+An optional shield drops the correction whenever the joint target it leads to comes closer to a
+seen branch than a margin, so the network can refine the planned motion but not steer into branches.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
 from envs.observation import OBS_DIM
+from envs.robot import params as P
 from policies.base import RobotView
-from policies.planner import RRTConnectPolicy
+from policies.planner import CORNER_RULES, RRTConnectPolicy
 
-#: observation + (next waypoint - q) + base action
+#: observation + (next waypoint - q) + base action (+ (the waypoint after it - q) with lookahead)
 AUG_DIM = OBS_DIM + 12
-CORNER_TOL = 0.05  # rad (J2: m)
-CORNER_SPEED = 0.3  # rad/s: the base slows into corners without stopping
+#: The first residual policies' corner rule (files without corner fields in their header)
+CORNER_TOL, CORNER_SPEED, _ = CORNER_RULES["loose"]
+
+
+@dataclass(frozen=True)
+class ResidualSpec:
+    """How the correction is composed with the planner's action; stored in the policy file."""
+
+    scale: float = 0.5  # largest correction, as a fraction of the joint-target step
+    corner_tol: float = CORNER_TOL
+    corner_speed: float = CORNER_SPEED
+    corner_check: float = 0.0  # m; > 0: a corner is cut only if the line to the next waypoint keeps it
+    shield_margin: float = 0.0  # m; 0 turns the shield off
+    #: the network also sees the waypoint after the next (where to head once a corner is reached)
+    lookahead: bool = False
+
+    def validate(self) -> "ResidualSpec":
+        checks = {
+            "scale": (self.scale, 0.0, 2.0, True),
+            "corner_tol": (self.corner_tol, 0.0, 0.5, True),
+            "corner_speed": (self.corner_speed, 0.0, 5.0, True),
+            "corner_check": (self.corner_check, 0.0, 0.1, False),
+            "shield_margin": (self.shield_margin, 0.0, 0.1, False),
+        }
+        if not isinstance(self.lookahead, bool):
+            raise ValueError(f"residual lookahead {self.lookahead!r}, expected true or false")
+        for name, (v, lo, hi, lo_open) in checks.items():
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
+            if not ok:
+                raise ValueError(f"residual {name} {v!r}, expected a number in {'(' if lo_open else '['}{lo}, {hi}]")
+        return self
+
+    @classmethod
+    def with_corners(cls, corners: str, scale: float, shield_margin: float = 0.0, lookahead: bool = False) -> "ResidualSpec":
+        """Over a named corner rule (policies.planner.CORNER_RULES); with "strict" and a zero
+        correction this is the baseline."""
+        if corners not in CORNER_RULES:
+            raise ValueError(f"residual corners {corners!r}, expected one of {sorted(CORNER_RULES)}")
+        tol, speed, check = CORNER_RULES[corners]
+        return cls(scale, tol, speed, check, shield_margin, lookahead).validate()
+
+    @property
+    def obs_dim(self) -> int:
+        return AUG_DIM + 6 * self.lookahead
+
+    def to_meta(self) -> dict[str, Any]:
+        return {"residual_" + k: v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any]) -> "ResidualSpec":
+        """From a policy file's header; files from before a field existed get its old default."""
+        return cls(**{f.name: meta["residual_" + f.name] for f in dataclasses.fields(cls) if "residual_" + f.name in meta}).validate()
 
 
 class ResidualComposer:
     """Owns the planner; augments observations and composes base + residual actions."""
 
-    def __init__(self, scale: float = 0.5, seed: int = 0):
-        if not (np.isfinite(scale) and 0 < scale <= 2):
-            raise ValueError(f"residual scale {scale!r}, expected a number in (0, 2]")
-        self.scale = float(scale)
-        # The residual moves the joint target off the path, so corners count as passed nearby: the
-        # network, trained with the contact penalty, owns the deviation.
-        self.planner = RRTConnectPolicy(seed=seed, corner_tol=CORNER_TOL, corner_speed=CORNER_SPEED)
+    def __init__(self, spec: ResidualSpec, seed: int = 0):
+        self.spec = spec.validate()
+        self.scale = float(spec.scale)
+        self.planner = RRTConnectPolicy(seed=seed, corner_tol=spec.corner_tol, corner_speed=spec.corner_speed, corner_check=spec.corner_check)
         self.view: RobotView | None = None
         self.base = np.zeros(6)
+        self.shielded = 0
 
     def reset(self, view: RobotView) -> None:
         self.view = view
         self.planner.reset(view)
+        self.shielded = 0
 
     def augment(self, obs: np.ndarray) -> np.ndarray:
         """Observation for the network; also fixes this step's base action."""
         self.base = np.asarray(self.planner.act(obs), dtype=float)
+        q = self.view.q
         wp = self.planner.waypoint
         wp = self.view.q_cmd if wp is None else wp
-        return np.concatenate([obs, np.clip(wp - self.view.q, -10, 10), self.base]).astype(np.float32)
+        parts = [obs, np.clip(wp - q, -10, 10), self.base]
+        if self.spec.lookahead:
+            after = self.planner.waypoint_after
+            parts.insert(2, np.clip((wp if after is None else after) - q, -10, 10))
+        return np.concatenate(parts).astype(np.float32)
 
     def compose(self, residual: np.ndarray) -> np.ndarray:
-        """The environment action: base plus the scaled residual, within [-1, 1]."""
-        return np.clip(self.base + self.scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0)
+        """The environment action: base plus the scaled residual, within [-1, 1]; the base alone
+        while the planner settles on a corner it may not cut (a correction would keep the arm from
+        ever arriving) and where the shield refuses the correction."""
+        if self.planner.settling:
+            return self.base.copy()
+        a = np.clip(self.base + self.scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0)
+        if self.spec.shield_margin > 0 and not np.array_equal(a, self.base):
+            v = self.view
+            q_next = np.clip(v.q_cmd + a * v.step_size, P.JOINT_LOWER, P.JOINT_UPPER)
+            if not self.planner.keeps_clear(q_next, self.spec.shield_margin):
+                self.shielded += 1
+                return self.base.copy()
+        return a
 
     def stats(self) -> dict:
-        return self.planner.stats()
+        return {**self.planner.stats(), "shielded_steps": self.shielded}
