@@ -9,6 +9,7 @@ from typing import Any
 import yaml
 
 from envs.config import PickConfig, dataclass_from_dict
+from policies.residual import ResidualSpec
 
 
 def _num(name: str, v: Any, lo: float, hi: float, integer: bool = False) -> None:
@@ -75,6 +76,16 @@ class TrainConfig:
     vec_env: str = "dummy"  # measured 1.8x faster than subproc on 2 cores (docs/reports/bench.txt)
     residual: bool = True
     residual_scale: float = 0.5
+    #: corner rule of the planner under the residual (policies/residual.py): "loose" (passed nearby,
+    #: the first policies), "strict" (the baseline's own: a zero correction is then the baseline) or
+    #: "checked" (passed nearby where the line to the next waypoint keeps the planner's margin)
+    residual_corners: str = "loose"
+    #: shield margin [m]: corrections whose joint target comes closer to a seen branch are dropped (0: off)
+    residual_shield: float = 0.0
+    #: reward penalty per step on the squared norm of the correction (keeps it off where it does not help)
+    residual_penalty: float = 0.0
+    #: the network also sees the waypoint after the next one
+    residual_lookahead: bool = False
     #: reward progress along the planner's path instead of the straight line (training/wrappers.py)
     path_shaping: bool = False
     eval_every: int = 50_000
@@ -94,6 +105,12 @@ class TrainConfig:
         if not isinstance(self.residual, bool):
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)
+        if self.residual_corners not in ("loose", "strict", "checked"):
+            raise ValueError(f"training config field 'residual_corners' = {self.residual_corners!r}, expected 'loose', 'strict' or 'checked'")
+        _num("residual_shield", self.residual_shield, 0.0, 0.1)
+        _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
+        if not isinstance(self.residual_lookahead, bool):
+            raise ValueError(f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false")
         if not isinstance(self.path_shaping, bool):
             raise ValueError(f"training config field 'path_shaping' = {self.path_shaping!r}, expected true or false")
         _num("eval_every", self.eval_every, 1, 1e9, True)
@@ -108,6 +125,9 @@ class TrainConfig:
         except ValueError as e:
             raise ValueError(f"training config field 'env': {e}") from None
         return self
+
+    def residual_spec(self) -> ResidualSpec:
+        return ResidualSpec.with_corners(self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead)
 
     def env_config(self) -> PickConfig:
         return PickConfig.from_dict(self.env)

@@ -56,6 +56,15 @@ def _eval_rows(eval_dirs: list[Path]) -> list[str]:
 def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Path]) -> str:
     cfg = summary["config"]
     last = curve[-1] if curve else {}
+    source = summary.get("config_file") or "training/configs/ppo.yaml"
+    run = f"runs/{summary['name']}"
+    corners = cfg.get("residual_corners", "loose")
+    shield = float(cfg.get("residual_shield", 0.0))
+    composition = (
+        f"scale {cfg['residual_scale']}, corners {corners}, shield "
+        + (f"{shield * 1000:.0f} mm" if shield else "off")
+        + f", lookahead {'on' if cfg.get('residual_lookahead') else 'off'}, penalty {cfg.get('residual_penalty', 0.0)}"
+    )
     L = [
         f"# {summary['name']}",
         "",
@@ -73,9 +82,11 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         f"| envs | {cfg['n_envs']} x {cfg['vec_env']} |",
         f"| network | {cfg['ppo']['net_arch']} tanh, log_std_init {cfg['ppo']['log_std_init']} |",
         f"| PPO | n_steps {cfg['ppo']['n_steps']}, batch {cfg['ppo']['batch_size']}, epochs {cfg['ppo']['n_epochs']}, lr {cfg['ppo']['learning_rate']}, gamma {cfg['ppo']['gamma']} |",
+        f"| residual | {composition} |",
+        f"| shaping | {'progress along the planner path' if cfg.get('path_shaping') else 'straight-line progress'}; env overrides {json.dumps(cfg.get('env', {}))} |",
         f"| curriculum | obstructed share {cfg['curriculum']['start']} -> {cfg['curriculum']['end']} in steps of {cfg['curriculum']['step']} at {cfg['curriculum']['threshold']:.0%} success |",
         "",
-        "Config: `training/configs/ppo.yaml`. Reproduce: `make train`, then `python -m training.report --run runs/ppo_residual`.",
+        f"Config: `{source}`. Reproduce: `python -m training --config {source} --out {run}`, then `python -m training.report --run {run}`.",
         "",
         "## Learning curve",
         "",

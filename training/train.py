@@ -28,7 +28,8 @@ from training.wrappers import make_env
 def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
     def f():
         torch.set_num_threads(1)
-        return make_env(cfg.env_config(), cfg.residual, cfg.residual_scale, seed=cfg.seed * 1000 + rank, monitor=monitor, path_shaping=cfg.path_shaping)
+        spec = cfg.residual_spec() if cfg.residual else None
+        return make_env(cfg.env_config(), spec, seed=cfg.seed * 1000 + rank, monitor=monitor, path_shaping=cfg.path_shaping, penalty=cfg.residual_penalty)
 
     return f
 
@@ -70,8 +71,9 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
 
 
-def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | None = None) -> dict:
-    """Run (or continue) training to `total_steps`; returns the run summary that is also written."""
+def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | None = None, config_file: str | None = None) -> dict:
+    """Run (or continue) training to `total_steps`; returns the run summary that is also written
+    (`config_file` is where the config came from, for the model card)."""
     out.mkdir(parents=True, exist_ok=True)
     set_random_seed(cfg.seed)
     torch.set_num_threads(1)
@@ -99,7 +101,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
     meta = {
         "name": cfg.name,
         "kind": "residual" if cfg.residual else "direct",
-        "residual_scale": cfg.residual_scale,
+        **(cfg.residual_spec().to_meta() if cfg.residual else {}),
         "steps": int(model.num_timesteps),
         "seed": cfg.seed,
     }
@@ -114,6 +116,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
         "learning_curve": str(out / "learning_curve.csv"),
         "policy": str(policy_path),
         "config": _cfg_dict(cfg),
+        "config_file": config_file or prev.get("config_file"),
     }
     summary_path.write_text(json.dumps(summary, indent=2))
     vec.close()
@@ -142,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out or f"runs/{cfg.name}")
     try:
-        summary = train(cfg, out, resume=args.resume, total_steps=args.total_steps)
+        summary = train(cfg, out, resume=args.resume, total_steps=args.total_steps, config_file=args.config)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

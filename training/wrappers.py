@@ -7,7 +7,7 @@ import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
 from envs.picking import JOINT_WEIGHT, DragonFruitPickEnv
-from policies.residual import AUG_DIM, ResidualComposer
+from policies.residual import ResidualComposer, ResidualSpec
 
 
 def path_to_go(path: np.ndarray, q: np.ndarray) -> float:
@@ -26,13 +26,14 @@ class ResidualWrapper(gym.Wrapper):
     """The agent's action is a correction added to the RRT-Connect follower's (policies.residual).
 
     With `path_shaping`, the environment's straight-line progress term is replaced by progress along
-    the planner's path (same weight), so the shaping no longer pulls the correction toward branches."""
+    the planner's path (same weight), so the shaping no longer pulls the correction toward branches.
+    `penalty` adds a reward term -penalty * |correction|^2 per step."""
 
-    def __init__(self, env: gym.Env, scale: float, seed: int = 0, path_shaping: bool = False):
+    def __init__(self, env: gym.Env, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0):
         super().__init__(env)
-        self.composer = ResidualComposer(scale=scale, seed=seed)
-        self.path_shaping = path_shaping
-        self.observation_space = gym.spaces.Box(-10.0, 10.0, (AUG_DIM,), np.float32)
+        self.composer = ResidualComposer(spec, seed=seed)
+        self.path_shaping, self.penalty = path_shaping, float(penalty)
+        self.observation_space = gym.spaces.Box(-10.0, 10.0, (spec.obs_dim,), np.float32)
 
     def _to_go(self) -> float | None:
         path = self.composer.planner.path
@@ -40,29 +41,35 @@ class ResidualWrapper(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
+        if kwargs.get("seed") is not None:  # a seeded episode (evaluation) plans the same path every time
+            self.composer.planner.set_episode_seed(kwargs["seed"])
         self.composer.reset(self.env.unwrapped)
         self._left = self._to_go()
         return self.composer.augment(obs), info
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(self.composer.compose(np.asarray(action, float)))
+        residual = np.clip(np.asarray(action, float), -1.0, 1.0)
+        obs, reward, terminated, truncated, info = self.env.step(self.composer.compose(residual))
         info = {**info, "planned": self.composer.stats().get("planned", False)}
+        terms = dict(info["reward_terms"])
         left = self._to_go()
         if left is not None and self._left is not None:
-            terms = dict(info["reward_terms"])
-            w = self.env.unwrapped.config.reward.progress
-            terms["progress"] = w * (self._left - left)
+            terms["progress"] = self.env.unwrapped.config.reward.progress * (self._left - left)
+        if self.penalty:
+            terms["residual"] = -self.penalty * float(residual @ residual)
+        if terms != info["reward_terms"]:
             reward = float(sum(terms.values()))
             info["reward_terms"] = terms
         self._left = left
         return self.composer.augment(obs), reward, terminated, truncated, info
 
 
-def make_env(env_config, residual: bool, scale: float, seed: int, monitor: bool = True, path_shaping: bool = False) -> gym.Env:
-    """One training environment, seeded; Monitor records success and bucket per episode."""
+def make_env(env_config, spec: ResidualSpec | None, seed: int, monitor: bool = True, path_shaping: bool = False, penalty: float = 0.0) -> gym.Env:
+    """One training environment, seeded (a residual one when `spec` is given); Monitor records
+    success and bucket per episode."""
     env: gym.Env = DragonFruitPickEnv(env_config)
-    if residual:
-        env = ResidualWrapper(env, scale, seed=seed, path_shaping=path_shaping)
+    if spec is not None:
+        env = ResidualWrapper(env, spec, seed=seed, path_shaping=path_shaping, penalty=penalty)
     if monitor:
         env = Monitor(env, info_keywords=("is_success", "occlusion_bucket", "collision"))
     env.reset(seed=seed)

@@ -11,13 +11,14 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from envs.config import PickConfig
+from policies.residual import ResidualSpec
 from training.wrappers import make_env
 
 
 def _fn(rank: int):
     def f():
         torch.set_num_threads(1)
-        return make_env(PickConfig(), True, 0.3, seed=rank)
+        return make_env(PickConfig(), ResidualSpec(scale=0.3), seed=rank)
 
     return f
 

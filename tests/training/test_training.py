@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from envs.config import PickConfig
 from policies.learned import load_policy
+from policies.residual import ResidualSpec
 from training.config import TrainConfig
 from training.train import main, train
 from training.wrappers import make_env
@@ -52,7 +53,7 @@ def test_smoke_run_saves_policy_and_learning_signals(run_dir):
 def test_exported_policy_gives_the_same_actions_as_sb3(run_dir):
     out, _ = run_dir
     model = PPO.load(out / "checkpoints" / "latest.zip", device="cpu")
-    env_fn = lambda: make_env(PickConfig(max_steps=60), True, 0.3, 5, monitor=False)  # noqa: E731
+    env_fn = lambda: make_env(PickConfig(max_steps=60), ResidualSpec(scale=0.3), 5, monitor=False)  # noqa: E731
     vec = VecNormalize.load(str(out / "checkpoints" / "vecnormalize.pkl"), DummyVecEnv([env_fn]))
     policy = load_policy(out / "policy.npz")
     env = env_fn()
@@ -81,6 +82,9 @@ def test_resume_continues_the_step_count(run_dir, tmp_path):
         ({"env": {"max_steps": 0}}, "max_steps"),
         ({"curriculum": {"start": 0.9, "end": 0.5}}, "curriculum.start"),
         ({"gamma": 0.9}, "unknown training config field 'gamma'"),
+        ({"residual_corners": "sharp"}, "residual_corners"),
+        ({"residual_shield": 0.5}, "residual_shield"),
+        ({"residual_lookahead": "yes"}, "residual_lookahead"),
     ],
 )
 def test_bad_config_fails_before_training_naming_the_field(tmp_path, capsys, patch, match):
@@ -123,6 +127,7 @@ def test_report_ships_the_policy_with_a_model_card(run_dir, tmp_path):
     dest = tmp_path / "zoo" / "smoke"
     card = (dest / "MODEL_CARD.md").read_text()
     assert "| steps |" in card and "machine" in card
+    assert "corners loose, shield off" in card and "straight-line progress" in card
     assert load(dest / "policy.npz").kind == "residual"
     assert report(["--run", str(tmp_path / "nothing")]) == 2
 
@@ -139,10 +144,30 @@ def test_path_to_go_measures_the_path_left():
 
 
 def test_path_shaping_replaces_the_progress_term_and_keeps_the_sum():
-    env = make_env(PickConfig(mix="heavy"), True, 0.3, 0, monitor=False, path_shaping=True)
+    env = make_env(PickConfig(mix="heavy"), ResidualSpec(scale=0.3), 0, monitor=False, path_shaping=True)
     env.reset(seed=3)
     assert len(env.composer.planner.path) > 1
     for _ in range(10):
         _, r, term, trunc, info = env.step(np.zeros(6))
         assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
         assert info["reward_terms"]["progress"] >= -1e-9  # following the path never loses progress
+
+
+def test_residual_penalty_is_a_reward_term_of_the_correction():
+    env = make_env(PickConfig(), ResidualSpec.with_corners("strict", 0.5), 0, monitor=False, penalty=0.1)
+    env.reset(seed=3)
+    _, r, *_, info = env.step(np.full(6, 0.5))
+    assert info["reward_terms"]["residual"] == pytest.approx(-0.1 * 6 * 0.25)
+    assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
+    _, _, *_, info = env.step(np.zeros(6))
+    assert info["reward_terms"]["residual"] == 0.0
+
+
+def test_a_seeded_reset_plans_the_same_path_whatever_ran_before():
+    env = make_env(PickConfig(mix="heavy"), ResidualSpec(scale=0.3), 0, monitor=False)
+    env.reset(seed=11)
+    first = np.array(env.composer.planner.path)
+    for s in (12, 13):  # other episodes move OMPL's generator on
+        env.reset(seed=s)
+    env.reset(seed=11)
+    assert np.array_equal(np.array(env.composer.planner.path), first)
