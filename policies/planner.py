@@ -193,6 +193,11 @@ class RRTConnectPolicy:
         return self.path[min(self._i, len(self.path) - 1)] if self.path else None
 
     @property
+    def on_last_piece(self) -> bool:
+        """Driving to the goal itself (every corner passed)."""
+        return bool(self.path) and self._i >= len(self.path) - 1
+
+    @property
     def waypoint_after(self) -> np.ndarray | None:
         """The path point after `waypoint` (the goal repeats at the end; None without a path)."""
         return self.path[min(self._i + 1, len(self.path) - 1)] if self.path else None

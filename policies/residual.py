@@ -37,6 +37,9 @@ class ResidualSpec:
     shield_margin: float = 0.0  # m; 0 turns the shield off
     #: the network also sees the waypoint after the next (where to head once a corner is reached)
     lookahead: bool = False
+    #: on the last piece, closer than this to the planned goal [rad, m; largest joint], the base
+    #: acts alone: a steady correction c would hold the joint target 0.1 * scale * c off the goal
+    goal_zone: float = 0.0
 
     def validate(self) -> "ResidualSpec":
         checks = {
@@ -45,6 +48,7 @@ class ResidualSpec:
             "corner_speed": (self.corner_speed, 0.0, 5.0, True),
             "corner_check": (self.corner_check, 0.0, 0.1, False),
             "shield_margin": (self.shield_margin, 0.0, 0.1, False),
+            "goal_zone": (self.goal_zone, 0.0, 1.0, False),
         }
         if not isinstance(self.lookahead, bool):
             raise ValueError(f"residual lookahead {self.lookahead!r}, expected true or false")
@@ -55,13 +59,13 @@ class ResidualSpec:
         return self
 
     @classmethod
-    def with_corners(cls, corners: str, scale: float, shield_margin: float = 0.0, lookahead: bool = False) -> "ResidualSpec":
+    def with_corners(cls, corners: str, scale: float, shield_margin: float = 0.0, lookahead: bool = False, goal_zone: float = 0.0) -> "ResidualSpec":
         """Over a named corner rule (policies.planner.CORNER_RULES); with "strict" and a zero
         correction this is the baseline."""
         if corners not in CORNER_RULES:
             raise ValueError(f"residual corners {corners!r}, expected one of {sorted(CORNER_RULES)}")
         tol, speed, check = CORNER_RULES[corners]
-        return cls(scale, tol, speed, check, shield_margin, lookahead).validate()
+        return cls(scale, tol, speed, check, shield_margin, lookahead, goal_zone).validate()
 
     @property
     def obs_dim(self) -> int:
@@ -107,8 +111,8 @@ class ResidualComposer:
     def compose(self, residual: np.ndarray) -> np.ndarray:
         """The environment action: base plus the scaled residual, within [-1, 1]; the base alone
         while the planner settles on a corner it may not cut (a correction would keep the arm from
-        ever arriving) and where the shield refuses the correction."""
-        if self.planner.settling:
+        ever arriving), inside the goal zone, and where the shield refuses the correction."""
+        if self.planner.settling or self._near_goal():
             return self.base.copy()
         a = np.clip(self.base + self.scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0)
         if self.spec.shield_margin > 0 and not np.array_equal(a, self.base):
@@ -118,6 +122,11 @@ class ResidualComposer:
                 self.shielded += 1
                 return self.base.copy()
         return a
+
+    def _near_goal(self) -> bool:
+        if self.spec.goal_zone <= 0 or not self.planner.on_last_piece:
+            return False
+        return bool(np.max(np.abs(self.view.q - self.planner.path[-1])) < self.spec.goal_zone)
 
     def stats(self) -> dict:
         return {**self.planner.stats(), "shielded_steps": self.shielded}

@@ -86,6 +86,8 @@ class TrainConfig:
     residual_penalty: float = 0.0
     #: the network also sees the waypoint after the next one
     residual_lookahead: bool = False
+    #: on the last piece, this close to the planned goal [rad, m] the planner acts alone (0: off)
+    residual_goal_zone: float = 0.0
     #: reward progress along the planner's path instead of the straight line (training/wrappers.py)
     path_shaping: bool = False
     eval_every: int = 50_000
@@ -109,6 +111,7 @@ class TrainConfig:
             raise ValueError(f"training config field 'residual_corners' = {self.residual_corners!r}, expected 'loose', 'strict' or 'checked'")
         _num("residual_shield", self.residual_shield, 0.0, 0.1)
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
+        _num("residual_goal_zone", self.residual_goal_zone, 0.0, 1.0)
         if not isinstance(self.residual_lookahead, bool):
             raise ValueError(f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false")
         if not isinstance(self.path_shaping, bool):
@@ -127,7 +130,7 @@ class TrainConfig:
         return self
 
     def residual_spec(self) -> ResidualSpec:
-        return ResidualSpec.with_corners(self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead)
+        return ResidualSpec.with_corners(self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead, self.residual_goal_zone)
 
     def env_config(self) -> PickConfig:
         return PickConfig.from_dict(self.env)

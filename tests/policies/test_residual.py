@@ -103,3 +103,19 @@ def test_a_correction_cannot_hold_the_arm_off_a_corner_it_may_not_cut():
         if c.planner._i == len(c.planner.path) - 1:
             break
     assert settled and c.planner._i == len(c.planner.path) - 1
+
+
+@pytest.mark.parametrize("zone, succeeds", [(0.0, False), (0.05, True)])
+def test_goal_zone_lets_the_planner_finish_alone(zone, succeeds):
+    # A steady correction c holds the joint target 0.1 * scale * c off the goal (here 3 cm-rad on
+    # J4, about 2.5 cm at the tool): outside the cut tolerance unless the planner finishes alone.
+    env = DragonFruitPickEnv(PickConfig(vision=VisionConfig.perfect()))
+    c = ResidualComposer(ResidualSpec.with_corners("checked", 0.3, goal_zone=zone))
+    obs, _ = env.reset(seed=1, options={"bucket": "none"})
+    c.reset(env)
+    for _ in range(150):
+        c.augment(obs)
+        obs, _, term, trunc, info = env.step(c.compose(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])))
+        if term or trunc:
+            break
+    assert info["is_success"] == succeeds, info["position_error"]

@@ -1,6 +1,7 @@
 # PPO residual over the RRT-Connect follower with checked corners (a corner is cut only where the
 # line to the next waypoint keeps the planner's margin), a shield on the commanded joint target, a
-# penalty on the size of the correction, path-progress shaping and a one-waypoint lookahead.
+# penalty on the size of the correction, path-progress shaping, a one-waypoint lookahead, and the
+# planner alone in the goal zone.
 # Seeds: everything flows from `seed`.
 name: ppo_shielded
 total_steps: 400000
@@ -11,8 +12,9 @@ residual: true
 residual_scale: 0.3
 residual_corners: checked
 residual_shield: 0.006  # m: half the planner's margin
-residual_penalty: 0.01
+residual_penalty: 0.05
 residual_lookahead: true
+residual_goal_zone: 0.03  # rad: the planner alone on the last 3 cm-rad (a steady correction holds the target off the goal)
 path_shaping: true
 eval_every: 50000
 eval_episodes: 20
