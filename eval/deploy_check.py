@@ -58,6 +58,9 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     try:
         em.start()
         policy = make_policy(spec) if policy is None else policy
+        hook = getattr(policy, "set_episode_seed", None)
+        if callable(hook):  # the planner seeded as eval.runner seeds it, so both sides plan alike
+            hook(seed)
         link = Link(em.port)
         try:
             cfg = AdapterConfig(pick=pick, max_time=limit + 2.0, settle=False)

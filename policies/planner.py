@@ -44,6 +44,13 @@ CORNER_RULES = {
 }
 #: Largest joint step [rad, m] between the configurations checked along a shortcut segment.
 SEGMENT_STEP = 0.01
+#: Start and goal are rounded to this grid [rad, m] before planning: the tree depends chaotically on
+#: them, and the robot's float32 telemetry must plan the path the float64 simulation plans.
+QUANTUM = 1e-4
+
+
+def _quantize(q: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(np.asarray(q, float) / QUANTUM) * QUANTUM, P.JOINT_LOWER, P.JOINT_UPPER)
 
 
 class RRTConnectPolicy:
@@ -148,11 +155,12 @@ class RRTConnectPolicy:
         self.path, planned = [], False
         self._stats = {"unreachable": not res.reachable, "planned": False, "planning_time": 0.0}
         if res.reachable:
-            start = view.q_cmd.copy()
+            start = _quantize(view.q_cmd)
+            solutions = [_quantize(g) for g in res.solutions]
             order = np.argsort(np.max(np.abs(res.solutions - start) / P.V_MAX, axis=1))
             for margin in (self.margin, 0.0):  # near the fruit the parent branch may be closer than the margin
                 self._set_margin(margin)
-                goals = [res.solutions[i] for i in order if self.valid(res.solutions[i])]
+                goals = [solutions[i] for i in order if self.valid(solutions[i])]
                 if goals and self.valid(start):
                     path = self._plan(start, goals[0])
                     if path is not None:

@@ -470,3 +470,25 @@ def test_watchdog_fault_before_the_first_step_is_cleared(emulator) -> None:
         ad = SlowStart(link, ScriptedPolicy(), DictTarget(em.twin()), AdapterConfig(max_time=10, settle=False))
         summary = ad.run(until=lambda: em.reached_at is not None)
     assert summary["counters"]["watchdog_clear"] >= 1 and em.reached_at is not None  # more under machine load
+
+
+def test_deploy_check_plans_the_scene_as_the_environment_does() -> None:
+    """The deployed planner is seeded as eval.runner seeds it, so scene by scene both sides run the
+    same path (whatever OMPL's generator did before), and a disagreement is the stack's."""
+    from envs.config import PickConfig
+    from envs.picking import DragonFruitPickEnv
+    from eval.deploy_check import run_deployed
+    from eval.runner import episode_seed
+    from policies.planner import RRTConnectPolicy
+
+    s = episode_seed(0, 4)
+    env = DragonFruitPickEnv(PickConfig(mix="heavy"))
+    env.reset(seed=s)
+    ref = RRTConnectPolicy()
+    ref.set_episode_seed(s)
+    ref.reset(env)
+    deployed = RRTConnectPolicy()
+    deployed.set_episode_seed(12345)  # a generator state no run would start from
+    run_deployed("rrt_connect", "heavy", s, time_scale=3.0, policy=deployed)
+    assert len(ref.path) >= 3 and len(deployed.path) == len(ref.path)
+    assert np.allclose(np.array(deployed.path), np.array(ref.path), atol=1e-9)
