@@ -3,8 +3,10 @@
 The planner (which the paper's host already ran, Sec. 5.1) gives a base action toward its next
 waypoint; the network sees the observation plus that waypoint and the base action, and adds a
 bounded correction. Training and deployment both compose actions here, so they cannot drift apart.
-An optional shield drops the correction whenever the joint target it leads to comes closer to a
-seen branch than a margin, so the network can refine the planned motion but not steer into branches.
+`ResidualSpec` (stored in the policy file) sets the planner's corner rule and three guards: a shield
+that drops a correction whose joint target comes closer to a seen branch than a margin, no
+correction while the planner settles on a corner it may not cut, and a goal zone where the planner
+finishes alone. With the strict corner rule and a zero correction the composition is the baseline.
 """
 
 from __future__ import annotations
