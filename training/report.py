@@ -53,7 +53,7 @@ def _eval_rows(eval_dirs: list[Path]) -> list[str]:
     return lines
 
 
-def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Path]) -> str:
+def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Path], note: str = "") -> str:
     cfg = summary["config"]
     last = curve[-1] if curve else {}
     source = summary.get("config_file") or "training/configs/ppo.yaml"
@@ -73,6 +73,7 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         "environment's deployable observation plus the planner's next waypoint and base action, and adds "
         f"a correction of at most {cfg['residual_scale']} of the joint-target step (policies/residual.py).",
         "",
+        *([note, ""] if note else []),
         "| item | value |",
         "| --- | --- |",
         "| file | policy.npz (weights + observation normalization, pickle-free; policies/learned.py) |",
@@ -116,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", type=Path, required=True, help="training run directory")
     ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))
     ap.add_argument("--eval", type=Path, nargs="*", default=[], help="eval --compare output dirs to include")
+    ap.add_argument("--note", default="", help="a paragraph for the card (history, caveats)")
     args = ap.parse_args(argv)
     try:
         summary = json.loads((args.run / "summary.json").read_text())
@@ -130,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     if curve:
         plot_curve(curve, dest / "learning_curve.png", f"{summary['name']}: success per occlusion bucket")
         (dest / "learning_curve.csv").write_text(curve_csv.read_text())
-    (dest / "MODEL_CARD.md").write_text(model_card(summary, curve, args.eval))
+    (dest / "MODEL_CARD.md").write_text(model_card(summary, curve, args.eval, args.note))
     print(f"shipped {summary['name']} -> {dest}")
     return 0
 

@@ -1,4 +1,5 @@
-# PPO residual over the RRT-Connect follower (make train). Seeds: everything flows from `seed`.
+# The first PPO residual (policies/zoo/ppo_residual): over the RRT-Connect follower with loose
+# corners, no shield. `make train` now runs ppo_shielded.yaml. Seeds: everything flows from `seed`.
 name: ppo_residual
 total_steps: 400000
 seed: 0
