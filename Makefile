@@ -39,16 +39,18 @@ paper: $(STAMP)
 	$(BIN)/python -m eval.paper
 
 train: $(STAMP)
-	$(BIN)/python -m training --config training/configs/ppo.yaml --out runs/ppo_residual
+	$(BIN)/python -m training --config training/configs/ppo_shielded.yaml --out runs/ppo_shielded
 
-# The committed reports: 500-episode comparisons at the default and heavy mixes, the picking cycle,
-# the deployment check, and the shipped policy's model card (after `make train`).
+# The committed reports: 500-episode comparisons at the default and heavy mixes (both baselines, the
+# shipped policy's planner alone as an ablation, the first residual policy), the picking cycle, the
+# deployment check, and the shipped policy's model card (after `make train`).
+COMPARED := scripted,rrt_connect,rrt_connect_checked,ppo_residual,ppo_shielded
 report: $(STAMP)
-	$(BIN)/python -m eval --compare scripted,rrt_connect,ppo_residual --episodes 500 --mix default --seed 1 --out docs/reports/eval_default
-	$(BIN)/python -m eval --compare scripted,rrt_connect,ppo_residual --episodes 500 --mix heavy --seed 2 --out docs/reports/eval_heavy
-	$(BIN)/python -m eval --policy ppo_residual --episodes 60 --cycle --seed 3 --out docs/reports/cycle
-	$(BIN)/python -m eval.deploy_check --policy ppo_residual --scenes 50
-	$(BIN)/python -m training.report --run runs/ppo_residual --eval docs/reports/eval_default docs/reports/eval_heavy
+	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix default --seed 1 --out docs/reports/eval_default
+	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix heavy --seed 2 --out docs/reports/eval_heavy
+	$(BIN)/python -m eval --policy ppo_shielded --episodes 60 --cycle --seed 3 --out docs/reports/cycle
+	$(BIN)/python -m eval.deploy_check --policy ppo_shielded --scenes 50
+	$(BIN)/python -m training.report --run runs/ppo_shielded --eval docs/reports/eval_default docs/reports/eval_heavy
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis
