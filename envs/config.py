@@ -15,7 +15,8 @@ from envs.scene.sampler import MIXES, check_mix
 DEG = np.pi / 180
 
 
-def _range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> None:
+def check_number(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    """A finite number in [lo, hi] (or (lo, hi]); otherwise a ValueError naming the field and range."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
     ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
     if not ok:
@@ -59,12 +60,12 @@ class VisionConfig:
     stem_hidden: float = 0.0
 
     def validate(self) -> None:
-        _range("vision.position_noise", self.position_noise, 0, 0.1)
-        _range("vision.axis_noise", self.axis_noise, 0, 0.5)
-        _range("vision.roll_noise", self.roll_noise, 0, 0.8)
-        _range("vision.jitter", self.jitter, 0, 2)
-        _range("vision.dropout", self.dropout, 0, 0.9)
-        _range("vision.stem_hidden", self.stem_hidden, 0, 1)
+        check_number("vision.position_noise", self.position_noise, 0, 0.1)
+        check_number("vision.axis_noise", self.axis_noise, 0, 0.5)
+        check_number("vision.roll_noise", self.roll_noise, 0, 0.8)
+        check_number("vision.jitter", self.jitter, 0, 2)
+        check_number("vision.dropout", self.dropout, 0, 0.9)
+        check_number("vision.stem_hidden", self.stem_hidden, 0, 1)
 
     @classmethod
     def perfect(cls) -> "VisionConfig":
@@ -84,10 +85,10 @@ class RewardConfig:
     time: float = -0.01  # per control step
 
     def validate(self) -> None:
-        _range("reward.progress", self.progress, 0, 1e3)
+        check_number("reward.progress", self.progress, 0, 1e3)
         for name in ("collision", "hard_collision", "energy", "time"):
-            _range(f"reward.{name}", getattr(self, name), -1e3, 0)
-        _range("reward.success", self.success, 0, 1e4)
+            check_number(f"reward.{name}", getattr(self, name), -1e3, 0)
+        check_number("reward.success", self.success, 0, 1e4)
 
 
 @dataclass
@@ -109,8 +110,8 @@ class PickConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def validate(self) -> "PickConfig":
-        _range("physics_dt", self.physics_dt, 1e-4, 0.01)
-        _range("control_dt", self.control_dt, self.physics_dt, 1.0)
+        check_number("physics_dt", self.physics_dt, 1e-4, 0.01)
+        check_number("control_dt", self.control_dt, self.physics_dt, 1.0)
         ratio = self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-6:
             raise ValueError(f"config field 'control_dt' = {self.control_dt} must be a whole multiple of physics_dt = {self.physics_dt}")
@@ -128,10 +129,10 @@ class PickConfig:
                 check_mix(self.mix)
             except ValueError as e:
                 raise ValueError(f"config field 'mix': {e}") from None
-        _range("position_tolerance", self.position_tolerance, 0, 0.2, lo_open=True)
-        _range("axis_tolerance", self.axis_tolerance, 0, np.pi / 2, lo_open=True)
-        _range("roll_tolerance", self.roll_tolerance, 0, np.pi / 4, lo_open=True)
-        _range("hard_contact_force", self.hard_contact_force, 0, 1e5, lo_open=True)
+        check_number("position_tolerance", self.position_tolerance, 0, 0.2, lo_open=True)
+        check_number("axis_tolerance", self.axis_tolerance, 0, np.pi / 2, lo_open=True)
+        check_number("roll_tolerance", self.roll_tolerance, 0, np.pi / 4, lo_open=True)
+        check_number("hard_contact_force", self.hard_contact_force, 0, 1e5, lo_open=True)
         self.vision.validate()
         self.reward.validate()
         return self

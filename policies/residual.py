@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.config import check_number
 from envs.observation import OBS_DIM
 from envs.robot import params as P
 from policies.base import RobotView
@@ -44,20 +45,14 @@ class ResidualSpec:
     goal_zone: float = 0.0
 
     def validate(self) -> "ResidualSpec":
-        checks = {
-            "scale": (self.scale, 0.0, 2.0, True),
-            "corner_tol": (self.corner_tol, 0.0, 0.5, True),
-            "corner_speed": (self.corner_speed, 0.0, 5.0, True),
-            "corner_check": (self.corner_check, 0.0, 0.1, False),
-            "shield_margin": (self.shield_margin, 0.0, 0.1, False),
-            "goal_zone": (self.goal_zone, 0.0, 1.0, False),
-        }
+        check_number("residual_scale", self.scale, 0.0, 2.0, lo_open=True)
+        check_number("residual_corner_tol", self.corner_tol, 0.0, 0.5, lo_open=True)
+        check_number("residual_corner_speed", self.corner_speed, 0.0, 5.0, lo_open=True)
+        check_number("residual_corner_check", self.corner_check, 0.0, 0.1)
+        check_number("residual_shield_margin", self.shield_margin, 0.0, 0.1)
+        check_number("residual_goal_zone", self.goal_zone, 0.0, 1.0)
         if not isinstance(self.lookahead, bool):
-            raise ValueError(f"residual lookahead {self.lookahead!r}, expected true or false")
-        for name, (v, lo, hi, lo_open) in checks.items():
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
-            if not ok:
-                raise ValueError(f"residual {name} {v!r}, expected a number in {'(' if lo_open else '['}{lo}, {hi}]")
+            raise ValueError(f"config field 'residual_lookahead' = {self.lookahead!r}, expected true or false")
         return self
 
     @classmethod
@@ -87,7 +82,6 @@ class ResidualComposer:
 
     def __init__(self, spec: ResidualSpec, seed: int = 0):
         self.spec = spec.validate()
-        self.scale = float(spec.scale)
         self.planner = RRTConnectPolicy(seed=seed, corner_tol=spec.corner_tol, corner_speed=spec.corner_speed, corner_check=spec.corner_check)
         self.view: RobotView | None = None
         self.base = np.zeros(6)
@@ -116,7 +110,7 @@ class ResidualComposer:
         ever arriving), inside the goal zone, and where the shield refuses the correction."""
         if self.planner.settling or self._near_goal():
             return self.base.copy()
-        a = np.clip(self.base + self.scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0)
+        a = np.clip(self.base + self.spec.scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0)
         if self.spec.shield_margin > 0 and not np.array_equal(a, self.base):
             v = self.view
             q_next = np.clip(v.q_cmd + a * v.step_size, P.JOINT_LOWER, P.JOINT_UPPER)

@@ -9,6 +9,7 @@ from typing import Any
 import yaml
 
 from envs.config import PickConfig, dataclass_from_dict
+from policies.planner import CORNER_RULES
 from policies.residual import ResidualSpec
 
 
@@ -107,8 +108,8 @@ class TrainConfig:
         if not isinstance(self.residual, bool):
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)
-        if self.residual_corners not in ("loose", "strict", "checked"):
-            raise ValueError(f"training config field 'residual_corners' = {self.residual_corners!r}, expected 'loose', 'strict' or 'checked'")
+        if self.residual_corners not in CORNER_RULES:
+            raise ValueError(f"training config field 'residual_corners' = {self.residual_corners!r}, expected one of {sorted(CORNER_RULES)}")
         _num("residual_shield", self.residual_shield, 0.0, 0.1)
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
         _num("residual_goal_zone", self.residual_goal_zone, 0.0, 1.0)

@@ -81,9 +81,9 @@ def test_spec_round_trips_and_old_headers_get_the_old_rule():
     assert ResidualSpec.from_meta(spec.to_meta()) == spec
     old = ResidualSpec.from_meta({"residual_scale": 0.3})
     assert old.corner_tol == CORNER_TOL and old.shield_margin == 0 and not old.lookahead
-    with pytest.raises(ValueError, match="shield_margin -0.1"):
+    with pytest.raises(ValueError, match="residual_shield_margin' = -0.1"):
         ResidualSpec(shield_margin=-0.1).validate()
-    with pytest.raises(ValueError, match="scale nan"):
+    with pytest.raises(ValueError, match="residual_scale' = nan"):
         ResidualSpec(scale=float("nan")).validate()
 
 
