@@ -15,6 +15,7 @@ from ompl import util as ou
 
 from envs.robot import kinematics as K
 from envs.robot import params as P
+from envs.robot import trapezoid
 from envs.scene.orchard import SceneHandles, load_scene_model
 from policies.base import RobotView, roll_for, toward
 
@@ -51,6 +52,12 @@ QUANTUM = 1e-4
 
 def _quantize(q: np.ndarray) -> np.ndarray:
     return np.clip(np.round(np.asarray(q, float) / QUANTUM) * QUANTUM, P.JOINT_LOWER, P.JOINT_UPPER)
+
+
+def path_time(path: list[np.ndarray]) -> float:
+    """Time [s] to run a joint-space polyline corner to corner at rest, each piece a trapezoid at
+    the joint limits (the strict baseline's motion; cutting corners saves part of the stops)."""
+    return float(sum(trapezoid.plan(a, b).duration for a, b in zip(path, path[1:])))
 
 
 class RRTConnectPolicy:
@@ -167,7 +174,13 @@ class RRTConnectPolicy:
                         self.path, planned = path, True
                         break
             self._set_margin(0.0)
-        self._stats.update(planned=planned, planning_time=time.perf_counter() - t0, checks=self._checks, waypoints=len(self.path))
+        self._stats.update(
+            planned=planned,
+            planning_time=time.perf_counter() - t0,
+            checks=self._checks,
+            waypoints=len(self.path),
+            path_time=path_time(self.path),
+        )
         self._i = 1
         self.settling = False
 

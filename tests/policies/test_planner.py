@@ -5,7 +5,8 @@ import numpy as np
 from envs.config import PickConfig, VisionConfig
 from envs.picking import DragonFruitPickEnv
 from envs.robot import params as P
-from policies.planner import RRTConnectPolicy
+from envs.robot import trapezoid
+from policies.planner import RRTConnectPolicy, path_time
 from policies.scripted import ScriptedPolicy
 
 Q_GOAL = np.array([0.15, 0.35, 0.2, 0.7, -0.9, 0.0])
@@ -36,10 +37,19 @@ def test_rrt_connect_goes_around_the_branch_the_scripted_path_hits():
     info, contacts = episode(env, planner, scene)
     st = planner.stats()
     assert st["planned"] and st["waypoints"] >= 3 and st["planning_time"] > 0
+    # rest to rest at every corner: the detour takes longer than the straight line would
+    pieces = [trapezoid.plan(a, b).duration for a, b in zip(planner.path, planner.path[1:])]
+    assert st["path_time"] == path_time(planner.path) == sum(pieces)
+    assert st["path_time"] > trapezoid.plan(planner.path[0], planner.path[-1]).duration
     assert info["is_success"] and not contacts
     # every waypoint and the straight pieces between them keep clear of the seen branches
     for wp in planner.path:
         assert planner.valid(wp)
+
+
+def test_path_time_of_short_paths():
+    assert path_time([]) == 0.0 and path_time([Q_GOAL]) == 0.0
+    assert path_time([P.Q_PRE_PICK, Q_GOAL]) == trapezoid.plan(P.Q_PRE_PICK, Q_GOAL).duration > 0
 
 
 def test_same_seed_same_path():
