@@ -54,6 +54,9 @@ class DragonFruitPickEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-10.0, 10.0, (OBS_DIM,), np.float32)
         self._step_size = np.asarray(self.config.action_step)
         self.observer = Observer(self.model, self.data, self.handles)
+        self._geom_branch = np.full(self.model.ngeom, -1)  # branch index of each wing geom
+        for b, geoms in enumerate(self.handles.branch_geoms):
+            self._geom_branch[geoms] = b
         self._renderer = None
         self._viewer = None
         self._g_q: np.ndarray | None = None
@@ -61,7 +64,8 @@ class DragonFruitPickEnv(gym.Env):
 
     # -- episode ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """New scene. options: `scene` (a Scene to replay), `bucket` (force none/partial/heavy)."""
+        """New scene. options: `scene` (a Scene to replay), `bucket` (force none/partial/heavy),
+        `detect_all` (every branch counts as detected: an oracle camera, for failure analysis)."""
         super().reset(seed=seed)
         options = options or {}
         rng = self.np_random
@@ -75,7 +79,16 @@ class DragonFruitPickEnv(gym.Env):
         self.controller.reset(scene.q_start)
         self.true_target = self._true_target(scene)
         self._vision_reset(rng)
-        self._visible = self.observer.visible_branches(self.scene.layout)
+        detect_all = options.get("detect_all", False)
+        if not isinstance(detect_all, bool):
+            raise ValueError(f"reset option 'detect_all' = {detect_all!r}, expected True or False")
+        if detect_all:
+            self._visible = self.handles.branch_geoms[: len(scene.layout.branches)].ravel().copy()
+        else:
+            self._visible = self.observer.visible_branches(self.scene.layout)
+        self._seen_branch = np.zeros(len(self.handles.branch_mocap), bool)
+        self._seen_branch[self._geom_branch[np.asarray(self._visible, int)]] = True
+        self.contact_unseen = False
         self.q_cmd = scene.q_start.copy()
         self.steps = 0
         self.energy = 0.0
@@ -188,6 +201,10 @@ class DragonFruitPickEnv(gym.Env):
             return False
         force = np.zeros(6)
         for i in pairs:
+            c = d.contact[int(i)]
+            b = self._geom_branch[c.geom2 if arm[c.geom1] else c.geom1]
+            if b >= 0 and not self._seen_branch[b]:
+                self.contact_unseen = True
             mujoco.mj_contactForce(self.model, d, int(i), force)
             if force[0] > self.config.hard_contact_force:
                 self._hard = True
@@ -270,6 +287,7 @@ class DragonFruitPickEnv(gym.Env):
             "energy": float(self.energy),
             "peak_torque": self.peak_torque.copy(),
             "contact_steps": int(self.contact_steps),
+            "contact_unseen": bool(self.contact_unseen),  # touched a branch the camera did not detect
             "camera_valid": bool(self._cam_valid),
             "stem_hidden": self.stem_hidden,
             "reward_terms": dict(terms),

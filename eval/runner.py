@@ -8,8 +8,9 @@ same per-episode results whether it runs in one process or in many.
 
 Per episode (`episodes_detail` in results.json): seed, success, bucket (measured occlusion bucket),
 occlusion value (and its view / path parts), collision (any arm contact during the episode),
-hard_collision, time_s (env steps * control_dt until the episode ended), energy [J], peak torques
-(J1..J6), the final pose errors, the failure reason and the policy's own stats (planning_time, ...).
+hard_collision, contact_unseen (the arm touched a branch the camera did not detect), time_s (env
+steps * control_dt until the episode ended), energy [J], peak torques (J1..J6), the final pose
+errors, the failure reason and the policy's own stats (planning_time, path_time, ...).
 
 A randomized policy is reproducible per episode only if it draws from a generator seeded per episode:
 the runner calls `policy.set_episode_seed(seed)` (the episode's env seed) before `reset` where a
@@ -110,15 +111,17 @@ class EpisodeRunner:
         self.policy = make_policy(spec)
         self.cycle = cycle
 
-    def run(self, index: int, seed: int) -> dict:
+    def run(self, index: int, seed: int, options: dict | None = None, policy_seed: int | None = None) -> dict:
+        """One episode on env seed `seed`. options: the env's reset options; policy_seed: seed the
+        policy with this instead of `seed` (failure analysis replays a scene with other planner draws)."""
         env, policy = self.env, self.policy
         t0 = time.perf_counter()
         env.controller.recording = self.cycle  # per-joint energy of p1 for the cycle report
-        obs, info = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed, options=options)
         scene = env.scene
         hook = getattr(policy, "set_episode_seed", None)
         if callable(hook):  # optional: a randomized policy reseeds itself per episode
-            hook(seed)
+            hook(seed if policy_seed is None else policy_seed)
         policy.reset(env)
         terminated = truncated = hard = False
         while not (terminated or truncated):
@@ -142,6 +145,7 @@ class EpisodeRunner:
             "occlusion_path": float(info["occlusion_path"]),
             "collision": contact,
             "hard_collision": hard,
+            "contact_unseen": bool(info["contact_unseen"]),
             "contact_steps": int(info["contact_steps"]),
             "steps": int(env.steps),
             "time_s": float(env.steps * env.config.control_dt),
@@ -240,7 +244,7 @@ def _init_worker(spec: str, mix: str, cycle: bool) -> None:
         _WORKER = e
 
 
-def _work(task: tuple[int, int]) -> dict:
+def _work(task: tuple) -> dict:
     if isinstance(_WORKER, BaseException):
         raise RuntimeError(f"worker could not build its environment and policy: {_WORKER!r}") from _WORKER
     return _WORKER.run(*task)
@@ -275,16 +279,34 @@ def run_episodes(
 ) -> list[dict]:
     """Run `episodes` episodes of policy `spec`; records in episode order. workers=None: all cores;
     1: in this process; more: a 'spawn' Pool whose workers each build one env and policy."""
-    from tqdm import tqdm
-
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    tasks = [(i, episode_seed(seed, i)) for i in range(episodes)]
+    out = run_tasks(spec, tasks, mix, workers, cycle, progress, desc)
+    out.sort(key=lambda r: r["index"])
+    return out
+
+
+def run_tasks(
+    spec: str,
+    tasks: list[tuple],
+    mix: str = "default",
+    workers: int | None = None,
+    cycle: bool = False,
+    progress: bool = True,
+    desc: str | None = None,
+) -> list[dict]:
+    """Run each task, the arguments of `EpisodeRunner.run`, and return the records in the order they
+    finished (workers as in `run_episodes`)."""
+    from tqdm import tqdm
+
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    workers = min(workers, episodes)
-    tasks = [(i, episode_seed(seed, i)) for i in range(episodes)]
-    bar = tqdm(total=episodes, desc=desc or spec, unit="ep", disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    if not tasks:
+        return []
+    workers = min(workers, len(tasks))
+    bar = tqdm(total=len(tasks), desc=desc or spec, unit="ep", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     out: list[dict] = []
     try:
         if workers == 1:
@@ -294,7 +316,7 @@ def run_episodes(
                 bar.update()
         else:
             ctx = mp.get_context("spawn")
-            chunk = max(1, min(8, episodes // (workers * 8)))
+            chunk = max(1, min(8, len(tasks) // (workers * 8)))
             with _single_threaded_children():
                 pool = ctx.Pool(workers, initializer=_init_worker, initargs=(spec, mix, cycle))
             with pool:
@@ -303,7 +325,6 @@ def run_episodes(
                     bar.update()
     finally:
         bar.close()
-    out.sort(key=lambda r: r["index"])
     return out
 
 
@@ -390,6 +411,7 @@ def summarize(records: list[dict], *, policy: str, spec: str, seed: int, mix: st
         "mean_time_success_s": float(np.mean([r["time_s"] for r in records if r["success"]])) if k else None,
         "mean_energy": float(np.mean([r["energy"] for r in records])),
         "failures": {reason: int(fails.get(reason, 0)) for reason in FAILURE_REASONS if fails.get(reason, 0)},
+        "collision_failures_unseen": sum(r["failure"] == "collision" and r["contact_unseen"] for r in records),
         "success_vs_occlusion": _occlusion_curve(records),
     }
     pt = [r["policy_stats"]["planning_time"] for r in records if isinstance(r["policy_stats"].get("planning_time"), (int, float))]
@@ -438,7 +460,8 @@ def summary_markdown(res: dict) -> str:
         L.append(f"| {b} | {v['episodes']} | {_pct(v['success_rate'])} | {_ci(v['ci95'])} | {_pct(v['collision_rate'])} |")
     L += ["", "## Failures", "", "| reason | episodes |", "|---|---|"]
     for reason, c in res["failures"].items():
-        L.append(f"| {reason} | {c} |")
+        unseen = f" ({res['collision_failures_unseen']} touched a branch the camera did not detect)" if reason == "collision" else ""
+        L.append(f"| {reason} | {c}{unseen} |")
     if not res["failures"]:
         L.append("| (none) | 0 |")
     if "cycle" in res:
@@ -569,7 +592,7 @@ def compare(
     )
 
     def row(res: dict) -> dict:
-        d = {k: res[k] for k in ("success_rate", "success_ci95", "collision_rate", "hard_collision_rate", "mean_time_s", "mean_energy", "failures")}
+        d = {k: res[k] for k in ("success_rate", "success_ci95", "collision_rate", "hard_collision_rate", "mean_time_s", "mean_energy", "failures", "collision_failures_unseen")}
         if "planning_time" in res:
             d["planning_time"] = res["planning_time"]
         if "cycle" in res and res["cycle"].get("episodes"):
@@ -618,6 +641,8 @@ def compare_markdown(cmp: dict) -> str:
     for reason in FAILURE_REASONS:
         if any(ov[lab]["failures"].get(reason) for lab in labs):
             L.append(f"| failures: {reason} | " + " | ".join(str(ov[lab]["failures"].get(reason, 0)) for lab in labs) + " |")
+            if reason == "collision":
+                L.append("| of them: branch not detected | " + " | ".join(str(ov[lab]["collision_failures_unseen"]) for lab in labs) + " |")
     L += ["", "## Success by occlusion bucket", "", head, sep]
     for b, per in cmp["by_bucket"].items():
         cells = []
