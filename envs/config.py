@@ -15,13 +15,15 @@ from envs.scene.sampler import MIXES, check_mix
 DEG = np.pi / 180
 
 
-def check_number(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    """A finite number in [lo, hi] (or (lo, hi]); otherwise a ValueError naming the field and range."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+def check_number(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False, integer: bool = False) -> None:
+    """A finite number (an int with `integer`) in [lo, hi] (or (lo, hi]); otherwise a ValueError
+    naming the field and range."""
+    ok = isinstance(value, int if integer else (int, float)) and not isinstance(value, bool) and np.isfinite(value)
     ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
     if not ok:
         left = "(" if lo_open else "["
-        raise ValueError(f"config field {name!r} = {value!r}, expected a number in {left}{lo}, {hi}]")
+        kind = "an integer" if integer else "a number"
+        raise ValueError(f"config field {name!r} = {value!r}, expected {kind} in {left}{lo}, {hi}]")
 
 
 def dataclass_from_dict(cls: type, raw: Any, sub: dict[str, type], what: str) -> Any:

@@ -13,6 +13,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
+from envs.config import check_number
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot import trapezoid
@@ -43,6 +44,8 @@ CORNER_RULES = {
     "loose": (0.05, 0.3, 0.0),
     "checked": (0.05, 0.3, MARGIN),
 }
+#: Most RRT-Connect attempts per episode (`plans`): each costs up to MAX_CHECKS state checks.
+MAX_PLANS = 16
 #: Largest joint step [rad, m] between the configurations checked along a shortcut segment.
 SEGMENT_STEP = 0.01
 #: Start and goal are rounded to this grid [rad, m] before planning: the tree depends chaotically on
@@ -74,11 +77,14 @@ class RRTConnectPolicy:
         corner_tol: float = WAYPOINT_TOL,
         corner_speed: float = STRICT_CORNER_SPEED,
         corner_check: float = 0.0,
+        plans: int = 1,
     ):
-        """corner_tol / corner_speed: how close and slow the arm must be to count a corner passed;
+        """plans: RRT-Connect runs per episode, each from its own draw of the seeded generator; the
+        path that runs fastest (path_time) is kept. corner_tol / corner_speed: how close and slow the arm must be to count a corner passed;
         corner_check > 0 also requires, short of a strict arrival, that the straight line from the arm
         to the next waypoint keeps that margin [m] (the corner is cut only where that is safe)."""
-        self.margin, self.max_checks = margin, max_checks
+        check_number("plans", plans, 1, MAX_PLANS, integer=True)
+        self.margin, self.max_checks, self.plans = margin, max_checks, plans
         self.corner_tol, self.corner_speed, self.corner_check = corner_tol, corner_speed, corner_check
         self.set_episode_seed(seed)
         self.model = load_scene_model()
@@ -91,14 +97,14 @@ class RRTConnectPolicy:
         self.settling = False
 
     @classmethod
-    def with_corners(cls, rule: str, seed: int = 0) -> "RRTConnectPolicy":
-        """The baseline with a named corner rule (CORNER_RULES); "strict" is the baseline itself."""
+    def with_corners(cls, rule: str, seed: int = 0, plans: int = 1) -> "RRTConnectPolicy":
+        """The baseline with a named corner rule (CORNER_RULES) and `plans` attempts; "strict" with
+        one attempt is the baseline itself (MoveIt's default of one planning attempt)."""
         if rule not in CORNER_RULES:
             raise ValueError(f"corner rule {rule!r}, expected one of {sorted(CORNER_RULES)}")
         tol, speed, check = CORNER_RULES[rule]
-        p = cls(seed=seed, corner_tol=tol, corner_speed=speed, corner_check=check)
-        if rule != "strict":
-            p.name = f"rrt_connect_{rule}"
+        p = cls(seed=seed, corner_tol=tol, corner_speed=speed, corner_check=check, plans=plans)
+        p.name = "rrt_connect" + ("" if rule == "strict" else f"_{rule}") + ("" if plans == 1 else f"_best{plans}")
         return p
 
     @staticmethod
@@ -169,7 +175,7 @@ class RRTConnectPolicy:
                 self._set_margin(margin)
                 goals = [solutions[i] for i in order if self.valid(solutions[i])]
                 if goals and self.valid(start):
-                    path = self._plan(start, goals[0])
+                    path = self._best_plan(start, goals[0])
                     if path is not None:
                         self.path, planned = path, True
                         break
@@ -184,7 +190,14 @@ class RRTConnectPolicy:
         self._i = 1
         self.settling = False
 
-    def _plan(self, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray] | None:
+    def _best_plan(self, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray] | None:
+        """The fastest of `plans` paths. The first run stops at max_checks counted from the episode's
+        start (the baseline's rule); each further run gets max_checks of its own."""
+        paths = [self._plan(start, goal, self.max_checks if k == 0 else self._checks + self.max_checks) for k in range(self.plans)]
+        paths = [p for p in paths if p is not None]
+        return min(paths, key=path_time) if paths else None
+
+    def _plan(self, start: np.ndarray, goal: np.ndarray, max_checks: int) -> list[np.ndarray] | None:
         space = ob.RealVectorStateSpace(6)
         bounds = ob.RealVectorBounds(6)
         for j in range(6):
@@ -200,7 +213,7 @@ class RRTConnectPolicy:
         ss.setStartAndGoalStates(s0, s1)
         ss.setPlanner(og.RRTConnect(ss.getSpaceInformation()))
         deadline = time.perf_counter() + MAX_TIME
-        stop = ob.PlannerTerminationCondition(lambda: self._checks > self.max_checks or time.perf_counter() > deadline)
+        stop = ob.PlannerTerminationCondition(lambda: self._checks > max_checks or time.perf_counter() > deadline)
         if not ss.solve(stop) or not ss.haveExactSolutionPath():
             return None
         budget = self._checks + SIMPLIFY_CHECKS

@@ -47,13 +47,13 @@ def _scripted() -> Policy:
     return ScriptedPolicy()
 
 
-def _rrt_connect(rule: str) -> Callable[[], Policy]:
+def _rrt_connect(rule: str, plans: int = 1) -> Callable[[], Policy]:
     def make() -> Policy:
         try:
             from policies.planner import RRTConnectPolicy
         except ImportError as e:
             raise PolicyUnavailableError(f"policy 'rrt_connect' is unavailable: {e}") from e
-        return RRTConnectPolicy.with_corners(rule)
+        return RRTConnectPolicy.with_corners(rule, plans=plans)
 
     return make
 
@@ -62,6 +62,9 @@ BUILTINS: dict[str, Callable[[], Policy]] = {
     "scripted": _scripted,
     "rrt_connect": _rrt_connect("strict"),
     "rrt_connect_checked": _rrt_connect("checked"),
+    # the fastest of 4 attempts (MoveIt's num_planning_attempts = 4): a stronger planner, for ablations
+    "rrt_connect_best4": _rrt_connect("strict", 4),
+    "rrt_connect_checked_best4": _rrt_connect("checked", 4),
 }
 
 

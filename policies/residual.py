@@ -21,7 +21,7 @@ from envs.config import check_number
 from envs.observation import OBS_DIM
 from envs.robot import params as P
 from policies.base import RobotView
-from policies.planner import CORNER_RULES, RRTConnectPolicy
+from policies.planner import CORNER_RULES, MAX_PLANS, RRTConnectPolicy
 
 #: observation + (next waypoint - q) + base action (+ (the waypoint after it - q) with lookahead)
 AUG_DIM = OBS_DIM + 12
@@ -43,6 +43,8 @@ class ResidualSpec:
     #: on the last piece, closer than this to the planned goal [rad, m; largest joint], the base
     #: acts alone: a steady correction c would hold the joint target 0.1 * scale * c off the goal
     goal_zone: float = 0.0
+    #: RRT-Connect attempts per episode, the fastest path kept (MoveIt's num_planning_attempts)
+    plans: int = 1
 
     def validate(self) -> "ResidualSpec":
         check_number("residual_scale", self.scale, 0.0, 2.0, lo_open=True)
@@ -53,16 +55,19 @@ class ResidualSpec:
         check_number("residual_goal_zone", self.goal_zone, 0.0, 1.0)
         if not isinstance(self.lookahead, bool):
             raise ValueError(f"config field 'residual_lookahead' = {self.lookahead!r}, expected true or false")
+        check_number("residual_plans", self.plans, 1, MAX_PLANS, integer=True)
         return self
 
     @classmethod
-    def with_corners(cls, corners: str, scale: float, shield_margin: float = 0.0, lookahead: bool = False, goal_zone: float = 0.0) -> "ResidualSpec":
+    def with_corners(
+        cls, corners: str, scale: float, shield_margin: float = 0.0, lookahead: bool = False, goal_zone: float = 0.0, plans: int = 1
+    ) -> "ResidualSpec":
         """Over a named corner rule (policies.planner.CORNER_RULES); with "strict" and a zero
         correction this is the baseline."""
         if corners not in CORNER_RULES:
             raise ValueError(f"residual corners {corners!r}, expected one of {sorted(CORNER_RULES)}")
         tol, speed, check = CORNER_RULES[corners]
-        return cls(scale, tol, speed, check, shield_margin, lookahead, goal_zone).validate()
+        return cls(scale, tol, speed, check, shield_margin, lookahead, goal_zone, plans).validate()
 
     @property
     def obs_dim(self) -> int:
@@ -82,7 +87,9 @@ class ResidualComposer:
 
     def __init__(self, spec: ResidualSpec, seed: int = 0):
         self.spec = spec.validate()
-        self.planner = RRTConnectPolicy(seed=seed, corner_tol=spec.corner_tol, corner_speed=spec.corner_speed, corner_check=spec.corner_check)
+        self.planner = RRTConnectPolicy(
+            seed=seed, corner_tol=spec.corner_tol, corner_speed=spec.corner_speed, corner_check=spec.corner_check, plans=spec.plans
+        )
         self.view: RobotView | None = None
         self.base = np.zeros(6)
         self.shielded = 0

@@ -9,7 +9,7 @@ from typing import Any
 import yaml
 
 from envs.config import PickConfig, dataclass_from_dict
-from policies.planner import CORNER_RULES
+from policies.planner import CORNER_RULES, MAX_PLANS
 from policies.residual import ResidualSpec
 
 
@@ -89,6 +89,8 @@ class TrainConfig:
     residual_lookahead: bool = False
     #: on the last piece, this close to the planned goal [rad, m] the planner acts alone (0: off)
     residual_goal_zone: float = 0.0
+    #: RRT-Connect attempts per episode under the residual, the fastest path kept
+    residual_plans: int = 1
     #: reward progress along the planner's path instead of the straight line (training/wrappers.py)
     path_shaping: bool = False
     eval_every: int = 50_000
@@ -113,6 +115,8 @@ class TrainConfig:
         _num("residual_shield", self.residual_shield, 0.0, 0.1)
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
         _num("residual_goal_zone", self.residual_goal_zone, 0.0, 1.0)
+        _num("residual_plans", self.residual_plans, 1, MAX_PLANS, True)
+        self.residual_spec()  # the composition's own checks (an integer count of plans)
         if not isinstance(self.residual_lookahead, bool):
             raise ValueError(f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false")
         if not isinstance(self.path_shaping, bool):
@@ -131,7 +135,9 @@ class TrainConfig:
         return self
 
     def residual_spec(self) -> ResidualSpec:
-        return ResidualSpec.with_corners(self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead, self.residual_goal_zone)
+        return ResidualSpec.with_corners(
+            self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead, self.residual_goal_zone, self.residual_plans
+        )
 
     def env_config(self) -> PickConfig:
         return PickConfig.from_dict(self.env)

@@ -1,6 +1,7 @@
 """RRT-Connect baseline on real scenes: around a branch that blocks the straight path."""
 
 import numpy as np
+import pytest
 
 from envs.config import PickConfig, VisionConfig
 from envs.picking import DragonFruitPickEnv
@@ -95,3 +96,23 @@ def test_checked_corners_pass_sooner_and_stay_clear():
                 break
         assert info["is_success"] and not contacts, name
     assert first_pass["checked"] < first_pass["strict"]
+
+
+def test_more_attempts_keep_the_fastest_path():
+    """Episode 285 of the default-mix report (seed 1): one attempt plans a 19 s detour (a timeout)."""
+    from eval.runner import EpisodeRunner, episode_seed
+
+    env = EpisodeRunner("scripted").env
+    seed = episode_seed(1, 285)
+    times = {}
+    for plans in (1, 4):
+        env.reset(seed=seed)
+        p = RRTConnectPolicy.with_corners("strict", plans=plans)
+        p.set_episode_seed(seed)
+        p.reset(env)
+        times[plans] = p.stats()["path_time"]
+        assert p.stats()["planned"] and all(p.valid(q) for q in p.path)
+    assert times[1] > 15.0 > times[4]  # the episode limit is 15 s
+    assert RRTConnectPolicy.with_corners("checked", plans=4).name == "rrt_connect_checked_best4"
+    with pytest.raises(ValueError, match="'plans' = 0, expected an integer in \\[1, 16\\]"):
+        RRTConnectPolicy(plans=0)

@@ -77,10 +77,12 @@ def test_lookahead_adds_the_waypoint_after_the_next():
 
 
 def test_spec_round_trips_and_old_headers_get_the_old_rule():
-    spec = ResidualSpec.with_corners("checked", 0.4, 0.008, True)
-    assert ResidualSpec.from_meta(spec.to_meta()) == spec
+    spec = ResidualSpec.with_corners("checked", 0.4, 0.008, True, plans=4)
+    assert ResidualSpec.from_meta(spec.to_meta()) == spec and ResidualComposer(spec).planner.plans == 4
     old = ResidualSpec.from_meta({"residual_scale": 0.3})
-    assert old.corner_tol == CORNER_TOL and old.shield_margin == 0 and not old.lookahead
+    assert old.corner_tol == CORNER_TOL and old.shield_margin == 0 and not old.lookahead and old.plans == 1
+    with pytest.raises(ValueError, match="residual_plans' = 2.5, expected an integer"):
+        ResidualSpec(plans=2.5).validate()
     with pytest.raises(ValueError, match="residual_shield_margin' = -0.1"):
         ResidualSpec(shield_margin=-0.1).validate()
     with pytest.raises(ValueError, match="residual_scale' = nan"):

@@ -85,6 +85,7 @@ def test_resume_continues_the_step_count(run_dir, tmp_path):
         ({"residual_corners": "sharp"}, "residual_corners"),
         ({"residual_shield": 0.5}, "residual_shield"),
         ({"residual_lookahead": "yes"}, "residual_lookahead"),
+        ({"residual_plans": 0}, "residual_plans"),
     ],
 )
 def test_bad_config_fails_before_training_naming_the_field(tmp_path, capsys, patch, match):
