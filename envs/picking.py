@@ -169,9 +169,7 @@ class DragonFruitPickEnv(gym.Env):
     def seen_layout(self) -> Layout:
         """The scene as the camera sees it: the fruit and the branches it detected."""
         lay = self.scene.layout
-        seen = set(int(g) for g in self._visible)
-        keep = tuple(b for i, b in enumerate(lay.branches) if seen & set(map(int, self.handles.branch_geoms[i])))
-        return Layout(lay.fruit, lay.row_x, keep)
+        return Layout(lay.fruit, lay.row_x, tuple(b for i, b in enumerate(lay.branches) if self._seen_branch[i]))
 
     # -- pieces -----------------------------------------------------------------------------------
     def _true_target(self, scene: Scene) -> Target:
