@@ -52,12 +52,13 @@ class BucketEvalCallback(BaseCallback):
     """Every `every` steps: deterministic episodes per occlusion bucket on fixed seeds; writes the
     learning curve (steps, wall time, success per bucket) to CSV and TensorBoard."""
 
-    def __init__(self, make_eval_env, every: int, episodes: int, csv_path: Path, seed: int = 10_000, verbose: int = 0):
+    def __init__(self, make_eval_env, every: int, episodes: int, csv_path: Path, seed: int = 10_000, verbose: int = 0, wall_offset: float = 0.0):
+        """wall_offset [s]: training time before this process (a resumed run), added to the curve's."""
         super().__init__(verbose)
         self.make_eval_env, self.every, self.episodes = make_eval_env, every, episodes
         self.csv_path, self.seed = Path(csv_path), seed
         self.env = None
-        self.t0 = time.perf_counter()
+        self.t0 = time.perf_counter() - wall_offset
         self.last = -1
         self.history: list[dict] = []
 

@@ -1,7 +1,8 @@
 """PPO training on CPU (stable-baselines3): `python -m training --config training/configs/ppo.yaml`.
 
 Writes to the run directory: TensorBoard logs, checkpoints (resumable), the learning curve, and at
-the end a pickle-free policy file with its model card. Ctrl-C saves a checkpoint first.
+the end a pickle-free policy file with its model card. Ctrl-C (SIGINT) or SIGTERM saves a checkpoint
+first; a run started in the background, where the shell ignores SIGINT, takes both too.
 """
 
 from __future__ import annotations
@@ -9,7 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import contextlib
 import platform
+import signal
 import sys
 import time
 from pathlib import Path
@@ -67,6 +70,21 @@ def build(cfg: TrainConfig, out: Path, resume: bool) -> tuple[PPO, VecNormalize]
     return model, vec
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def _stop_signals_interrupt():
+    """SIGINT and SIGTERM raise KeyboardInterrupt while training (then the previous handlers)."""
+    old = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
 
@@ -81,17 +99,21 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
     model, vec = build(cfg, out, resume)
     start_steps = model.num_timesteps
     ckpt = CheckpointCallback(out, cfg.checkpoint_every)
-    evalcb = BucketEvalCallback(_env_fn(cfg, 999, monitor=False), cfg.eval_every, cfg.eval_episodes, out / "learning_curve.csv", verbose=1)
+    summary_path = out / "summary.json"
+    prev = json.loads(summary_path.read_text()) if resume and summary_path.exists() else {}
+    # the learning curve's wall time goes on from the run's earlier parts
+    evalcb = BucketEvalCallback(
+        _env_fn(cfg, 999, monitor=False), cfg.eval_every, cfg.eval_episodes, out / "learning_curve.csv", verbose=1, wall_offset=float(prev.get("wall_s", 0.0))
+    )
     callbacks = [ckpt, evalcb, ProgressCallback(total)]
     if cfg.curriculum.enabled:
         callbacks.insert(0, CurriculumCallback(cfg.curriculum, verbose=1))
-    summary_path = out / "summary.json"
-    prev = json.loads(summary_path.read_text()) if resume and summary_path.exists() else {}
     t0 = time.perf_counter()
     interrupted = False
     try:
-        if total > model.num_timesteps:
-            model.learn(total - model.num_timesteps, callback=callbacks, reset_num_timesteps=not resume, tb_log_name="ppo")
+        with _stop_signals_interrupt():
+            if total > model.num_timesteps:
+                model.learn(total - model.num_timesteps, callback=callbacks, reset_num_timesteps=not resume, tb_log_name="ppo")
     except KeyboardInterrupt:
         interrupted = True
         print("\ninterrupted: saving a checkpoint", file=sys.stderr)

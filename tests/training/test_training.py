@@ -68,10 +68,15 @@ def test_exported_policy_gives_the_same_actions_as_sb3(run_dir):
 def test_resume_continues_the_step_count(run_dir, tmp_path):
     out, _ = run_dir
     cfg = tmp_path / "smoke.yaml"
-    cfg.write_text(json.dumps(SMOKE))  # JSON is YAML
+    cfg.write_text(json.dumps({**SMOKE, "eval_every": 512, "eval_episodes": 1}))  # JSON is YAML
+    before = json.loads((out / "summary.json").read_text())["wall_s"]
     assert main(["--config", str(cfg), "--out", str(out), "--resume", "--total-steps", "3072"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["started_at_steps"] == 2048 and summary["steps"] == 3072
+    # the learning curve's wall time goes on from the first part's
+    rows = (out / "learning_curve.csv").read_text().splitlines()[1:]
+    walls = [float(r.split(",")[1]) for r in rows]
+    assert walls and all(w >= before for w in walls) and walls[-1] <= summary["wall_s"] + 1.0
 
 
 @pytest.mark.parametrize(
@@ -97,7 +102,12 @@ def test_bad_config_fails_before_training_naming_the_field(tmp_path, capsys, pat
     assert not (tmp_path / "never").exists() and time.perf_counter() - t < 30
 
 
-def test_ctrl_c_saves_a_checkpoint(tmp_path):
+def _ignore_sigint():  # what a shell does to a command it starts in the background
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("signum, background", [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)])
+def test_ctrl_c_or_sigterm_saves_a_checkpoint(tmp_path, signum, background):
     cfg = tmp_path / "long.yaml"
     cfg.write_text(json.dumps({**SMOKE, "total_steps": 10_000_000, "checkpoint_every": 10_000_000}))
     out = tmp_path / "run"
@@ -107,12 +117,13 @@ def test_ctrl_c_saves_a_checkpoint(tmp_path):
         stderr=subprocess.PIPE,
         cwd=Path(__file__).resolve().parents[2],
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        preexec_fn=_ignore_sigint if background else None,
     )
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "tb").exists():
         time.sleep(0.5)
     time.sleep(5)  # into the first rollout
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()[-2000:]
     assert (out / "checkpoints" / "latest.zip").exists()
