@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
@@ -106,6 +107,10 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
         _env_fn(cfg, 999, monitor=False), cfg.eval_every, cfg.eval_episodes, out / "learning_curve.csv", verbose=1, wall_offset=float(prev.get("wall_s", 0.0))
     )
     callbacks = [ckpt, evalcb, ProgressCallback(total)]
+    if total <= model.num_timesteps:  # a resumed run already at its total: export it without learning
+        model.set_logger(configure(str(out / "tb"), []))
+        for cb in (ckpt, evalcb):  # they save and evaluate after learn() too
+            cb.init_callback(model)
     if cfg.curriculum.enabled:
         callbacks.insert(0, CurriculumCallback(cfg.curriculum, verbose=1))
     t0 = time.perf_counter()
