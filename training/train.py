@@ -111,6 +111,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
         model.set_logger(configure(str(out / "tb"), []))
         for cb in (ckpt, evalcb):  # they save and evaluate after learn() too
             cb.init_callback(model)
+            cb.num_timesteps = model.num_timesteps
     if cfg.curriculum.enabled:
         callbacks.insert(0, CurriculumCallback(cfg.curriculum, verbose=1))
     t0 = time.perf_counter()

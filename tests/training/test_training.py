@@ -79,7 +79,8 @@ def test_resume_continues_the_step_count(run_dir, tmp_path):
     assert walls and all(w >= before for w in walls) and walls[-1] <= summary["wall_s"] + 1.0
     # a run already at its total exports its policy without learning
     assert main(["--config", str(cfg), "--out", str(out), "--resume", "--total-steps", "3072"]) == 0
-    assert json.loads((out / "summary.json").read_text())["steps"] == 3072 and load_policy(out / "policy.npz").kind == "residual"
+    again = json.loads((out / "summary.json").read_text())
+    assert again["steps"] == again["final_eval"]["steps"] == 3072 and load_policy(out / "policy.npz").kind == "residual"
 
 
 @pytest.mark.parametrize(
