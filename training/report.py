@@ -64,7 +64,7 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         f"scale {cfg['residual_scale']}, corners {corners}, shield "
         + (f"{shield * 1000:.0f} mm" if shield else "off")
         + f", lookahead {'on' if cfg.get('residual_lookahead') else 'off'}, goal zone {cfg.get('residual_goal_zone', 0.0)}"
-        + f", penalty {cfg.get('residual_penalty', 0.0)}"
+        + f", penalty {cfg.get('residual_penalty', 0.0)}, planner attempts {cfg.get('residual_plans', 1)}"
     )
     L = [
         f"# {summary['name']}",
