@@ -39,18 +39,23 @@ paper: $(STAMP)
 	$(BIN)/python -m eval.paper
 
 train: $(STAMP)
-	$(BIN)/python -m training --config training/configs/ppo_shielded.yaml --out runs/ppo_shielded
+	$(BIN)/python -m training --config training/configs/ppo_best4.yaml --out runs/ppo_best4
 
 # The committed reports: 500-episode comparisons at the default and heavy mixes (both baselines, the
-# shipped policy's planner alone as an ablation, the first residual policy), the picking cycle, the
-# deployment check, and the shipped policy's model card (after `make train`).
-COMPARED := scripted,rrt_connect,rrt_connect_checked,ppo_residual,ppo_shielded
+# planner with 4 attempts, the shipped policy's planner alone as its ablation, the one-attempt
+# residual and its planner), why each failed, the picking cycle, the deployment check, and the shipped
+# policy's model card (after `make train`).
+SHIPPED := ppo_best4
+COMPARED := scripted,rrt_connect,rrt_connect_best4,rrt_connect_checked,rrt_connect_checked_best4,ppo_shielded,$(SHIPPED)
+ANALYZED := rrt_connect rrt_connect_checked_best4 $(SHIPPED)
 report: $(STAMP)
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix default --seed 1 --out docs/reports/eval_default
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix heavy --seed 2 --out docs/reports/eval_heavy
-	$(BIN)/python -m eval --policy ppo_shielded --episodes 60 --cycle --seed 3 --out docs/reports/cycle
-	$(BIN)/python -m eval.deploy_check --policy ppo_shielded --scenes 50
-	$(BIN)/python -m training.report --run runs/ppo_shielded --eval docs/reports/eval_default docs/reports/eval_heavy
+	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_default/$$p --draws 8 || exit 1; done
+	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_heavy/$$p --draws 4 || exit 1; done
+	$(BIN)/python -m eval --policy $(SHIPPED) --episodes 60 --cycle --seed 3 --out docs/reports/cycle
+	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50
+	$(BIN)/python -m training.report --run runs/$(SHIPPED) --eval docs/reports/eval_default docs/reports/eval_heavy
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

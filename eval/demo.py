@@ -13,7 +13,7 @@ from pathlib import Path
 from eval import paper, runner
 from policies.registry import zoo_entries
 
-SHIPPED = "ppo_shielded"
+SHIPPED = "ppo_best4"
 
 
 def main(argv: list[str] | None = None) -> int:
