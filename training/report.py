@@ -1,7 +1,7 @@
 """Ship a trained run: copy its policy into policies/zoo/<name>/, draw the learning curve (success
 per occlusion bucket against steps and wall time) and write the model card.
 
-    .venv/bin/python -m training.report --run runs/ppo_residual [--zoo policies/zoo] [--eval DIR ...]
+    .venv/bin/python -m training.report --run runs/ppo_best4 [--zoo policies/zoo] [--eval DIR ...]
 """
 
 from __future__ import annotations

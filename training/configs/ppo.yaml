@@ -1,5 +1,6 @@
-# The first PPO residual (policies/zoo/ppo_residual): over the RRT-Connect follower with loose
-# corners, no shield. `make train` now runs ppo_shielded.yaml. Seeds: everything flows from `seed`.
+# The first PPO residual (ppo_residual, no longer in the zoo: docs/reports/training.md, run 2): over
+# the RRT-Connect follower with loose corners, no shield. `make train` runs ppo_best4.yaml.
+# Seeds: everything flows from `seed`.
 name: ppo_residual
 total_steps: 400000
 seed: 0
