@@ -1,6 +1,7 @@
 """RRT-Connect baseline (the paper's host ran RRT-Connect on ROS, Sec. 5.1): OMPL plans a joint-space
 path around the branches the camera sees, collision-checked in a MuJoCo copy of that scene, the
-path is simplified, and each straight piece is run by the trapezoid motion law."""
+path is simplified, and each straight piece is run by the trapezoid motion law. With `plans` > 1 it
+plans several times and keeps the path that runs fastest (MoveIt's num_planning_attempts)."""
 
 from __future__ import annotations
 
@@ -80,9 +81,10 @@ class RRTConnectPolicy:
         plans: int = 1,
     ):
         """plans: RRT-Connect runs per episode, each from its own draw of the seeded generator; the
-        path that runs fastest (path_time) is kept. corner_tol / corner_speed: how close and slow the arm must be to count a corner passed;
-        corner_check > 0 also requires, short of a strict arrival, that the straight line from the arm
-        to the next waypoint keeps that margin [m] (the corner is cut only where that is safe)."""
+        path that runs fastest (path_time) is kept. corner_tol / corner_speed: how close and slow the
+        arm must be to count a corner passed; corner_check > 0 also requires, short of a strict
+        arrival, that the straight line from the arm to the next waypoint keeps that margin [m] (the
+        corner is cut only where that is safe)."""
         check_number("plans", plans, 1, MAX_PLANS, integer=True)
         self.margin, self.max_checks, self.plans = margin, max_checks, plans
         self.corner_tol, self.corner_speed, self.corner_check = corner_tol, corner_speed, corner_check

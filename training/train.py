@@ -8,9 +8,9 @@ first; a run started in the background, where the shell ignores SIGINT, takes bo
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
-import contextlib
 import platform
 import signal
 import sys
@@ -104,7 +104,12 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
     prev = json.loads(summary_path.read_text()) if resume and summary_path.exists() else {}
     # the learning curve's wall time goes on from the run's earlier parts
     evalcb = BucketEvalCallback(
-        _env_fn(cfg, 999, monitor=False), cfg.eval_every, cfg.eval_episodes, out / "learning_curve.csv", verbose=1, wall_offset=float(prev.get("wall_s", 0.0))
+        _env_fn(cfg, 999, monitor=False),
+        cfg.eval_every,
+        cfg.eval_episodes,
+        out / "learning_curve.csv",
+        verbose=1,
+        wall_offset=float(prev.get("wall_s", 0.0)),
     )
     callbacks = [ckpt, evalcb, ProgressCallback(total)]
     if total <= model.num_timesteps:  # a resumed run already at its total: export it without learning
