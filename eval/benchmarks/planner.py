@@ -57,4 +57,4 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    raise SystemExit(0 if main() else 1)
+    main()

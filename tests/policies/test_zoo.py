@@ -1,5 +1,5 @@
 """Every shipped policy loads from the zoo with its model card and replays the first episodes of its
-committed default-mix evaluation exactly (the same seeds, steps and outcomes)."""
+committed default-mix evaluation exactly (the same seeds, steps and outcomes), clear and heavy scenes."""
 
 import json
 from pathlib import Path
@@ -23,7 +23,8 @@ def test_shipped_policy_replays_its_committed_evaluation(name):
     policy = load_policy(ZOO_DIR / name / "policy.npz")
     card = (ZOO_DIR / name / "MODEL_CARD.md").read_text()
     assert f"| steps | {policy.meta['steps']:,} |" in card
-    recorded = json.loads((REPORT / name / "results.json").read_text())["episodes_detail"][:4]
+    detail = json.loads((REPORT / name / "results.json").read_text())["episodes_detail"]
+    recorded = detail[:2] + [r for r in detail if r["bucket"] == "heavy"][:2]
     runner = EpisodeRunner(name)
     for rec in recorded:
         got = runner.run(rec["index"], rec["seed"])
