@@ -34,6 +34,7 @@ from typing import Any
 
 from eval.runner import _jsonable, episode_seed
 from eval.stats import rate
+from policies.base import seed_episode
 
 DEFAULT_OUT = Path("docs/reports/deploy_check")
 
@@ -58,9 +59,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     try:
         em.start()
         policy = make_policy(spec) if policy is None else policy
-        hook = getattr(policy, "set_episode_seed", None)
-        if callable(hook):  # the planner seeded as eval.runner seeds it, so both sides plan alike
-            hook(seed)
+        seed_episode(policy, seed)  # the planner seeded as eval.runner seeds it: both sides plan alike
         link = Link(em.port)
         try:
             cfg = AdapterConfig(pick=pick, max_time=limit + 2.0, settle=False)

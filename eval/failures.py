@@ -24,6 +24,7 @@ from typing import Any
 
 from envs.jsonable import jsonable
 from eval.runner import run_tasks
+from policies.base import seed_episode
 
 #: Planner seed of draw k (1..) of an episode with env seed s: s + k * DRAW_STRIDE.
 DRAW_STRIDE = 7_777_777
@@ -38,7 +39,7 @@ def _has_draws(spec: str) -> bool:
     """The policy draws random numbers per episode (it has `set_episode_seed`)."""
     from policies.registry import make_policy
 
-    return callable(getattr(make_policy(spec), "set_episode_seed", None))
+    return seed_episode(make_policy(spec), 0)
 
 
 def analyze(results: dict, draws: int = 8, workers: int | None = None, progress: bool = True) -> dict:

@@ -56,6 +56,7 @@ import numpy as np
 
 from envs.jsonable import jsonable as _jsonable
 from eval.stats import describe, rate, wilson
+from policies.base import seed_episode
 
 SEED_STRIDE = 100003
 FAILURE_REASONS = ("collision", "unreachable", "target_lost", "timeout", "other")
@@ -119,9 +120,7 @@ class EpisodeRunner:
         env.controller.recording = self.cycle  # per-joint energy of p1 for the cycle report
         obs, info = env.reset(seed=seed, options=options)
         scene = env.scene
-        hook = getattr(policy, "set_episode_seed", None)
-        if callable(hook):  # optional: a randomized policy reseeds itself per episode
-            hook(seed if policy_seed is None else policy_seed)
+        seed_episode(policy, seed if policy_seed is None else policy_seed)
         policy.reset(env)
         terminated = truncated = hard = False
         while not (terminated or truncated):

@@ -40,6 +40,15 @@ class Policy(Protocol):
         ...
 
 
+def seed_episode(policy: Any, seed: int) -> bool:
+    """Seed a randomized policy for one episode (its optional `set_episode_seed`); False when the
+    policy draws no random numbers."""
+    hook = getattr(policy, "set_episode_seed", None)
+    if callable(hook):
+        hook(seed)
+    return callable(hook)
+
+
 def roll_for(cam: Target) -> float:
     """Roll about the approach axis that lines the claws up with the seen stem direction (mod 90 deg)."""
     R0 = tool_rotation(cam.approach, 0.0)

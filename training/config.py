@@ -116,9 +116,9 @@ class TrainConfig:
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
         _num("residual_goal_zone", self.residual_goal_zone, 0.0, 1.0)
         _num("residual_plans", self.residual_plans, 1, MAX_PLANS, True)
-        self.residual_spec()  # the composition's own checks (an integer count of plans)
         if not isinstance(self.residual_lookahead, bool):
             raise ValueError(f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false")
+        self.residual_spec()  # the composition's own checks (an integer count of plans)
         if not isinstance(self.path_shaping, bool):
             raise ValueError(f"training config field 'path_shaping' = {self.path_shaping!r}, expected true or false")
         _num("eval_every", self.eval_every, 1, 1e9, True)
