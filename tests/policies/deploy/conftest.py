@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from policies.deploy.emulator import Emulator, EmulatorConfig
+from rawhost import RawHost
 
 #: Emulator seconds per wall second in these tests.
 SCALE = 2.0
@@ -38,3 +39,17 @@ def emulator() -> Iterator[Callable[..., Emulator]]:
     yield make
     for em in started:
         em.stop()
+
+
+@pytest.fixture
+def host_factory() -> Iterator[Callable[[str], RawHost]]:
+    hosts: list[RawHost] = []
+
+    def make(port: str) -> RawHost:
+        h = RawHost(port)
+        hosts.append(h)
+        return h
+
+    yield make
+    for h in hosts:
+        h.close()

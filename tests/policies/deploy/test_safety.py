@@ -1,0 +1,224 @@
+"""The controller side fails safe (issue 12): each defect an outside adversarial run found, replayed
+against the emulator over a real pty, and a noisy line that still picks."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from envs.robot import params as P
+from envs.robot.trapezoid import Segment, plan
+from policies.deploy import protocol as p
+from rawhost import AWAY
+from waiting import wait_for
+
+
+def segment_from(q0: np.ndarray, q1: np.ndarray, **kw) -> p.SegmentCmd:
+    return p.SegmentCmd.from_segment(plan(q0, q1, **kw))
+
+
+def j1_toward(q: np.ndarray, j1: float) -> np.ndarray:
+    out = q.copy()
+    out[0] = j1
+    return out
+
+
+def at_rest(host) -> bool:
+    m = host.latest()
+    return m.state in (p.McuState.IDLE, p.McuState.FAULT) and float(np.max(np.abs(m.qd))) < 5e-3
+
+
+# --- 1. a stop is never refused by the motion law ----------------------------------------------------
+@pytest.mark.parametrize("how", ["stop", "estop", "watchdog"])
+def test_stop_after_config_mid_motion_is_obeyed(emulator, host_factory, how: str) -> None:
+    """CONFIG lowering v_max while J1 cruises, then STOP / ESTOP / host silence: the stop is answered
+    and the arm comes to rest (the emulator used to raise in the stop re-plan and fall silent)."""
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q = em.scene.q_start
+    host.send(segment_from(q, j1_toward(q, 2.0)))
+    assert wait_for(lambda: abs(host.latest().qd[0]) > 0.9 * P.V_MAX[0], timeout=8)
+    slow = p.Config(P.V_MAX * 0.5, P.A_MAX, P.JOINT_LOWER, P.JOINT_UPPER)
+    r_config = host.reply(host.send(slow))
+    if how == "watchdog":
+        host.beating.clear()
+    else:
+        r = host.reply(host.send(p.Stop() if how == "stop" else p.EStop()))
+        assert isinstance(r, p.Ack)
+    assert wait_for(lambda: at_rest(host) or host.latest().state == p.McuState.ESTOPPED and at_rest_estop(host), timeout=8)
+    assert em.running and em.error is None
+    assert em.report()["faults"]["seen"].get("INTERNAL", 0) == 0
+    assert isinstance(r_config, p.Nack) and r_config.reason == p.NackReason.NOT_AT_REST
+
+
+def at_rest_estop(host) -> bool:
+    return float(np.max(np.abs(host.latest().qd))) < 5e-3
+
+
+def test_stop_from_above_v_max_brakes_instead_of_raising() -> None:
+    """The stop plans from whatever state the arm is in: a velocity past v_max (float32 round-off, or a
+    lowered limit) is braked at the acceleration limit, not refused."""
+    import mujoco
+
+    from envs.robot.controller import LowerController
+    from envs.robot.model import load_model
+
+    m = load_model()
+    ctrl = LowerController(m, mujoco.MjData(m))
+    q0 = P.Q_PRE_PICK.copy()
+    q0[0] = 0.5
+    for over in (1.00005, 1.5):
+        ctrl.reset(q0)
+        v0 = np.zeros(6)
+        v0[0] = over * P.V_MAX[0]
+        z, T = np.zeros(6), np.full(6, 10.0)
+        ctrl.segment = Segment(q0, v0, q0 + 10 * v0, 10.0, z, T, z, v0, z)  # cruising at v0
+        ctrl.t_seg = 0.5
+        q_set, v_set = ctrl.setpoint()
+        assert v_set[0] > P.V_MAX[0]
+        ctrl.stop()
+        seg = ctrl.segment
+        assert seg is not None
+        np.testing.assert_allclose(seg.q0, q_set)
+        np.testing.assert_allclose(seg.v0, v_set)
+        ts = np.linspace(0, seg.duration, 400)
+        _, qd, qdd = seg.sample(ts)
+        assert np.all(np.abs(qdd) <= P.A_MAX * (1 + 1e-9))  # brakes at a_max ...
+        assert np.all(np.abs(qd[1:]) <= np.abs(qd[:-1]) + 1e-12)  # ... never speeding up
+        assert np.all(seg.q1 >= P.JOINT_LOWER) and np.all(seg.q1 <= P.JOINT_UPPER)
+
+
+def test_an_exception_in_the_mcu_loop_ends_in_a_stop_and_a_fault(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q = em.scene.q_start
+    seq = host.send(segment_from(q, q + 0.4 * AWAY))
+    assert wait_for(lambda: host.latest().last_applied_seq == seq and np.max(np.abs(host.latest().qd)) > 0.05)
+
+    def broken(*a, **k):
+        raise RuntimeError("firmware bug")
+
+    em._segment = broken  # the next SEGMENT handler raises
+    host.send(segment_from(q, q + 0.2 * AWAY))
+    assert wait_for(lambda: host.latest().fault_bits & p.Fault.INTERNAL, timeout=3)
+    assert wait_for(lambda: at_rest(host) and host.latest().state == p.McuState.FAULT, timeout=8)
+    assert em.running
+    r = host.reply(host.send(p.Stop()))
+    assert isinstance(r, p.Ack)  # still serving stops
+    assert "firmware bug" in em.report()["internal_errors"][0]
+
+
+# --- 2. CONFIG only at rest; a stop stays inside the joint range -------------------------------------------
+def test_config_mid_motion_is_refused_and_the_stop_stays_in_range(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q = em.scene.q_start
+    host.send(segment_from(q, j1_toward(q, 3.10)))
+    assert wait_for(lambda: host.latest().q[0] > 2.5, timeout=12)
+    quarter = np.array(P.A_MAX)
+    quarter[0] /= 4
+    r_slow = host.reply(host.send(p.Config(P.V_MAX, quarter, P.JOINT_LOWER, P.JOINT_UPPER)))
+    narrow_lo, narrow_hi = np.array(P.JOINT_LOWER), np.array(P.JOINT_UPPER)
+    narrow_lo[0], narrow_hi[0] = -0.5, 0.5
+    r_narrow = host.reply(host.send(p.Config(P.V_MAX, P.A_MAX, narrow_lo, narrow_hi)))
+    assert isinstance(host.reply(host.send(p.Stop())), p.Ack)
+    assert wait_for(lambda: at_rest(host), timeout=8)
+    m = host.latest()
+    assert m.q[0] <= P.JOINT_UPPER[0] and not m.fault_bits & (p.Fault.TRACKING | p.Fault.POSITION_LIMIT), (m.q, m.fault_bits)
+    for r in (r_slow, r_narrow):
+        assert isinstance(r, p.Nack) and r.reason == p.NackReason.NOT_AT_REST
+    # at rest, a CONFIG whose range leaves the arm outside it would trap it: refused too
+    r = host.reply(host.send(p.Config(P.V_MAX, P.A_MAX, narrow_lo, narrow_hi)))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.LIMIT
+    assert isinstance(host.reply(host.send(p.Config(P.V_MAX, quarter, P.JOINT_LOWER, P.JOINT_UPPER))), p.Ack)
+
+
+# --- 3. no way around the speed and acceleration limits ------------------------------------------------------
+def test_a_stream_of_small_steps_cannot_exceed_v_max(emulator, host_factory) -> None:
+    """60 segments stepping J6 by 0.0095 rad, one every 5 ms (each inside the old continuity
+    tolerance) drove J6 to 7.5 x v_max. The setpoint must stay within v_max."""
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q = em.scene.q_start.copy()
+    t0 = time.monotonic()
+    for k in range(60):
+        nxt = q.copy()
+        nxt[5] += 0.0095
+        host.send(zero_length(q, nxt))
+        q = nxt
+        time.sleep(0.005)
+    time.sleep(1.0)
+    speeds = [abs(m.qd[5]) for _, m in host.telemetry(t0)]
+    assert max(speeds) <= 1.1 * P.V_MAX[5], max(speeds)
+
+
+def zero_length(q_from: np.ndarray, q_to: np.ndarray) -> p.SegmentCmd:
+    z = np.zeros(6)
+    return p.SegmentCmd(p.StartMode.IMMEDIATE, 0.0, q_to, z, q_to, z, z, z, z, z)
+
+
+# --- 4. the heartbeat period is bounded ------------------------------------------------------------------------
+def test_handshake_heartbeat_period_is_bounded(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    r = host.reply(host.send(p.Handshake(heartbeat_period=1e6)))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
+    r = host.reply(host.send(p.Handshake(heartbeat_period=p.MAX_HEARTBEAT_PERIOD * 1.01)))
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
+    assert isinstance(host.reply(host.send(p.Handshake(heartbeat_period=p.MAX_HEARTBEAT_PERIOD))), p.HandshakeAck)
+
+
+# --- 5. a flood cannot grow memory or delay a STOP ----------------------------------------------------------------
+def test_flood_is_dropped_oldest_first_and_stop_is_served(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q = em.scene.q_start
+    host.send(segment_from(q, q + 0.4 * AWAY))
+    assert wait_for(lambda: np.max(np.abs(host.latest().qd)) > 0.05)
+    flood = p.encode(p.Heartbeat(host_time_ms=7), 9) * 60_000  # about 1 MB, 11 s of line time
+    writer = threading.Thread(target=host.write, args=(flood,))
+    writer.start()
+    writer.join(30)
+    peak = em.report()["wire"]
+    t = time.monotonic()
+    r = host.reply(host.send(p.Stop()), timeout=3.0, since=t)
+    assert isinstance(r, p.Ack), "STOP unanswered after the flood"
+    assert time.monotonic() - t < 1.0
+    w = em.report()["wire"]
+    assert w["rx_overflow_bytes"] > 0
+    assert w["rx_backlog_peak_bytes"] <= em.cfg.rx_buffer
+    assert peak["rx_backlog_peak_bytes"] <= em.cfg.rx_buffer
+
+
+# --- 6. seq 0 names no host frame ----------------------------------------------------------------------------------------
+def test_segment_with_seq_zero_is_refused(emulator, host_factory) -> None:
+    em = emulator()
+    host = host_factory(em.port)
+    host.open_session()
+    q = em.scene.q_start
+    t = time.monotonic()
+    host.write(p.encode(segment_from(q, q + 0.2 * AWAY), 0))
+    r = host.reply(0, since=t)
+    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
+    time.sleep(0.2)
+    assert not em.applied and host.latest().state == p.McuState.IDLE
+
+
+# --- 7. a noisy line still picks --------------------------------------------------------------------------------------------
+def test_noisy_line_still_picks() -> None:
+    """1 % byte corruption, 5 % frame loss, 20 ms latency per frame and direction: three clear scenes."""
+    from eval.deploy_check import run_deployed
+
+    results = [run_deployed("scripted", "clear", s, time_scale=2.0, corrupt=0.01, drop=0.05, latency=0.02) for s in (0, 1, 2)]
+    ok = [r["success"] for r in results]
+    assert sum(ok) >= 3, [(r["success"], r["error"], r["rejected"]) for r in results]
+    assert all(r["rejected"].get("DISCONTINUOUS", 0) == 0 for r in results)
+
