@@ -16,7 +16,7 @@ import numpy as np
 
 from envs.robot import params as P
 from envs.robot.model import joint_ids
-from envs.robot.trapezoid import Segment, plan
+from envs.robot.trapezoid import Segment, brake, plan
 
 
 @dataclass
@@ -141,18 +141,21 @@ class LowerController:
             self.hold = self.step_target.copy()
         self.step_mode = True
 
-    def stop(self) -> None:
-        """Controlled stop: decelerate along the current path at the acceleration limit."""
+    def stop(self, a_max: np.ndarray | None = None, limits: tuple[np.ndarray, np.ndarray] | None = None) -> Segment | None:
+        """Controlled stop from whatever state the setpoint is in: each joint brakes at `a_max`
+        (default the controller's) to rest, harder only where that would leave `limits` (default the
+        joint range). Never refuses (trapezoid.brake); returns the braking segment, None at rest."""
         q0, v0 = self.setpoint()
-        q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)  # sampling round-off at a limit
-        if not np.any(v0):
-            self.queue.clear()
-            self.segment, self.hold = None, q0
-            return
-        stop_dist = v0 * np.abs(v0) / (2 * self.a_max)
-        target = np.clip(q0 + stop_dist, P.JOINT_LOWER, P.JOINT_UPPER)
+        lo, hi = limits if limits is not None else (P.JOINT_LOWER, P.JOINT_UPPER)
+        q0 = np.clip(q0, lo, hi)  # sampling round-off at a limit
         self.queue.clear()
-        self._start(plan(q0, target, self.v_max, self.a_max, v0=v0, tick=self.tick))
+        self.step_mode = False
+        if not np.any(v0):
+            self.segment, self.hold = None, q0
+            return None
+        seg = brake(q0, v0, self.a_max if a_max is None else a_max, tick=self.tick, limits=(lo, hi))
+        self._start(seg)
+        return seg
 
     def _start(self, seg: Segment) -> None:
         self.segment, self.t_seg = seg, 0.0

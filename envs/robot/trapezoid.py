@@ -42,7 +42,7 @@ import numpy as np
 
 from envs.robot.params import A_MAX, CONTROL_TICK, JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, N_JOINTS, V_MAX
 
-__all__ = ["Segment", "BatchSegment", "plan", "plan_batch"]
+__all__ = ["Segment", "BatchSegment", "brake", "plan", "plan_batch"]
 
 #: |v0| may exceed v_max by this (relative) before it is an error; it is clipped to v_max then.
 _V0_TOL = 1e-9
@@ -93,6 +93,21 @@ class Segment:
             self.q0, self.v0, self.q1, self.duration, self.t_acc, self.t_dec, self.a_acc, self.v_cruise,
             self.a_dec, t,
         )
+
+    def extent(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lowest, highest) position of each joint over the whole segment.
+
+        Each phase has constant acceleration and only phase 1 can change the sign of the velocity, so
+        the extremes lie among q0, phase 1's turning point, the phase ends and q1."""
+        q0, v0, aa, ta = self.q0, self.v0, self.a_acc, self.t_acc
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_turn = np.where(aa != 0.0, -v0 / aa, 0.0)
+        t_turn = np.clip(np.nan_to_num(t_turn), 0.0, ta)
+        q_turn = q0 + v0 * t_turn + 0.5 * aa * t_turn**2
+        qa = q0 + v0 * ta + 0.5 * aa * ta**2
+        qd = qa + self.v_cruise * (self.t_dec - ta)
+        pts = np.stack([q0, q_turn, qa, qd, self.q1])
+        return pts.min(axis=0), pts.max(axis=0)
 
 
 @dataclass(frozen=True)
@@ -349,6 +364,45 @@ def plan(
     else:
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _moving(dist, v0, v_max, a_max, tick)
     return Segment(q0, v0, q1, T, t_acc, t_dec, a_acc, v_cruise, a_dec)
+
+
+def brake(
+    q0,
+    v0,
+    a_max=None,
+    *,
+    tick: float = CONTROL_TICK,
+    limits: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Segment:
+    """A stop from any state: every joint brakes from its own velocity at its own ``a_max`` to rest
+    and holds there until the slowest has stopped (duration rounded up to ticks). Never refuses:
+    a velocity past any limit is braked, not checked. With ``limits``, a joint whose stopping
+    distance would leave [lower, upper] brakes harder, just enough to stop at the limit (what a
+    drive's position limit does), so the stop stays in range from any state inside it.
+    Raises ValueError only for non-finite input or a_max <= 0.
+    """
+    q0 = _vector("q0", q0, None, False)
+    n = q0.shape[0]
+    v0 = _vector("v0", v0, n, False)
+    a = _limit("a_max", a_max, A_MAX, n).copy()
+    tick = _check_tick(tick)
+    if limits is not None:
+        lo, hi = (np.asarray(b, dtype=float) for b in limits)
+        q0 = np.clip(q0, lo, hi)
+        room = np.where(v0 > 0.0, hi - q0, q0 - lo)
+        with np.errstate(divide="ignore"):
+            need = np.where(room > 0.0, v0 * v0 / (2.0 * np.maximum(room, 1e-300)), np.inf)
+        a = np.where(v0 != 0.0, np.maximum(a, need), a)
+        a = np.where(np.isfinite(a), a, np.abs(v0) / tick if tick else 1e300)  # at the limit: one tick
+        a = np.maximum(a, 1e-300)
+    t_stop = np.abs(v0) / a
+    T = _round_up(float(t_stop.max()), tick) if np.any(v0) else 0.0
+    a_acc = -np.sign(v0) * a
+    q1 = q0 + v0 * t_stop + 0.5 * a_acc * t_stop**2
+    if limits is not None:
+        q1 = np.clip(q1, lo, hi)  # round-off of a stop exactly at the limit
+    z = np.zeros(n)
+    return Segment(q0, v0.copy(), q1, T, t_stop, np.full(n, T), a_acc, z, z)
 
 
 def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-4) -> float | None:
