@@ -6,7 +6,7 @@ control step beside the control period.
 
 Link rates. The emulator (policies.deploy.emulator) paces its pty at the baud rate the host set (10
 bits per byte, 8N1) in both directions, as the STM32's UART would; the host (policies.deploy.link)
-streams hold segments (IMMEDIATE, q0 = q1 at rest, all executed) at 1.25 times what the line can carry
+streams hold segments (IMMEDIATE to where the arm rests, all executed) at 1.25 times what the line can carry
 and asks for TELEMETRY every physics step, with the emulator's clock running `TIME_SCALE` times the
 wall clock so that telemetry is offered faster than the line carries too. The ratio achieved / limit
 says how close the stack gets to the wire (1.0: the line is the only bottleneck). A second run per
@@ -38,15 +38,14 @@ def _frame_sizes() -> dict[str, int]:
     from policies.deploy import protocol as p
 
     z = [0.0] * 6
-    seg = p.SegmentCmd(p.StartMode.IMMEDIATE, 0.0, z, z, z, z, z, z, z, z)
-    tel = p.Telemetry(0, 0, 0, 0, p.McuState.IDLE, z, z, z, z)
+    seg = p.SegmentCmd.to(z)
+    tel = p.Telemetry(0, 0, 0, 0, p.McuState.IDLE, z, z, z)
     return {"segment": len(p.encode(seg, 1)), "telemetry": len(p.encode(tel, 1)), "heartbeat": len(p.encode(p.Heartbeat(), 1))}
 
 
 def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
     """Segments applied and telemetry received per second over one emulator session."""
     from envs.robot import params as P
-    from envs.robot.trapezoid import plan
     from policies.deploy import protocol as p
     from policies.deploy.emulator import Emulator, EmulatorConfig
     from policies.deploy.link import Link
@@ -68,7 +67,7 @@ def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
             link.configure()
             s = link.wait_telemetry(timeout=2.0)
             q = np.clip(np.asarray(s.msg.q, float), P.JOINT_LOWER, P.JOINT_UPPER)
-            cmd = p.SegmentCmd.from_segment(plan(q, q))
+            cmd = p.SegmentCmd.to(q)
             sent = 0
 
             def pump(until: float) -> None:

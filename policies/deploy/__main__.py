@@ -78,7 +78,7 @@ def _summary_md(s: dict) -> str:
         "",
         f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, {s['wall_s']:.2f} s wall",
         f"- segments sent: {s['counters'].get('segments_sent', 0)}, NACKed: {s['counters'].get('nacks', 0)}, "
-        f"lost: {s['counters'].get('segments_lost', 0)}, clamps: {s['counters'].get('clamps', 0)}, stops: {s['counters'].get('stops', 0)}",
+        f"unconfirmed: {s['counters'].get('segments_unconfirmed', 0)}, clamps: {s['counters'].get('clamps', 0)}, stops: {s['counters'].get('stops', 0)}",
         f"- policy time per step: {s['policy_time_ms']['mean']:.3f} ms mean, {s['policy_time_ms']['p95']:.3f} ms p95",
     ]
     if err:

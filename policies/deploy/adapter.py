@@ -10,19 +10,17 @@ ticks, so the host keeps step with an MCU that runs faster or slower than the wa
   3. asks the policy for an action and updates the joint target exactly as the environment does,
      q_cmd = clip(q_cmd + clip(a, -1, 1) * action_step, joint limits);
   4. gates it: a non-finite action sends no segment and stops the arm; targets are clamped to the
-     deployment's joint range, the planned segment's whole path (turning point included), speeds and
-     accelerations are checked against the limits sent in CONFIG; every clamp and refusal is logged;
-  5. plans the trapezoid segment (envs.robot.trapezoid.plan, the environment's motion law) from the
-     controller's setpoint, which the host mirrors from the segments it sent, the controller clock
-     and TELEMETRY's last_applied_seq, and sends it (IMMEDIATE, newest wins). A predicted start that
-     moves along the line to the new target to within float32 noise is put exactly on it
-     (snap_to_line), so that the law keeps streamed straight moves straight as it does in the env.
+     deployment's joint range; every clamp and refusal is logged;
+  5. sends the target as a SEGMENT (IMMEDIATE, newest wins). The MCU plans the segment itself with
+     the environment's motion law from its own setpoint (docs/protocol.md, SEGMENT), exactly as the
+     environment's controller re-plans each step, so the host predicts nothing: a lost segment only
+     delays the motion, and the next one that arrives carries the newest target.
 
-The mirror (SetpointMirror) predicts where the MCU's setpoint will be when the segment arrives: a
-constant latency cancels out (both starts are estimated with it), NACKed and lost segments are taken
-out, and after any stop (STOP, the link's staleness guard, a watchdog trip) it waits until the arm is
-at rest and anchors there. A WATCHDOG fault (a link that went quiet for a moment) is cleared by the
-adapter up to `watchdog_recoveries` times; an e-stop or a drive fault ends the run.
+Telemetry's last_applied_seq says which target the MCU runs (SentTargets): segments it never showed
+before a newer one ran are counted unconfirmed. After any stop (STOP, the link's staleness guard, a
+watchdog trip) the next segment starts the arm again from wherever the MCU's braking has got to; a
+WATCHDOG fault (a link that went quiet for a moment) is cleared by the adapter up to
+`watchdog_recoveries` times; an e-stop, a drive fault or an INTERNAL fault ends the run.
 
 Policies see the adapter as their RobotView (policies.base): camera_target, q_cmd, step_size, q, qd and
 seen_layout(), like DragonFruitPickEnv. Targets come from a JSON file (the emulator's twin file is
@@ -56,7 +54,6 @@ from envs.observation import Observer, Target, pose_errors
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot.model import joint_ids
-from envs.robot.trapezoid import Segment, plan
 from envs.scene.orchard import Branch, Fruit, Layout, SceneHandles, load_scene_model
 from envs.scene.sampler import BASE
 from policies.deploy import protocol as p
@@ -70,8 +67,8 @@ TARGET_FORMAT = "dragonpick-target/1"
 #: Row of the stakes and cable when a target file gives no layout (x of the row frame in the MJCF).
 DEFAULT_ROW_X = -1.2
 #: Telemetry faults that end a run (the adapter clears WATCHDOG itself, ESTOP needs a person).
-DRIVE_FAULTS = p.Fault.POSITION_LIMIT | p.Fault.OVER_TORQUE | p.Fault.TRACKING | p.Fault.MOTOR | p.Fault.UNDERVOLTAGE
-LATCHED = p.Fault.ESTOP | p.Fault.WATCHDOG | DRIVE_FAULTS
+FATAL_FAULTS = p.DRIVE_FAULTS | p.Fault.INTERNAL
+LATCHED = p.LATCHED_FAULTS
 _JOINTS = [f"j{i + 1}" for i in range(N)]
 LOG_COLUMNS = (
     ["host_time", "tick", "state", "fault_bits", "last_applied_seq", "queue_depth"]
@@ -79,31 +76,6 @@ LOG_COLUMNS = (
     + [f"tau_{j}" for j in _JOINTS] + [f"power_{j}" for j in _JOINTS]
     + ["segments_sent", "nacks", "clamps", "stops"]
 )  # fmt: skip
-
-
-#: The host's predicted start state counts as moving along the line to the new target when its
-#: velocity is that close (|v0 - rate * dist| / |v0|) to a positive multiple of the distance. The
-#: motion law keeps streamed straight moves straight only for states on the line to 1e-7 (what the
-#: environment's float64 setpoint gives); the wire's float32 and the mirror's prediction leave the
-#: host's state ~1e-6 off it, which would switch it to the per-joint law and another path.
-LINE_SNAP = 1e-4
-LINE_STILL = 1e-6  # joints whose target is this close to their start are the line's still joints
-
-
-def snap_to_line(q0: np.ndarray, v0: np.ndarray, target: np.ndarray, v_max: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(q0, v0) put exactly on the line to `target` when they are within LINE_SNAP of it."""
-    if not np.any(v0):
-        return q0, v0, False
-    dist = target - q0
-    moving = np.abs(dist) > LINE_STILL
-    if not moving.any():
-        return q0, v0, False
-    d = np.where(moving, dist, 0.0)
-    rate = float(v0 @ d) / float(d @ d)
-    if not rate > 0.0 or np.linalg.norm(v0 - rate * d) > LINE_SNAP * np.linalg.norm(v0):
-        return q0, v0, False
-    rate = min(rate, float(np.min(v_max[moving] / np.abs(d[moving]))))
-    return np.where(moving, q0, target), rate * d, True
 
 
 class AdapterError(RuntimeError):
@@ -338,7 +310,6 @@ class AdapterConfig:
     connect_tries: int = 4  # handshake + config attempts (each the link's own 5 tries)
     watchdog_recoveries: int = 5  # WATCHDOG faults cleared automatically
     rest_speed: float = 2e-3  # |qd| below which the arm counts as at rest (rad/s, m/s)
-    lost_margin: float = 0.04  # s after its expected start by which TELEMETRY shows a segment
     no_telemetry_timeout: float = 2.0  # wall s without TELEMETRY before the run ends
     start_timeout: float = 15.0  # wall s for the arm to be at rest before the first step
     settle: bool = True  # after the last step, wait for the arm to stop at its target
@@ -360,7 +331,7 @@ class AdapterConfig:
             v = np.asarray(getattr(self, name) if getattr(self, name) is not None else hw, float)
             if v.shape != (N,) or not np.all(np.isfinite(v) & (v > 0)) or np.any(v > hw * (1 + 1e-9)):
                 raise ValueError(f"{name}: expected 6 numbers in (0, {hw.tolist()}]")
-        for name in ("rest_speed", "lost_margin", "no_telemetry_timeout", "start_timeout", "settle_timeout"):
+        for name in ("rest_speed", "no_telemetry_timeout", "start_timeout", "settle_timeout"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected a number > 0")
         if self.connect_tries < 1 or self.watchdog_recoveries < 0:
@@ -374,14 +345,11 @@ class AdapterConfig:
 
 # --- gate -----------------------------------------------------------------------------------------
 class Gate:
-    """The host's last check before the wire: finite actions, targets inside the joint range,
-    segments whose whole path, speeds and accelerations keep the limits sent in CONFIG."""
+    """The host's last check before the wire: finite actions and targets inside the joint range sent
+    in CONFIG (the MCU plans the motion and checks its path, speeds and accelerations itself)."""
 
-    #: relative slack for float32 round-off of speeds and accelerations (as the MCU allows)
-    RTOL = 1e-5
-
-    def __init__(self, q_min: np.ndarray, q_max: np.ndarray, v_max: np.ndarray, a_max: np.ndarray) -> None:
-        self.q_min, self.q_max, self.v_max, self.a_max = q_min, q_max, v_max, a_max
+    def __init__(self, q_min: np.ndarray, q_max: np.ndarray) -> None:
+        self.q_min, self.q_max = q_min, q_max
 
     @staticmethod
     def finite_action(a: Any) -> np.ndarray | None:
@@ -398,31 +366,6 @@ class Gate:
         """(q clipped to [q_min, q_max], mask of the joints clipped)."""
         out = np.clip(q, self.q_min, self.q_max)
         return out, out != q
-
-    def check_segment(self, cmd: p.SegmentCmd) -> str | None:
-        """Why a segment (as it goes on the wire, float32) must not be sent; None if it may."""
-        seg = cmd.to_segment()
-        arrays = [np.asarray(getattr(cmd, k)) for k in p.SEGMENT_ARRAYS]
-        if not all(np.all(np.isfinite(a)) for a in arrays) or not math.isfinite(cmd.duration):
-            return "non-finite segment"
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_turn = np.where(seg.a_acc != 0, -seg.v0 / seg.a_acc, 0.0)
-        t_turn = np.clip(np.nan_to_num(t_turn), 0.0, seg.t_acc)
-        times = np.unique(np.concatenate([[0.0, cmd.duration], t_turn, seg.t_acc, seg.t_dec]))
-        q, qd, _ = seg.sample(times)
-        q = np.vstack([q, seg.q1])
-        tol = 1e-6
-        if np.any(q < self.q_min - tol) or np.any(q > self.q_max + tol):
-            k, j = (int(i) for i in np.argwhere((q < self.q_min - tol) | (q > self.q_max + tol))[0])
-            return f"path of joint {j + 1} reaches {q[k, j]:.6g}, outside [{self.q_min[j]:.6g}, {self.q_max[j]:.6g}]"
-        vlim = self.v_max * (1 + self.RTOL)
-        for name, v, lim in (("velocity", np.abs(qd).max(0), vlim), ("v_cruise", np.abs(seg.v_cruise), vlim),
-                             ("a_acc", np.abs(seg.a_acc), self.a_max * (1 + self.RTOL)),
-                             ("a_dec", np.abs(seg.a_dec), self.a_max * (1 + self.RTOL))):  # fmt: skip
-            if np.any(v > lim):
-                j = int(np.flatnonzero(v > lim)[0])
-                return f"{name} of joint {j + 1} = {v[j]:.6g} above its limit {lim[j]:.6g}"
-        return None
 
 
 # --- the controller's clock, seen from the host -------------------------------------------------------
@@ -486,54 +429,41 @@ class McuClock:
         return r * host_t + offset
 
 
-# --- the host's mirror of the controller's setpoint ------------------------------------------------
-class SetpointMirror:
-    """Which segment the MCU runs and where its setpoint is, from what the host sent."""
+# --- what the MCU runs, from what the host sent and what telemetry confirms ----------------------------
+class SentTargets:
+    """The targets sent by seq, and which one TELEMETRY's last_applied_seq says the MCU runs."""
 
-    def __init__(self) -> None:
-        self.valid = False
-        self.rest_q = np.zeros(N)
-        self.sent: OrderedDict[int, tuple[Segment, float]] = OrderedDict()  # seq -> (segment, start)
+    def __init__(self, keep: int = 256) -> None:
+        self.sent: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.keep = keep
+        self.applied: int | None = None  # newest seq telemetry confirmed
+        #: overtaken by a newer confirmed one without being seen: lost on the wire, or run for less
+        #: than a telemetry period (the host cannot tell which)
+        self.unconfirmed = 0
 
-    def anchor(self, q: np.ndarray) -> None:
-        """The arm is at rest at q with nothing of ours running."""
-        self.valid, self.rest_q = True, np.array(q, float)
-        self.sent.clear()
-
-    def invalidate(self) -> None:
-        self.valid = False
-        self.sent.clear()
-
-    def record(self, seq: int, seg: Segment, t_start: float) -> None:
-        self.sent[seq] = (seg, t_start)
-        while len(self.sent) > 64:
+    def record(self, seq: int, q1: np.ndarray) -> None:
+        self.sent[seq] = np.array(q1, float)
+        while len(self.sent) > self.keep:
             self.sent.popitem(last=False)
 
     def reject(self, seq: int) -> bool:
+        """A NACKed segment: never ran."""
         return self.sent.pop(seq, None) is not None
 
-    def resolve(self, last_applied: int, t_tel: float, margin: float) -> list[int]:
-        """Forget segments overtaken by the applied one, and those TELEMETRY should show by now but
-        does not (lost on the wire). Returns the seqs declared lost."""
-        lost = []
-        applied_known = last_applied in self.sent
-        for seq, (_, t0) in list(self.sent.items()):
+    def confirm(self, last_applied: int) -> None:
+        """TELEMETRY says last_applied runs: forget what was sent before it."""
+        if last_applied == self.applied or last_applied not in self.sent:
+            return
+        for seq in list(self.sent):
             if seq == last_applied:
-                continue
-            if applied_known and not p.seq_newer(seq, last_applied):
-                del self.sent[seq]
-            elif t0 + margin < t_tel:
-                del self.sent[seq]
-                lost.append(seq)
-        return lost
+                break
+            del self.sent[seq]
+            self.unconfirmed += seq != self.applied
+        self.applied = last_applied
 
-    def setpoint(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Setpoint (q, qd) at controller time t: along the newest segment believed running."""
-        if not self.sent:
-            return self.rest_q.copy(), np.zeros(N)
-        seg, t0 = next(reversed(self.sent.values()))
-        q, qd, _ = seg.sample(max(0.0, t - t0))
-        return q, qd
+    def running(self) -> np.ndarray | None:
+        """The target the MCU runs toward (None before the first confirmed segment)."""
+        return None if self.applied is None else self.sent.get(self.applied)
 
 
 # --- the adapter ----------------------------------------------------------------------------------
@@ -547,9 +477,9 @@ class Adapter:
         self.config = cfg = (config or AdapterConfig()).validate()
         self.pick = cfg.pick
         self.q_min, self.q_max, self.v_max, self.a_max = cfg.limits()
-        self.gate = Gate(self.q_min, self.q_max, self.v_max, self.a_max)
+        self.gate = Gate(self.q_min, self.q_max)
         self.clock = McuClock(link.tick)
-        self.mirror = SetpointMirror()
+        self.targets = SentTargets()
         self._step_size = np.asarray(self.pick.action_step, float)
         self.max_steps = int(math.ceil((cfg.max_time or self.pick.max_steps * self.pick.control_dt) / self.pick.control_dt - 1e-9))
         self.ctrl_ticks = int(round(self.pick.control_dt / link.tick))
@@ -575,6 +505,7 @@ class Adapter:
         self._nacks_seen: set[int] = set()
         self._stops_seen = 0
         self._recoveries = 0
+        self._mcu_stopping = False
         self._observer: Observer | None = None
         self._chain = link.on_telemetry
         link.on_telemetry = self._on_telemetry
@@ -783,11 +714,10 @@ class Adapter:
 
     def begin(self, s: TelemetrySample) -> None:
         """Start an episode from TELEMETRY of the arm at rest: read the target (IK from there when
-        the source has no joint goal), build the seen scene, anchor the mirror, reset the policy."""
+        the source has no joint goal), build the seen scene, reset the policy."""
         self._take(s)
         self.info = self.source.get(self._q)
         self._setup_observer(self.info.layout)
-        self.mirror.anchor(self._q)
         self._q_cmd = np.clip(self._q.copy(), self.q_min, self.q_max)
         self._stops_seen = self.link.stats["stop_sent"]
         self.steps = 0
@@ -797,7 +727,7 @@ class Adapter:
             raise AdapterError(f"policy {getattr(self.policy, 'name', '?')} failed in reset: {type(e).__name__}: {e}") from e
         # warm up what the first period runs (first calls are slow), so that it starts on time
         self.observe()
-        plan(self._q_cmd, self._q_cmd, self.v_max, self.a_max, v0=np.full(N, 1e-3), tick=self.link.tick)
+        p.encode(p.SegmentCmd.to(self._q_cmd), 1)
 
     def _safe_stop(self) -> None:
         if self.link.error is None:
@@ -851,11 +781,11 @@ class Adapter:
         """E-stop and drive faults end the run; a WATCHDOG fault at rest (the link went quiet for a
         moment) is cleared, up to watchdog_recoveries times. True if a CLEAR was sent."""
         m = s.msg
-        faults = p.Fault(m.fault_bits & 0xFF)
+        faults = p.Fault(m.fault_bits & 0xFFFF)
         if faults & p.Fault.ESTOP or m.state == p.McuState.ESTOPPED:
             raise AdapterError("the lower controller is e-stopped: CLEAR it by hand before a new run")
-        if faults & DRIVE_FAULTS:
-            raise AdapterError(f"lower controller fault {_fault_names(faults & DRIVE_FAULTS)}: arm stopped")
+        if faults & FATAL_FAULTS:
+            raise AdapterError(f"lower controller fault {p.fault_names(faults & FATAL_FAULTS)}: arm stopped")
         if not (faults & p.Fault.WATCHDOG and m.state == p.McuState.FAULT):
             return False
         if self._recoveries >= self.config.watchdog_recoveries:
@@ -882,82 +812,49 @@ class Adapter:
                 m = s.msg
                 raise AdapterError(
                     f"timed out after {self.config.start_timeout:.1f} s waiting for the arm to be at rest "
-                    f"(state {p.McuState(m.state).name}, faults {_fault_names(p.Fault(m.fault_bits & 0xFF))}, "
+                    f"(state {p.McuState(m.state).name}, faults {p.fault_names(m.fault_bits)}, "
                     f"max |qd| {float(np.max(np.abs(m.qd))):.3g})"
                 )
 
     def _supervise(self, s: TelemetrySample) -> None:
-        """React to what TELEMETRY and the link say: stops, faults, NACKs, lost segments."""
+        """React to what TELEMETRY and the link say: stops, faults, NACKs, which target runs."""
         m = s.msg
-        faults = p.Fault(m.fault_bits & 0xFF)
+        faults = p.Fault(m.fault_bits & 0xFFFF)
         stops = self.link.stats["stop_sent"]
         if stops != self._stops_seen:
             self._stops_seen = stops
-            if self.mirror.valid:
-                self._event("link_stop", reason="the link sent STOP (stale telemetry)")
-            self.mirror.invalidate()
-        if m.state == p.McuState.STOPPING or faults & LATCHED:
-            if self.mirror.valid:
-                self._event("mcu_stopping", state=p.McuState(m.state).name, faults=_fault_names(faults))
-            self.mirror.invalidate()
+            self._event("link_stop", reason="the link sent STOP (stale telemetry)")
+        stopping = m.state == p.McuState.STOPPING or bool(faults & LATCHED)
+        if stopping and not self._mcu_stopping:
+            self._event("mcu_stopping", state=p.McuState(m.state).name, faults=p.fault_names(faults))
+        self._mcu_stopping = stopping
         self._recover(s)
         for f in list(self.link.nacks):
             nack = f.msg
             if f.seq in self._nacks_seen or not isinstance(nack, p.Nack):
                 continue
             self._nacks_seen.add(f.seq)
-            if nack.ack_type == p.MsgType.SEGMENT and self.mirror.reject(nack.ack_seq):
+            if nack.ack_type == p.MsgType.SEGMENT and self.targets.reject(nack.ack_seq):
                 self.counters["nacks"] += 1
                 self._event("nack", seq=nack.ack_seq, reason=nack.reason.name)
-        if self.mirror.valid:
-            lost = self.mirror.resolve(m.last_applied_seq, self._latest_ticks * self.link.tick, self._margin())
-            if lost:
-                self.counters["segments_lost"] += len(lost)
-
-    def _margin(self) -> float:
-        return self.config.lost_margin + self.clock.rate() * self.latency
+        self.targets.confirm(m.last_applied_seq)
+        self.counters["segments_unconfirmed"] = self.targets.unconfirmed
 
     def _command_stop(self, why: str) -> None:
         self._event("stop", reason=why)
-        self.mirror.invalidate()
         self._safe_stop()
 
     def _send_toward(self, target: np.ndarray, s: TelemetrySample) -> None:
-        if not self.mirror.valid:
-            if not self._at_rest(s):
-                self.counters["steps_held"] += 1
-                return
-            self.mirror.anchor(self._q)
-            self._event("anchor", q=self._q.tolist())
-        t_apply = self.clock.now() + self.clock.rate() * self.latency
-        q0, v0 = self.mirror.setpoint(t_apply)
-        q0 = np.clip(q0, self.q_min, self.q_max)
-        v0c = np.clip(v0, -self.v_max, self.v_max)
-        if np.any(np.abs(v0c - v0) > 1e-6 * self.v_max):
-            self._event("speed_clamp", joints=_joint_list(v0c != v0), v0=v0.tolist())
-        q0, v0c, snapped = snap_to_line(q0, v0c, target, self.v_max)
-        self.counters["on_line"] += int(snapped)
-        try:
-            seg = plan(q0, target, self.v_max, self.a_max, v0=v0c, tick=self.link.tick, limits=(self.q_min, self.q_max))
-            cmd = p.SegmentCmd.from_segment(seg)
-        except ValueError as e:
-            self._event("gate_refused", reason=f"planning failed: {e}")
-            self._command_stop("planning failed")
-            return
-        why = self.gate.check_segment(cmd)
-        if why is not None:
-            self._event("gate_refused", reason=why)
-            self._command_stop("segment outside the limits")
-            return
+        """Send the target; the MCU plans the segment to it from its own setpoint."""
+        cmd = p.SegmentCmd.to(target)
         try:
             seq = self.link.send_segment(cmd)
         except LinkError:
             if self.link.error is not None:
                 raise
             self.counters["stale_skips"] += 1  # telemetry stale: the link is stopping the arm
-            self.mirror.invalidate()
             return
-        self.mirror.record(seq, cmd.to_segment(), t_apply)
+        self.targets.record(seq, np.asarray(cmd.q1, float))
         self.counters["segments_sent"] += 1
 
     # --- results ---------------------------------------------------------------------------------------
@@ -1022,10 +919,6 @@ class _NoBar:
 
 def _joint_list(mask: np.ndarray) -> list[str]:
     return [_JOINTS[i] for i in np.flatnonzero(mask)]
-
-
-def _fault_names(f: p.Fault) -> list[str]:
-    return [x.name for x in p.Fault if x & f]
 
 
 def _listable(x: Any) -> bool:

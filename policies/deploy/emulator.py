@@ -19,21 +19,28 @@ camera's report is the environment's detection at reset (its bias and jitter), o
 
 MCU behaviour (docs/protocol.md Sections 4-7):
   - frames that fail checks 1-7 (COBS, length, CRC, version, header, type, size) are dropped and
-    counted; a frame with a trusted header but unacceptable values (NaN, Inf, bad enum) is answered
-    NACK BAD_VALUE and never executed;
-  - an IMMEDIATE SEGMENT replaces the motion from the 1 ms tick on which it arrived (inside the
-    physics step), its continuity checked against the setpoint at that tick;
+    counted; a frame with a trusted header but unacceptable values (NaN, Inf, bad enum, a heartbeat
+    period over 1 s) is answered NACK BAD_VALUE and never executed;
+  - a SEGMENT carries only its target q1: the MCU plans the segment itself with the motion law
+    (envs.robot.trapezoid.plan) from its own setpoint at the 1 ms tick on which the frame arrived
+    (IMMEDIATE) or from rest at the end of the queue (QUEUED), with the CONFIG limits. Nothing the
+    host claims about the current motion is trusted, so no stream of segments can exceed v_max or
+    a_max, and a lost segment cannot make a later one discontinuous;
   - SEGMENT is refused, in this order, with NACK BAD_JOINT_COUNT, NOT_READY (no HANDSHAKE/CONFIG),
-    ESTOP_LATCHED, FAULT_ACTIVE, STALE_SEQ (newest wins), BAD_VALUE (phases that do not end at q1 at
-    rest), LIMIT (positions q0, the phase-1 turning point, the phase ends and q1 against
-    [q_min, q_max]; |v| and |a| against CONFIG with a relative 1e-4), QUEUE_FULL and DISCONTINUOUS
-    (q0/v0 against the current setpoint, or against the end of the queue for QUEUED);
-  - STOP decelerates at a_max (LowerController.stop); ESTOP decelerates at `estop_decel` times a_max
-    and latches until CLEAR; any valid frame feeds the watchdog, and 3 heartbeat periods without one
-    stop the arm with fault WATCHDOG (state FAULT once at rest) until CLEAR or HANDSHAKE;
+    ESTOP_LATCHED, FAULT_ACTIVE, BAD_VALUE (seq 0), STALE_SEQ (newest wins), LIMIT (q1 outside
+    [q_min, q_max], or a planned path that would leave it), QUEUE_FULL;
+  - CONFIG only at rest (NACK NOT_AT_REST while moving), and not one that leaves the resting arm
+    outside its range (NACK LIMIT);
+  - STOP brakes every joint at a_max (trapezoid.brake: from any state, never refused, never out of
+    range); ESTOP brakes at `estop_decel` times a_max and latches until CLEAR; any valid frame feeds
+    the watchdog, and 3 heartbeat periods without one stop the arm with fault WATCHDOG (state FAULT
+    once at rest) until CLEAR or HANDSHAKE;
   - latched faults POSITION_LIMIT (a joint past its range by more than `limit_margin`), TRACKING
     (measured position off the setpoint by more than `tracking_limit`) and OVER_TORQUE (a drive at
-    its torque limit for `over_torque_time`) stop the arm too.
+    its torque limit for `over_torque_time`) stop the arm too; an exception anywhere in the MCU's
+    loop stops it with fault INTERNAL and the loop goes on serving STOP and ESTOP;
+  - the receive buffer holds `rx_buffer` bytes: past that the oldest are dropped and counted, and
+    STOP and ESTOP among the frames due at once are served first.
 
 Clocks. The controller clock (tick counter, segment times, telemetry period) is simulated time,
 which runs `time_scale` times faster than the wall clock; the watchdog counts wall-clock time, since
@@ -74,7 +81,7 @@ from envs.config import PickConfig, VisionConfig
 from envs.observation import Target, pose_errors
 from envs.robot import kinematics as K
 from envs.robot import params as P
-from envs.robot.trapezoid import Segment
+from envs.robot.trapezoid import Segment, plan
 from envs.scene.sampler import MIXES
 from policies.deploy import protocol as p
 
@@ -84,12 +91,12 @@ FIRMWARE = 0x0001_0000  # "emulator 1.0"
 LIMIT_RTOL = 1e-4
 #: Absolute tolerance of the position limits (float32 round-off of a position at a limit).
 POS_ATOL = 1e-6
-#: A segment's phases must end within this of q1 (m or rad) and at rest within this (per s).
-PHASE_TOL = 1e-4
 #: Host -> MCU message types.
 HOST_TYPES = {p.MsgType.HANDSHAKE, p.MsgType.CONFIG, p.MsgType.SEGMENT, p.MsgType.STOP, p.MsgType.ESTOP,
               p.MsgType.CLEAR, p.MsgType.HEARTBEAT}  # fmt: skip
-LATCHED = p.Fault.ESTOP | p.Fault.WATCHDOG | p.Fault.POSITION_LIMIT | p.Fault.OVER_TORQUE | p.Fault.TRACKING
+LATCHED = p.LATCHED_FAULTS
+#: Frames served before the others when several are due at once.
+URGENT = (p.Stop, p.EStop)
 
 _BAUDS = {getattr(termios, n): int(n[1:]) for n in dir(termios) if n.startswith("B") and n[1:].isdigit()}
 
@@ -119,8 +126,7 @@ class EmulatorConfig:
     line_rate: bool = True  # pace bytes at the port's baud rate
     baud: int | None = None  # None: the baud the host set on the port (termios)
     max_tx_backlog: float = 0.05  # s of line time queued before telemetry is skipped
-    pos_tol: float = 1e-2  # DISCONTINUOUS: |q0 - setpoint| (rad or m)
-    vel_tol: float = 5e-2  # DISCONTINUOUS: |v0 - setpoint velocity| (rad/s or m/s)
+    rx_buffer: int = 4096  # bytes the receive buffer holds; past that the oldest are dropped
     queue_size: int = 4
     estop_decel: float = 4.0  # ESTOP deceleration as a multiple of a_max
     tracking_limit: tuple[float, ...] = (0.3, 0.05, 0.3, 0.3, 0.3, 0.3)  # rad (J2: m)
@@ -146,12 +152,14 @@ class EmulatorConfig:
             raise ValueError(f"latency = {self.latency!r}: expected seconds in [0, 10]")
         if self.baud is not None and not (isinstance(self.baud, int) and self.baud > 0):
             raise ValueError(f"baud = {self.baud!r}: expected a positive integer or None")
-        for name in ("pos_tol", "vel_tol", "estop_decel", "over_torque_time", "max_tx_backlog"):
+        for name in ("estop_decel", "over_torque_time", "max_tx_backlog"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: expected a number > 0")
         if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
             raise ValueError(f"queue_size = {self.queue_size!r}: expected an integer >= 1")
+        if not (isinstance(self.rx_buffer, int) and self.rx_buffer >= 2 * p.MAX_ENCODED):
+            raise ValueError(f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)")
         for name in ("tracking_limit", "limit_margin"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v) & (v > 0)):
@@ -167,9 +175,11 @@ class _Wire:
         self.master, self.slave, self.cfg = master, slave, cfg
         self.rng = np.random.default_rng(cfg.fault_seed)
         self._partial = bytearray()
-        self.rx: deque[tuple[float, bytes]] = deque()  # (wall time it is available, bytes)
+        #: the receive buffer, oldest first: (wall time the frame reached the line, bytes)
+        self.rx: deque[tuple[float, bytes]] = deque()
         self.tx: deque[tuple[float, bytes]] = deque()  # (wall time it is written, bytes)
-        self._rx_free = 0.0
+        self._rx_bytes = 0
+        self._rx_line_free = 0.0  # wall time the line has carried the frames already delivered
         self._tx_free = 0.0
         self._tx_pending = b""
         self.stats = Counter()
@@ -214,10 +224,31 @@ class _Wire:
 
     def _schedule_rx(self, frame: bytes, now: float) -> None:
         self.stats["rx_frames"] += 1
-        self._rx_free = max(self._rx_free, now) + self._line_time(len(frame))
         out = self._faults(frame, "rx")
-        if out is not None:
-            self.rx.append((self._rx_free + self.cfg.latency, out))
+        if out is None:
+            return
+        self.rx.append((now, out))
+        self._rx_bytes += len(out)
+        while self._rx_bytes > self.cfg.rx_buffer:  # a fixed buffer: the oldest bytes go
+            _, old = self.rx.popleft()
+            self._rx_bytes -= len(old)
+            self.stats["rx_overflow_bytes"] += len(old)
+        self.stats["rx_backlog_peak_bytes"] = max(self.stats["rx_backlog_peak_bytes"], self._rx_bytes)
+
+    def _rx_end(self) -> float:
+        """Wall time the line has carried the frame at the head of the buffer (latency not added)."""
+        t_in, data = self.rx[0]
+        return max(t_in, self._rx_line_free) + self._line_time(len(data))
+
+    def pop_due(self, now: float) -> list[tuple[float, bytes]]:
+        """The received frames due by `now`, oldest first, each with the wall time it became due."""
+        out = []
+        while self.rx and (end := self._rx_end()) + self.cfg.latency <= now:
+            data = self.rx.popleft()[1]
+            self._rx_bytes -= len(data)
+            self._rx_line_free = end
+            out.append((end + self.cfg.latency, data))
+        return out
 
     def send(self, frame: bytes, now: float, droppable: bool = False) -> None:
         """Queue one encoded frame for the host."""
@@ -252,7 +283,9 @@ class _Wire:
         self._tx_pending = rest
 
     def next_due(self) -> float:
-        times = [q[0][0] for q in (self.rx, self.tx) if q]
+        times = [self.tx[0][0]] if self.tx else []
+        if self.rx:
+            times.append(self._rx_end() + self.cfg.latency)
         if self._tx_pending:
             times.append(0.0)
         return min(times) if times else math.inf
@@ -302,46 +335,16 @@ def _trusted_header(chunk: bytes) -> tuple[int, int] | None:
 
 
 # --- segment checks (the firmware's view) --------------------------------------------------------
-def segment_positions(seg: p.SegmentCmd) -> np.ndarray:
-    """Positions (k, n) that bound a segment's path: q0, the phase-1 turning point, the ends of
-    phases 1 and 2, and q1. Between them the path is monotonic (constant-acceleration phases)."""
-    q0, v0, q1 = (np.asarray(getattr(seg, k)) for k in ("q0", "v0", "q1"))
-    ta, td, aa, vc, ad = (np.asarray(getattr(seg, k)) for k in ("t_acc", "t_dec", "a_acc", "v_cruise", "a_dec"))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_turn = np.where(aa != 0, -v0 / aa, 0.0)
-    t_turn = np.clip(np.nan_to_num(t_turn), 0.0, ta)
-    q_turn = q0 + v0 * t_turn + 0.5 * aa * t_turn**2
-    qa = q0 + v0 * ta + 0.5 * aa * ta**2
-    qd = qa + vc * (td - ta)
-    return np.stack([q0, q_turn, qa, qd, q1])
-
-
-def phase_error(seg: p.SegmentCmd) -> tuple[float, float]:
-    """(max |q(T) - q1|, max velocity mismatch) of the phases: a consistent segment ends at q1 at rest,
-    and its phase-1 velocity reaches the cruise velocity."""
-    q0, v0, q1 = (np.asarray(getattr(seg, k)) for k in ("q0", "v0", "q1"))
-    ta, td, aa, vc, ad = (np.asarray(getattr(seg, k)) for k in ("t_acc", "t_dec", "a_acc", "v_cruise", "a_dec"))
-    T = seg.duration
-    qa = q0 + v0 * ta + 0.5 * aa * ta**2
-    qd = qa + vc * (td - ta)
-    q_end = qd + vc * (T - td) + 0.5 * ad * (T - td) ** 2
-    v_end = vc + ad * (T - td)
-    v_acc = v0 + aa * ta - vc
-    dq = np.abs(q_end - q1)
-    dv = np.maximum(np.abs(v_end), np.abs(v_acc))
-    return float(dq.max()), float(dv.max())
-
-
-def limit_violation(seg: p.SegmentCmd, cfg: p.Config) -> str | None:
-    """Why a segment breaks the CONFIG limits (None if it does not)."""
+def limit_violation(seg: Segment, cfg: p.Config) -> str | None:
+    """Why a planned segment breaks the CONFIG limits (None if it does not): its whole path against
+    [q_min, q_max], its speeds and accelerations against v_max and a_max (relative LIMIT_RTOL)."""
     lo, hi = np.asarray(cfg.q_min), np.asarray(cfg.q_max)
     vmax, amax = np.asarray(cfg.v_max) * (1 + LIMIT_RTOL), np.asarray(cfg.a_max) * (1 + LIMIT_RTOL)
-    pos = segment_positions(seg)
-    bad = (pos < lo - POS_ATOL) | (pos > hi + POS_ATOL)
-    if bad.any():
-        k, j = (int(i) for i in np.argwhere(bad)[0])
-        what = ("q0", "phase-1 turning point", "end of phase 1", "start of phase 3", "q1")[k]
-        return f"{what} of joint {j + 1} = {pos[k, j]:.6g} outside [{lo[j]:.6g}, {hi[j]:.6g}]"
+    low, high = seg.extent()
+    for name, bad, val in (("lowest", low < lo - POS_ATOL, low), ("highest", high > hi + POS_ATOL, high)):
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            return f"path of joint {j + 1} reaches {val[j]:.6g} ({name}), outside [{lo[j]:.6g}, {hi[j]:.6g}]"
     for name, lim in (("v0", vmax), ("v_cruise", vmax), ("a_acc", amax), ("a_dec", amax)):
         v = np.abs(np.asarray(getattr(seg, name)))
         if (v > lim).any():
@@ -358,8 +361,7 @@ class AppliedSegment:
     t: float  # simulated time it started [s]
     mode: str
     cmd: p.SegmentCmd
-    setpoint_q: np.ndarray  # controller setpoint when it started
-    setpoint_v: np.ndarray
+    segment: Segment  # what the MCU planned from its own setpoint
     config: p.Config
 
     def record(self) -> dict[str, Any]:
@@ -367,10 +369,9 @@ class AppliedSegment:
             "seq": self.seq,
             "t": self.t,
             "mode": self.mode,
-            "duration": self.cmd.duration,
-            "q0": list(self.cmd.q0),
+            "duration": self.segment.duration,
+            "q0": self.segment.q0.tolist(),
             "q1": list(self.cmd.q1),
-            "jump": float(np.max(np.abs(np.asarray(self.cmd.q0) - self.setpoint_q))),
         }
 
 
@@ -448,6 +449,7 @@ class Emulator:
         self.energy = np.zeros(N_JOINTS)
         self.peak_torque = np.zeros(N_JOINTS)
         self.error: BaseException | None = None
+        self.internal_errors: list[str] = []  # exceptions the loop caught (each stopped the arm, fault INTERNAL)
         self._lock = threading.RLock()
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
@@ -530,20 +532,11 @@ class Emulator:
             self.events["crash"] += 1
 
     def _loop(self) -> None:
-        self._wall0 = time.monotonic()
+        self.begin(time.monotonic())
         wire = self._wire
         while not self._halt.is_set():
             now = time.monotonic()
-            while wire.rx and wire.rx[0][0] <= now:
-                t_avail, data = wire.rx.popleft()
-                self._advance_to(self._sim_step_at(t_avail))
-                for item in self._reader.feed(data):
-                    with self._lock:
-                        self._handle(item, t_avail)
-            self._advance_to(self._sim_step_at(now))
-            with self._lock:
-                self._watchdog(now)
-            wire.flush(now)
+            self.poll(now)
             # sleep until something is due
             due = min(wire.next_due(), now + 0.01)
             if self._next_tel is not None:
@@ -564,6 +557,49 @@ class Emulator:
                     return
                 if data:
                     wire.received(data, time.monotonic())
+
+    def begin(self, wall0: float) -> None:
+        """Start the controller's clock at wall time `wall0` (the thread does; a test driving poll()
+        by hand calls it once)."""
+        self._wall0 = wall0
+
+    def poll(self, now: float) -> None:
+        """One pass of the MCU loop at wall time `now`: serve the frames due, run the physics up to
+        now, feed the watchdog, send what is due. An exception inside ends in a stop and fault
+        INTERNAL, never in silence; the loop goes on serving."""
+        wire = self._wire
+        items: list[tuple[float, p.Frame | tuple[int, int]]] = []
+        for t_avail, data in wire.pop_due(now):
+            items.extend((t_avail, item) for item in self._reader.feed(data))
+        last_urgent = max((i for i, (_, it) in enumerate(items) if isinstance(it, p.Frame) and isinstance(it.msg, URGENT)), default=-1)
+        for i, (t_avail, item) in enumerate(items):
+            if i < last_urgent and isinstance(item, p.Frame) and isinstance(item.msg, p.SegmentCmd):
+                self.events["segment_superseded_by_stop"] += 1  # a stop behind it in the same burst wins
+                continue
+            self._guarded(self._advance_to, self._sim_step_at(t_avail))
+            with self._lock:
+                self._guarded(self._handle, item, t_avail)
+        self._guarded(self._advance_to, self._sim_step_at(now))
+        with self._lock:
+            self._guarded(self._watchdog, now)
+        wire.flush(now)
+
+    def _guarded(self, fn: Any, *args: Any) -> None:
+        """Run one part of the loop; an exception stops the arm with fault INTERNAL."""
+        try:
+            fn(*args)
+        except Exception as e:  # noqa: BLE001 - the firmware's fail-safe: stop, latch, report, go on
+            with self._lock:
+                self.internal_errors.append(f"{type(e).__name__}: {e}")
+                if not self.faults & p.Fault.INTERNAL:
+                    self.faults_seen["INTERNAL"] += 1
+                self.faults |= p.Fault.INTERNAL
+                try:
+                    self._stop(decel=1.0)
+                except Exception as e2:  # noqa: BLE001 - even the braking failed: hold where it is
+                    self.internal_errors.append(f"stop failed: {type(e2).__name__}: {e2}")
+                    self.ctrl.queue.clear()
+                    self.ctrl.segment, self.ctrl.hold = None, np.clip(self.ctrl.q, P.JOINT_LOWER, P.JOINT_UPPER)
 
     def _advance_to(self, target: int) -> None:
         """Run the physics up to simulated step `target`, stopping at telemetry and check times."""
@@ -603,7 +639,7 @@ class Emulator:
                 started, self._queued = list(self._queued), deque()
             for seg, seq in started:
                 self.last_applied = seq
-                self._log_applied(seq, self._pending_cmds.pop(id(seg)), "QUEUED", seg.q0, seg.v0)
+                self._log_applied(seq, self._pending_cmds.pop(id(seg)), "QUEUED", seg)
             if ctrl.segment is None:
                 self._stop_seg = None
         self._monitor(n)
@@ -755,6 +791,13 @@ class Emulator:
         if not ok:
             self._nack(seq, msg.TYPE, p.NackReason.BAD_VALUE)
             return
+        if not self.ctrl.idle:  # limits change only at rest: a stop plans with the ones it started under
+            self._nack(seq, msg.TYPE, p.NackReason.NOT_AT_REST)
+            return
+        hold = self.ctrl.hold
+        if np.any(hold < np.asarray(msg.q_min) - POS_ATOL) or np.any(hold > np.asarray(msg.q_max) + POS_ATOL):
+            self._nack(seq, msg.TYPE, p.NackReason.LIMIT)  # the arm would be trapped outside its range
+            return
         self.config = msg
         self.ctrl.v_max = np.asarray(msg.v_max, float)
         self.ctrl.a_max = np.asarray(msg.a_max, float)
@@ -771,20 +814,22 @@ class Emulator:
         self._torque_time = 0.0
         self._ack(seq, p.MsgType.CLEAR)
 
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The joint range in force: CONFIG's (its float32 values held inside the arm's), else the arm's."""
+        if self.config is None:
+            return P.JOINT_LOWER, P.JOINT_UPPER
+        lo = np.clip(np.asarray(self.config.q_min, float), P.JOINT_LOWER, P.JOINT_UPPER)
+        return lo, np.clip(np.asarray(self.config.q_max, float), lo, P.JOINT_UPPER)
+
     def _stop(self, decel: float) -> None:
+        """Brake from whatever the setpoint is doing (trapezoid.brake: never refused, stays in range)."""
         ctrl = self.ctrl
         self._queued.clear()
         self._pending_cmds.clear()
         if self.faults & p.Fault.ESTOP and decel < self.cfg.estop_decel and self._stop_seg is not None:
             ctrl.queue.clear()  # already braking harder for the e-stop
             return
-        a_max = ctrl.a_max
-        try:
-            ctrl.a_max = a_max * decel
-            ctrl.stop()  # clips a float32 setpoint that lies a hair past a limit
-        finally:
-            ctrl.a_max = a_max
-        self._stop_seg = ctrl.segment
+        self._stop_seg = ctrl.stop(a_max=ctrl.a_max * decel, limits=self._limits())
         self._running = ctrl.segment
 
     def _refusal(self, seq: int, cmd: p.SegmentCmd) -> tuple[p.NackReason, str] | None:
@@ -795,36 +840,48 @@ class Emulator:
         if self.faults & p.Fault.ESTOP:
             return p.NackReason.ESTOP_LATCHED, ""
         if self.faults & LATCHED:
-            return p.NackReason.FAULT_ACTIVE, self.faults.name or str(int(self.faults))
+            return p.NackReason.FAULT_ACTIVE, ",".join(p.fault_names(self.faults))
+        if seq == 0:
+            return p.NackReason.BAD_VALUE, "seq 0 names no host frame"
         if self.newest.last is not None and not p.seq_newer(seq, self.newest.last):
             return p.NackReason.STALE_SEQ, f"newest accepted {self.newest.last}"
-        dq, dv = phase_error(cmd)
-        if not (dq <= PHASE_TOL and dv <= PHASE_TOL):
-            return p.NackReason.BAD_VALUE, f"phases end {dq:.3g} from q1, {dv:.3g} from rest"
-        why = limit_violation(cmd, self.config)
-        if why:
-            return p.NackReason.LIMIT, why
-        queued = cmd.start_mode == p.StartMode.QUEUED and not self.ctrl.idle
-        if queued and len(self._queued) >= self.cfg.queue_size:
+        lo, hi = self._limits()
+        q1 = np.asarray(cmd.q1)
+        out = (q1 < lo - POS_ATOL) | (q1 > hi + POS_ATOL)
+        if out.any():
+            j = int(np.flatnonzero(out)[0])
+            return p.NackReason.LIMIT, f"q1 of joint {j + 1} = {q1[j]:.6g} outside [{lo[j]:.6g}, {hi[j]:.6g}]"
+        if cmd.start_mode == p.StartMode.QUEUED and not self.ctrl.idle and len(self._queued) >= self.cfg.queue_size:
             return p.NackReason.QUEUE_FULL, ""
-        if queued:
-            q_ref = self._queued[-1][0].q1 if self._queued else self.ctrl.segment.q1
-            v_ref = np.zeros(N_JOINTS)
-        else:
-            q_ref, v_ref = self._arrival_setpoint()
-        dq0 = np.abs(np.asarray(cmd.q0) - q_ref)
-        dv0 = np.abs(np.asarray(cmd.v0) - v_ref)
-        if np.any(dq0 > self.cfg.pos_tol) or np.any(dv0 > self.cfg.vel_tol):
-            return p.NackReason.DISCONTINUOUS, f"|dq0| {dq0.max():.3g}, |dv0| {dv0.max():.3g}"
         return None
+
+    def _plan(self, cmd: p.SegmentCmd) -> Segment:
+        """The segment to cmd.q1 with the motion law: from the setpoint at the arrival tick
+        (IMMEDIATE, or QUEUED on an idle arm), or from rest at the end of the queue (QUEUED)."""
+        lo, hi = self._limits()
+        cfg = self.config
+        assert cfg is not None
+        v_max, a_max = np.asarray(cfg.v_max, float), np.asarray(cfg.a_max, float)
+        if cmd.start_mode == p.StartMode.QUEUED and not self.ctrl.idle:
+            q0 = self._queued[-1][0].q1 if self._queued else self.ctrl.segment.q1
+            v0 = np.zeros(N_JOINTS)
+        else:
+            q0, v0 = self._arrival_setpoint()
+        q0 = np.clip(q0, lo, hi)  # float round-off of a setpoint at a limit
+        v0 = np.clip(v0, -v_max, v_max)  # round-off of a cruise at v_max
+        q1 = np.clip(np.asarray(cmd.q1, float), lo, hi)  # float32 of a target at a limit lies a hair past it
+        return plan(q0, q1, v_max, a_max, v0=v0, tick=self.tick, limits=(lo, hi))
 
     def _segment(self, seq: int, cmd: p.SegmentCmd) -> None:
         refusal = self._refusal(seq, cmd)
+        if refusal is None:
+            seg = self._plan(cmd)
+            why = limit_violation(seg, self.config)
+            refusal = (p.NackReason.LIMIT, why) if why else None
         if refusal is not None:
             self._nack(seq, p.MsgType.SEGMENT, *refusal)
             return
         self.newest.accept(seq)
-        seg = cmd.to_segment()
         ctrl = self.ctrl
         if self._first_seg_step is None:
             self._first_seg_step = self.steps
@@ -834,7 +891,6 @@ class Emulator:
             self._pending_cmds[id(seg)] = cmd
             ctrl.enqueue(seg)
             return
-        q_set, v_set = self._arrival_setpoint()
         ctrl.queue.clear()
         self._queued.clear()
         self._pending_cmds.clear()
@@ -844,7 +900,7 @@ class Emulator:
         self._running = seg
         self._stop_seg = None
         self.last_applied = seq
-        self._log_applied(seq, cmd, cmd.start_mode.name, q_set, v_set)
+        self._log_applied(seq, cmd, cmd.start_mode.name, seg)
 
     def _arrival_setpoint(self) -> tuple[np.ndarray, np.ndarray]:
         """The controller's setpoint at the tick the current frame arrived."""
@@ -854,9 +910,9 @@ class Emulator:
         q, qd, _ = ctrl.segment.sample(ctrl.t_seg + self._frac)
         return q, qd
 
-    def _log_applied(self, seq: int, cmd: p.SegmentCmd, mode: str, q_set: np.ndarray, v_set: np.ndarray) -> None:
+    def _log_applied(self, seq: int, cmd: p.SegmentCmd, mode: str, seg: Segment) -> None:
         t = self.sim_time + (self._frac if mode != "QUEUED" else 0.0)
-        self.applied.append(AppliedSegment(seq, t, mode, cmd, np.array(q_set), np.array(v_set), self.config))
+        self.applied.append(AppliedSegment(seq, t, mode, cmd, seg, self.config))
 
     def _watchdog(self, now: float) -> None:
         if self._wd_last is None or self.faults & p.Fault.WATCHDOG:
@@ -880,7 +936,7 @@ class Emulator:
         tau, qd = ctrl.torque, ctrl.qd
         bits = int(self.faults) | (0 if self.config is not None else int(p.Fault.NOT_CONFIGURED))
         tick = int(round(self.sim_time / self.tick)) & 0xFFFFFFFF
-        msg = p.Telemetry(tick, self.last_applied, len(self._queued), bits, self.state(), ctrl.q, qd, tau, tau * qd)
+        msg = p.Telemetry(tick, self.last_applied, len(self._queued), bits, self.state(), ctrl.q, qd, tau)
         self.telemetry_sent += 1
         self._send(msg, droppable=True)
 
@@ -927,7 +983,8 @@ class Emulator:
                 "baud": self._wire.baud(),
                 "telemetry_sent": self.telemetry_sent,
                 "events": dict(self.events),
-                "faults": {"active": _fault_names(self.faults), "seen": dict(self.faults_seen)},
+                "faults": {"active": p.fault_names(self.faults), "seen": dict(self.faults_seen)},
+                "internal_errors": list(self.internal_errors),
                 "target": {
                     "reached": self.at_target(),
                     "final_errors": err,
@@ -945,10 +1002,6 @@ class Emulator:
                 "peak_torque": self.peak_torque.tolist(),
                 "error": repr(self.error) if self.error is not None else None,
             }
-
-
-def _fault_names(f: p.Fault) -> list[str]:
-    return [x.name for x in p.Fault if x & f]
 
 
 # --- CLI ------------------------------------------------------------------------------------------

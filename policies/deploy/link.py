@@ -170,17 +170,26 @@ class Link:
         self.stale = False
         return reply
 
-    def configure(self, config: p.Config | None = None) -> None:
-        """Send the joint limits (default: envs.robot.params) until ACK; LinkError on NACK or silence."""
+    def configure(self, config: p.Config | None = None, settle_timeout: float = 10.0) -> None:
+        """Send the joint limits (default: envs.robot.params) until ACK; LinkError on NACK or silence.
+        The MCU takes limits only at rest: while it answers NOT_AT_REST (braking after the
+        handshake's stop) the request is repeated for up to settle_timeout seconds."""
         config = p.Config.from_params() if config is None else config
         if config.joint_count != self.n_joints:
             raise ValueError(f"Config has {config.joint_count} joints, link has {self.n_joints}")
-        reply = self._request(config)
-        if not isinstance(reply, p.Ack):
-            raise LinkError(f"MCU refused CONFIG on {self.url!r}: {_reason(reply)}")
+        deadline = time.monotonic() + settle_timeout
+        while True:
+            reply = self._request(config)
+            if isinstance(reply, p.Ack):
+                return
+            busy = isinstance(reply, p.Nack) and reply.reason == p.NackReason.NOT_AT_REST
+            if not busy or time.monotonic() > deadline:
+                raise LinkError(f"MCU refused CONFIG on {self.url!r}: {_reason(reply)}")
+            self._closed.wait(self.telemetry_period)
 
     def send_segment(self, seg: Any, start_mode: p.StartMode = p.StartMode.IMMEDIATE) -> int:
-        """Send one trapezoid segment (newest wins, never retried); returns its sequence number."""
+        """Send one segment: a SegmentCmd, or the joint target q1 the MCU plans to (newest wins,
+        never retried); returns its sequence number."""
         self._check()
         if self._session_start is None:
             raise LinkError("send_segment before handshake()")
@@ -188,7 +197,7 @@ class Link:
             raise LinkError(
                 f"telemetry stale ({self.telemetry_age():.3f} s > {self.stale_after} s): arm stopped"
             )
-        cmd = seg if isinstance(seg, p.SegmentCmd) else p.SegmentCmd.from_segment(seg, start_mode)
+        cmd = seg if isinstance(seg, p.SegmentCmd) else p.SegmentCmd.to(seg, start_mode)
         if cmd.joint_count != self.n_joints:
             raise ValueError(f"segment has {cmd.joint_count} joints, link has {self.n_joints}")
         return self._send(cmd)

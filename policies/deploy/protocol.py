@@ -16,7 +16,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 from cobs import cobs
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 HEADER = struct.Struct("<BBHHH")  # version, type, seq, payload length, reserved (0)
 CRC = struct.Struct("<I")
 DELIMITER = b"\x00"
@@ -34,6 +34,10 @@ TELEMETRY_PERIOD = 0.02  # s, MCU -> host
 STALE_AFTER = 0.25  # s, host stops the arm when the newest telemetry is older than this
 ACK_TIMEOUT = 0.2  # s, per try, for messages that are acknowledged
 ACK_RETRIES = 5  # tries before the host gives up
+#: Longest HEARTBEAT and TELEMETRY periods a HANDSHAKE may ask for (s): the watchdog is 3 heartbeat
+#: periods, and a drive that may run blind for longer than about 3 s is not failing safe.
+MAX_HEARTBEAT_PERIOD = 1.0
+MAX_TELEMETRY_PERIOD = 1.0
 DEFAULT_TICK = 1e-3  # s, matches envs.robot.params.CONTROL_TICK
 DEFAULT_BAUDRATE = 921_600
 
@@ -88,6 +92,18 @@ class Fault(IntFlag):
     UNDERVOLTAGE = 1 << 5
     TRACKING = 1 << 6
     NOT_CONFIGURED = 1 << 7
+    INTERNAL = 1 << 8  # the firmware's own error (an exception in its loop): stopped, latched
+
+
+#: Faults of the drives: the host cannot clear them, a person must look first.
+DRIVE_FAULTS = Fault.POSITION_LIMIT | Fault.OVER_TORQUE | Fault.TRACKING | Fault.MOTOR | Fault.UNDERVOLTAGE
+#: Faults that stay set until CLEAR (WATCHDOG also until HANDSHAKE); each refuses SEGMENT.
+LATCHED_FAULTS = Fault.ESTOP | Fault.WATCHDOG | Fault.INTERNAL | DRIVE_FAULTS
+
+
+def fault_names(f: int) -> list[str]:
+    """Names of the bits set in a fault word, lowest first (unknown bits are left out)."""
+    return [x.name for x in Fault if x & f]
 
 
 class NackReason(IntEnum):
@@ -100,7 +116,7 @@ class NackReason(IntEnum):
     ESTOP_LATCHED = 7
     FAULT_ACTIVE = 8
     BAD_VALUE = 9  # fields well formed but not acceptable (for example a tick the MCU cannot run)
-    DISCONTINUOUS = 10  # IMMEDIATE segment whose q0/v0 are too far from the current setpoint
+    NOT_AT_REST = 11  # CONFIG while the arm moves (limits change only at rest)
 
 
 _INT_RANGES = {"B": 0xFF, "H": 0xFFFF, "I": 0xFFFFFFFF}
@@ -268,6 +284,8 @@ class Handshake(Message):
         _require(1 <= self.n_joints <= MAX_JOINTS, self, f"n_joints = {self.n_joints} outside 1..{MAX_JOINTS}")
         for name in ("tick", "heartbeat_period", "telemetry_period"):
             _require(getattr(self, name) > 0, self, f"{name} = {getattr(self, name)!r} must be > 0")
+        for name, top in (("heartbeat_period", MAX_HEARTBEAT_PERIOD), ("telemetry_period", MAX_TELEMETRY_PERIOD)):
+            _require(getattr(self, name) <= _f32(top), self, f"{name} = {getattr(self, name)!r} must be <= {top} s")
 
 
 @dataclass(frozen=True)
@@ -323,65 +341,23 @@ class Config(Message):
         return cls(params.V_MAX, params.A_MAX, params.JOINT_LOWER, params.JOINT_UPPER)
 
 
-#: Fields of a trapezoid segment, in wire order (envs.robot.trapezoid.Segment).
-SEGMENT_ARRAYS = ("q0", "v0", "q1", "t_acc", "t_dec", "a_acc", "v_cruise", "a_dec")
-#: Slack for float64 planner round-off when clamping times into [0, duration] (s).
-TIME_SLACK = 1e-6
-
-
 @dataclass(frozen=True)
 class SegmentCmd(Message):
-    """Host -> MCU: one synchronized trapezoid segment; its seq is the frame's header seq."""
+    """Host -> MCU: move to q1. The MCU plans the trapezoid segment itself, with the motion law
+    (envs.robot.trapezoid.plan) from its own setpoint and the CONFIG limits; its seq is the header's."""
 
     TYPE: ClassVar[MsgType] = MsgType.SEGMENT
-    LAYOUT: ClassVar = (("n", "B"), ("start_mode", "B"), ("_", "H"), ("duration", "f"))
-    ARRAYS: ClassVar = SEGMENT_ARRAYS
+    LAYOUT: ClassVar = (("n", "B"), ("start_mode", "B"), ("_", "H"))
+    ARRAYS: ClassVar = ("q1",)
     ENUMS: ClassVar = {"start_mode": StartMode}
-    start_mode: StartMode
-    duration: float
-    q0: tuple[float, ...]
-    v0: tuple[float, ...]
-    q1: tuple[float, ...]
-    t_acc: tuple[float, ...]
-    t_dec: tuple[float, ...]
-    a_acc: tuple[float, ...]
-    v_cruise: tuple[float, ...]
-    a_dec: tuple[float, ...]
 
-    def _check(self) -> None:
-        _require(self.duration >= 0, self, f"duration = {self.duration!r} must be >= 0")
-        for i in range(self.joint_count):
-            ta, td = self.t_acc[i], self.t_dec[i]
-            _require(
-                0 <= ta <= td <= self.duration,
-                self,
-                f"joint {i}: need 0 <= t_acc ({ta!r}) <= t_dec ({td!r}) <= duration ({self.duration!r})",
-            )
+    start_mode: StartMode
+    q1: tuple[float, ...]
 
     @classmethod
-    def from_segment(cls, seg: Any, start_mode: StartMode = StartMode.IMMEDIATE) -> SegmentCmd:
-        """From any object with the trapezoid Segment's attributes (times clamped by TIME_SLACK)."""
-        duration = float(seg.duration)
-        t_dec = np.asarray(seg.t_dec, dtype=np.float64)
-        t_acc = np.asarray(seg.t_acc, dtype=np.float64)
-        t_dec = np.where((t_dec > duration) & (t_dec <= duration + TIME_SLACK), duration, t_dec)
-        t_acc = np.where((t_acc > t_dec) & (t_acc <= t_dec + TIME_SLACK), t_dec, t_acc)
-        t_acc = np.where((t_acc < 0) & (t_acc >= -TIME_SLACK), 0.0, t_acc)
-        fields = {name: getattr(seg, name) for name in SEGMENT_ARRAYS}
-        fields.update(t_acc=t_acc, t_dec=t_dec)
-        return cls(start_mode=start_mode, duration=duration, **fields)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The segment's fields as float64 arrays (duration as a float), for a Segment constructor."""
-        out: dict[str, Any] = {name: np.asarray(getattr(self, name)) for name in SEGMENT_ARRAYS}
-        out["duration"] = self.duration
-        return out
-
-    def to_segment(self) -> Any:
-        """The envs.robot.trapezoid.Segment this command carries (float32 values, as sent)."""
-        from envs.robot.trapezoid import Segment
-
-        return Segment(**self.arrays())
+    def to(cls, q1: Any, start_mode: StartMode = StartMode.IMMEDIATE) -> SegmentCmd:
+        """A segment to joint target q1 (float32 on the wire)."""
+        return cls(start_mode=start_mode, q1=q1)
 
 
 @dataclass(frozen=True)
@@ -428,7 +404,7 @@ class Telemetry(Message):
         ("state", "B"),
         ("_", "B"),
     )
-    ARRAYS: ClassVar = ("q", "qd", "tau", "power")
+    ARRAYS: ClassVar = ("q", "qd", "tau")
     ENUMS: ClassVar = {"state": McuState}
     tick: int
     last_applied_seq: int
@@ -438,11 +414,15 @@ class Telemetry(Message):
     q: tuple[float, ...]
     qd: tuple[float, ...]
     tau: tuple[float, ...]
-    power: tuple[float, ...]
 
     @property
     def faults(self) -> Fault:
-        return Fault(self.fault_bits)
+        return Fault(self.fault_bits & ((1 << len(Fault)) - 1))
+
+    @property
+    def power(self) -> tuple[float, ...]:
+        """Joint power tau * qd [W], as the HCA drives compute it (not sent: the host has both)."""
+        return tuple(float(t * v) for t, v in zip(np.float32(self.tau), np.float32(self.qd)))
 
 
 @dataclass(frozen=True)

@@ -25,19 +25,9 @@ def raw_frame(mtype: int, seq: int, payload: bytes) -> bytes:
     return cobs.encode(body + p.CRC.pack(p.crc32_mpeg2(body))) + b"\x00"
 
 
-def segment_payload(cmd: p.SegmentCmd, patch: dict[str, tuple[int, float]] | None = None) -> bytes:
-    """SEGMENT payload bytes with array entries patched (no validation: NaN and friends allowed)."""
-    arrays = {k: list(getattr(cmd, k)) for k in p.SEGMENT_ARRAYS}
-    duration = cmd.duration
-    for key, (j, v) in (patch or {}).items():
-        if key == "duration":
-            duration = v
-        else:
-            arrays[key][j] = v
-    out = struct.pack("<BBHf", 6, int(cmd.start_mode), 0, duration)
-    for k in p.SEGMENT_ARRAYS:
-        out += np.asarray(arrays[k], "<f4").tobytes()
-    return out
+def segment_payload(q1, start_mode: int = 0, n: int = 6) -> bytes:
+    """SEGMENT payload bytes for any values (no validation: NaN and friends allowed)."""
+    return struct.pack("<BBH", n, start_mode, 0) + np.asarray(q1, "<f4").tobytes()
 
 
 class RawHost:

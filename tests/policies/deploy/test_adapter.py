@@ -29,12 +29,12 @@ from policies.deploy.adapter import (
     Gate,
     McuClock,
     PoseTarget,
-    SetpointMirror,
+    SentTargets,
     TargetError,
     read_log,
     replay,
 )
-from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation, phase_error
+from policies.deploy.emulator import Emulator, EmulatorConfig
 from policies.deploy.link import Link, TelemetrySample
 from policies.scripted import ScriptedPolicy
 from waiting import wait_for
@@ -75,7 +75,7 @@ class FakeLink:
 def sample(q, qd=None, tick: int = 0, t: float = 0.0, state=p.McuState.IDLE, last: int = 0, faults: int = 0) -> TelemetrySample:
     qd = np.zeros(6) if qd is None else qd
     z = np.zeros(6)
-    return TelemetrySample(p.Telemetry(tick, last, 0, faults, state, q, qd, z, z), t)
+    return TelemetrySample(p.Telemetry(tick, last, 0, faults, state, q, qd, z), t)
 
 
 class Scripted:
@@ -172,14 +172,8 @@ def test_gate_never_lets_a_target_past_a_joint_limit(start, actions, narrow) -> 
         ad._on_telemetry(sample(q, tick=tick, t=t))
         t, tick = t + 0.1, tick + 100
     ad.begin(sample(q, tick=tick, t=t))
-    cfg = p.Config(P.V_MAX, P.A_MAX, lo, hi)
     for k in range(len(actions)):
-        # the arm follows the host's mirror (a perfect controller), at rest after a stop
-        if ad.mirror.valid:
-            qs, vs = ad.mirror.setpoint(ad.clock.now(t))
-            s = sample(np.clip(qs, lo, hi), vs, tick, t, p.McuState.MOVING, link.seq)
-        else:
-            s = sample(np.clip(ad.q, lo, hi), None, tick, t)
+        s = sample(np.clip(ad.q_cmd, lo, hi), None, tick, t, p.McuState.MOVING, link.seq)  # a perfect controller
         ad._on_telemetry(s)
         n_sent, n_stops, n_clamps = len(link.sent), len(link.stops), ad.counters["position_clamp"]
         prev = ad.q_cmd.copy()
@@ -197,36 +191,18 @@ def test_gate_never_lets_a_target_past_a_joint_limit(start, actions, narrow) -> 
         assert np.all(ad.q_cmd >= lo) and np.all(ad.q_cmd <= hi)
         t, tick = t + 0.1, tick + 100
     for _, cmd, _ in link.sent:
-        assert limit_violation(cmd, cfg) is None
-        assert max(phase_error(cmd)) < 1e-4
         q1 = np.asarray(cmd.q1)
         assert np.all(q1 >= np.float32(lo) - 1e-6) and np.all(q1 <= np.float32(hi) + 1e-6)
 
 
-def test_gate_refuses_segments_outside_the_limits() -> None:
-    from envs.robot.trapezoid import plan
-
-    gate = Gate(P.JOINT_LOWER, P.JOINT_UPPER, P.V_MAX, P.A_MAX)
-    q = P.Q_PRE_PICK.copy()
-    q[3] = 0.0
-    d = np.array([1.0, 0.2, 1.0, 1.0, 1.0, 1.0])
-    ok = p.SegmentCmd.from_segment(plan(q, q + 0.2 * d))
-    assert gate.check_segment(ok) is None
-    over = q.copy()
-    over[0] = P.JOINT_UPPER[0] + 0.1
-    bad = p.SegmentCmd.from_segment(plan(q, over, limits=(P.JOINT_LOWER - 1, P.JOINT_UPPER + 1)))
-    assert "outside" in gate.check_segment(bad)
-    fast = p.SegmentCmd.from_segment(plan(q, q + 0.3 * d, v_max=P.V_MAX * 2, a_max=P.A_MAX * 2))
-    assert "above its limit" in gate.check_segment(fast)
-    # moving toward a limit so fast that braking at a_max passes it: the turning point is caught
-    q0 = q.copy()
-    q0[0] = P.JOINT_UPPER[0] - 0.05
-    v0 = np.zeros(6)
-    v0[0] = P.V_MAX[0]
-    over_turn = p.SegmentCmd.from_segment(plan(q0, q0 - np.array([0.2, 0, 0, 0, 0, 0]), v0=v0))
-    assert "path of joint 1" in gate.check_segment(over_turn)
+def test_gate_takes_only_six_finite_numbers() -> None:
     assert Gate.finite_action([0, 0, np.inf, 0, 0, 0]) is None and Gate.finite_action("x") is None
     assert Gate.finite_action([1] * 5) is None and Gate.finite_action([0.5] * 6) is not None
+    gate = Gate(P.JOINT_LOWER, P.JOINT_UPPER)
+    over = P.JOINT_UPPER + 0.1
+    q, clipped = gate.clamp_target(over)
+    np.testing.assert_array_equal(q, P.JOINT_UPPER)
+    assert clipped.all()
 
 
 # --- clock and mirror -----------------------------------------------------------------------------------
@@ -242,30 +218,20 @@ def test_clock_estimates_rate_and_offset() -> None:
     assert c.span() == 0.0
 
 
-def test_mirror_drops_nacked_lost_and_overtaken_segments() -> None:
-    from envs.robot.trapezoid import plan
-
-    m = SetpointMirror()
-    q = P.Q_PRE_PICK.copy()
-    q[3] = 0.0
-    m.anchor(q)
-    np.testing.assert_array_equal(m.setpoint(1.0)[0], q)
-    s1, s2, s3 = (plan(q, q + d * np.array([1, 0.2, 1, 1, 1, 1])) for d in (0.1, 0.2, 0.3))
-    m.record(1, s1, 0.0)
-    m.record(2, s2, 0.1)
-    m.record(3, s3, 0.2)
-    np.testing.assert_allclose(m.setpoint(0.2)[0], q)  # newest believed running, at its start
-    assert m.reject(3)
-    assert m.resolve(last_applied=1, t_tel=0.13, margin=0.04) == []  # 2 still on its way
-    assert list(m.sent) == [1, 2]
-    assert m.resolve(last_applied=1, t_tel=0.15, margin=0.04) == [2]  # telemetry should show 2 by now
-    assert list(m.sent) == [1]
-    np.testing.assert_allclose(m.setpoint(0.3)[0], s1.sample(0.3)[0])
-    m.record(4, s2, 0.35)
-    m.resolve(last_applied=4, t_tel=0.4, margin=0.04)
-    assert list(m.sent) == [4]
-    m.invalidate()
-    assert not m.valid and not m.sent
+def test_sent_targets_follow_what_telemetry_confirms() -> None:
+    t = SentTargets()
+    for seq in (1, 2, 3, 4):
+        t.record(seq, np.full(6, 0.1 * seq))
+    assert t.running() is None
+    t.confirm(2)  # 1 never showed: lost, or overtaken within a telemetry period
+    np.testing.assert_allclose(t.running(), 0.2)
+    assert t.unconfirmed == 1 and list(t.sent) == [2, 3, 4]
+    assert t.reject(3) and not t.reject(3)  # NACKed: never ran
+    t.confirm(2)
+    t.confirm(4)
+    assert t.unconfirmed == 1 and list(t.sent) == [4]  # 2 was confirmed before, 3 NACKed
+    t.confirm(99)  # not ours (a previous session): ignored
+    np.testing.assert_allclose(t.running(), 0.4)
 
 
 # --- target sources -------------------------------------------------------------------------------------
@@ -334,8 +300,8 @@ def test_reaches_with_corruption_and_frame_loss(emulator) -> None:
     summary, ad = _run(em, max_time=30.0)
     assert em.at_target(), (em.pose_errors(), summary["counters"])
     w = em.report()["wire"]
-    assert w["rx_bytes_corrupted"] > 0 and w["rx_frames_dropped"] > 0 and w["tx_bytes_corrupted"] > 0
-    assert summary["counters"]["segments_lost"] > 0  # the mirror saw them go missing
+    assert w.get("rx_bytes_corrupted", 0) + w.get("rx_frames_dropped", 0) > 0 and w.get("tx_bytes_corrupted", 0) > 0
+    assert summary["counters"]["segments_unconfirmed"] > 0  # telemetry never showed some of them
     assert not em.report()["target"]["contact"]
 
 
@@ -432,29 +398,22 @@ def test_deploy_check_three_scenes(tmp_path: Path) -> None:
 
 
 def test_streamed_line_stays_straight_through_the_float32_wire() -> None:
-    """A start state predicted from float32 segments is ~1e-6 off the line; the motion law's
-    tolerance (1e-4) keeps the re-plan on the line, and snap_to_line projects it exactly."""
+    """The MCU re-plans from its float64 setpoint to float32 targets on a line: the direction differs
+    from the motion by ~1e-7, inside the motion law's 1e-4, so the re-plan keeps the line law."""
     from envs.robot.trapezoid import plan
-    from policies.deploy.adapter import snap_to_line
 
     q0 = P.Q_PRE_PICK.copy()
     q0[3] = 1.0
     d = np.array([0.3, 0.02, 0.4, -0.3, 0.2, -0.25])
-    seg = p.SegmentCmd.from_segment(plan(q0, q0 + 0.3 * d)).to_segment()
-    q, v, _ = seg.sample(0.4)
-    target = q0 + 0.6 * d
-    assert len(set(np.round(plan(q, target, v0=v).t_acc, 12))) == 1  # unsnapped: still the line law
-    qs, vs, ok = snap_to_line(q, v, target, P.V_MAX)
-    assert ok and np.max(np.abs(qs - q)) <= 1e-6 and np.linalg.norm(vs - v) <= 1e-4 * np.linalg.norm(v)
-    straight = plan(qs, target, v0=vs)
+    f32 = lambda x: np.asarray(p.SegmentCmd.to(x).q1, float)  # noqa: E731 - as the wire carries it
+    first = plan(q0, f32(q0 + 0.3 * d))
+    q, v, _ = first.sample(0.4)
+    target = f32(q0 + 0.6 * d)
+    straight = plan(q, target, v0=v)
     assert len(set(np.round(straight.t_acc, 12))) == 1  # one law for all joints: the straight line
     ts = np.linspace(0, straight.duration, 50)
-    path = straight.sample(ts)[0]
-    frac = (path - qs) / (target - qs)
-    assert np.allclose(frac, frac[:, :1], atol=1e-9)
-    # a genuine change of direction is not snapped
-    turned = v + 0.05 * np.linalg.norm(v) * np.array([1, 0, -1, 0, 0, 0])
-    assert not snap_to_line(q, turned, target, P.V_MAX)[2]
+    frac = (straight.sample(ts)[0] - q) / (target - q)
+    assert np.allclose(frac, frac[:, :1], atol=1e-6)
 
 
 def test_watchdog_fault_before_the_first_step_is_cleared(emulator) -> None:

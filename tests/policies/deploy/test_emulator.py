@@ -18,9 +18,8 @@ import pytest
 import serial
 
 from envs.robot import params as P
-from envs.robot.trapezoid import plan
 from policies.deploy import protocol as p
-from policies.deploy.emulator import limit_violation, phase_error
+from policies.deploy.emulator import limit_violation
 from policies.deploy.link import Link
 from rawhost import AWAY, CONFIG, RawHost, raw_frame, segment_payload
 from waiting import wait_for
@@ -32,7 +31,8 @@ SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
 
 
 def segment_from(q0: np.ndarray, q1: np.ndarray, mode: p.StartMode = p.StartMode.IMMEDIATE) -> p.SegmentCmd:
-    return p.SegmentCmd.from_segment(plan(q0, q1), mode)
+    """A segment from q0 (where the arm will be: the MCU plans from its own setpoint) to q1."""
+    return p.SegmentCmd.to(q1, mode)
 
 
 # --- answers and refusals ---------------------------------------------------------------------------
@@ -89,7 +89,9 @@ def test_segment_refusals(emulator, host_factory) -> None:
 
     # NaN in a frame with a valid CRC: NACK BAD_VALUE, never executed
     host.seq = p.seq_next(host.seq)
-    r = answer(raw_frame(p.MsgType.SEGMENT, host.seq, segment_payload(good, {"q1": (3, float("nan"))})), host.seq)
+    nan_q1 = np.array(good.q1)
+    nan_q1[3] = np.nan
+    r = answer(raw_frame(p.MsgType.SEGMENT, host.seq, segment_payload(nan_q1)), host.seq)
     assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
     # a bad CRC: dropped without an answer
     host.seq = p.seq_next(host.seq)
@@ -100,21 +102,8 @@ def test_segment_refusals(emulator, host_factory) -> None:
     # past a joint limit
     over = q.copy()
     over[3] = P.JOINT_UPPER[3] + 0.05
-    seg = plan(q, over, limits=(P.JOINT_LOWER - 1, P.JOINT_UPPER + 1))
-    r = answer(p.SegmentCmd.from_segment(seg))
+    r = answer(p.SegmentCmd.to(over))
     assert isinstance(r, p.Nack) and r.reason == p.NackReason.LIMIT
-    # too fast
-    fast = plan(q, q + 0.2 * AWAY, v_max=P.V_MAX * 3, a_max=P.A_MAX * 3)
-    r = answer(p.SegmentCmd.from_segment(fast))
-    assert isinstance(r, p.Nack) and r.reason == p.NackReason.LIMIT
-    # phases that do not end at q1 (a well-formed but inconsistent segment)
-    host.seq = p.seq_next(host.seq)
-    r = answer(raw_frame(p.MsgType.SEGMENT, host.seq, segment_payload(good, {"q1": (0, float(good.q1[0]) + 0.05)})), host.seq)
-    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
-    # discontinuous start
-    jump = segment_from(q - np.array([0, 0, 0, 0.05, 0, 0]), q + 0.1 * AWAY)
-    r = answer(jump)
-    assert isinstance(r, p.Nack) and r.reason == p.NackReason.DISCONTINUOUS
     assert not em.applied
     # a good one runs; an older seq after it is stale, a duplicate too
     seq = host.send(good)
@@ -178,7 +167,7 @@ def test_estop_latches_until_clear(emulator) -> None:
         link.configure()
         s = link.wait_telemetry()
         q = np.asarray(s.msg.q, float)
-        seq = link.send_segment(plan(np.clip(q, P.JOINT_LOWER, P.JOINT_UPPER), q + 0.3 * AWAY))
+        seq = link.send_segment(q + 0.3 * AWAY)
         assert wait_for(lambda: link.latest.msg.last_applied_seq == seq and np.max(np.abs(link.latest.msg.qd)) > 0.05)
         link.estop()
         assert wait_for(lambda: link.latest.msg.state == p.McuState.ESTOPPED)
@@ -188,7 +177,7 @@ def test_estop_latches_until_clear(emulator) -> None:
         # segments are ignored while latched, even continuous ones; STOP does not unlatch
         for _ in range(3):
             qh = np.clip(np.asarray(link.latest.msg.q, float), P.JOINT_LOWER, P.JOINT_UPPER)
-            link.send_segment(plan(qh, qh + 0.1 * AWAY))
+            link.send_segment(qh + 0.1 * AWAY)
             time.sleep(0.05)
         link.stop(wait=True)
         time.sleep(0.1)
@@ -199,7 +188,7 @@ def test_estop_latches_until_clear(emulator) -> None:
         link.clear()
         assert wait_for(lambda: link.latest.msg.state == p.McuState.IDLE and link.latest.msg.fault_bits == 0)
         qh = np.clip(np.asarray(link.latest.msg.q, float), P.JOINT_LOWER, P.JOINT_UPPER)
-        seq = link.send_segment(plan(qh, qh + 0.05 * AWAY))
+        seq = link.send_segment(qh + 0.05 * AWAY)
         assert wait_for(lambda: link.latest.msg.last_applied_seq == seq)
         assert len(em.applied) == n_applied + 1
     assert em.report()["faults"]["seen"].get("ESTOP") == 1
@@ -223,7 +212,7 @@ def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory)
     sent_valid: dict[int, p.SegmentCmd] = {}
     history: list[bytes] = []
     for i in range(400):
-        kind = rng.choice(["valid", "random", "truncated", "corrupt", "duplicate", "reorder", "nan", "limit", "joints", "phase", "jump"])
+        kind = rng.choice(["valid", "random", "truncated", "corrupt", "duplicate", "reorder", "nan", "limit", "joints", "zero"])
         host.seq = p.seq_next(host.seq)
         seq = host.seq
         cmd = _valid_segments(rng, q, 1)[0]
@@ -243,22 +232,18 @@ def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory)
         elif kind in ("duplicate", "reorder") and history:
             frame = history[-1] if kind == "duplicate" else history[int(rng.integers(0, len(history)))]
         elif kind == "nan":
-            key = str(rng.choice(list(p.SEGMENT_ARRAYS) + ["duration"]))
-            frame = raw_frame(p.MsgType.SEGMENT, seq, segment_payload(cmd, {key: (int(rng.integers(0, 6)), float(rng.choice([np.nan, np.inf, -np.inf])))}))
+            q1 = np.array(cmd.q1)
+            q1[int(rng.integers(0, 6))] = float(rng.choice([np.nan, np.inf, -np.inf]))
+            frame = raw_frame(p.MsgType.SEGMENT, seq, segment_payload(q1))
         elif kind == "limit":
-            over = q.copy()
+            over = np.array(cmd.q1)
             j = int(rng.integers(0, 6))
             over[j] = P.JOINT_UPPER[j] + rng.uniform(0.01, 0.3) if rng.random() < 0.5 else P.JOINT_LOWER[j] - rng.uniform(0.01, 0.3)
-            wide = (P.JOINT_LOWER - 1, P.JOINT_UPPER + 1)
-            frame = p.encode(p.SegmentCmd.from_segment(plan(q, over, limits=wide)), seq)
+            frame = p.encode(p.SegmentCmd.to(over), seq)
         elif kind == "joints":
-            z = [0.0] * 5
-            frame = p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, 0.0, z, z, z, z, z, z, z, z), seq)
-        elif kind == "phase":
-            frame = raw_frame(p.MsgType.SEGMENT, seq, segment_payload(cmd, {"a_acc": (int(rng.integers(0, 6)), float(rng.uniform(-0.3, 0.3)))}))
-        else:  # jump
-            q_off = np.clip(q + rng.normal(0, 0.1, 6), P.JOINT_LOWER, P.JOINT_UPPER)
-            frame = p.encode(p.SegmentCmd.from_segment(plan(q_off, q)), seq)
+            frame = p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, [0.0] * 5), seq)
+        else:  # seq 0
+            frame = p.encode(cmd, 0)
         history.append(frame)
         host.write(frame)
         if i % 20 == 0:
@@ -266,6 +251,7 @@ def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory)
     host.write(b"\x00")
     time.sleep(0.5)
     assert em.error is None and em.running, em.error
+    assert not em.internal_errors, em.internal_errors
     assert em.applied, "some valid segments should have run"
     lo, hi = P.JOINT_LOWER - 1e-6, P.JOINT_UPPER + 1e-6
     prev = None
@@ -274,14 +260,10 @@ def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory)
         assert a.cmd == sent_valid[a.seq], "an executed command differs from the one sent"
         assert prev is None or p.seq_newer(a.seq, prev), "newest wins violated"
         prev = a.seq
-        assert limit_violation(a.cmd, CONFIG) is None
-        assert max(phase_error(a.cmd)) < 1e-4
-        seg = a.cmd.to_segment()
-        qs = seg.sample(np.linspace(0, a.cmd.duration, 200))[0]
+        assert limit_violation(a.segment, CONFIG) is None
+        qs = a.segment.sample(np.linspace(0, a.segment.duration, 200))[0]
         assert np.all((qs >= lo) & (qs <= hi))
-        assert np.max(np.abs(np.asarray(a.cmd.q0) - a.setpoint_q)) <= em.cfg.pos_tol
-        if a.mode == "IMMEDIATE":
-            assert np.max(np.abs(np.asarray(a.cmd.v0) - a.setpoint_v)) <= em.cfg.vel_tol
+        np.testing.assert_allclose(a.segment.q1, np.asarray(a.cmd.q1, float), atol=1e-6)  # clipped into the range
     rep = em.report()
     assert rep["segments"]["rejected"] > 0 and rep["frames"]["crc_error"] + rep["frames"]["cobs_error"] > 0
     # still serving
@@ -374,22 +356,23 @@ def test_scene_is_the_environments(emulator) -> None:
 
 
 def test_stop_right_after_a_moving_start_at_a_limit(emulator, host_factory) -> None:
-    """q_start has J4 at its +90 deg limit, whose float32 lies a hair past it. A STOP landing on the
-    first step of a segment that leaves from there with a velocity must still decelerate (the
-    controller's stop() clips that setpoint before planning)."""
+    """q_start has J4 at its +90 deg limit. A STOP landing on the first step of a segment that leaves
+    from there with a velocity must still decelerate (the stop clips the setpoint into the range
+    before braking)."""
+    from envs.robot.trapezoid import plan
+
     em = emulator()
     host = host_factory(em.port)
     host.open_session()
     q0 = em.scene.q_start.copy()
-    q0[3] = P.JOINT_UPPER[3]
+    q0[3] = P.JOINT_UPPER[3] + 1e-7  # float32 round-off past the limit
     v0 = np.zeros(6)
     v0[3] = -0.2
-    cmd = p.SegmentCmd.from_segment(plan(q0, q0 - 0.1 * np.abs(AWAY), v0=v0))
-    assert cmd.q0[3] > P.JOINT_UPPER[3]  # float32 round-off
+    wide = (P.JOINT_LOWER - 1, P.JOINT_UPPER + 1)
     with em._lock:
         em.ctrl.queue.clear()
-        em.ctrl.segment, em.ctrl.t_seg = cmd.to_segment(), 0.0
+        em.ctrl.segment, em.ctrl.t_seg = plan(q0, q0 - 0.1 * np.abs(AWAY), v0=v0, limits=wide), 0.0
         em._stop(decel=1.0)
         assert em.state() == p.McuState.STOPPING
     assert wait_for(lambda: em.ctrl.idle and host.latest().state == p.McuState.IDLE, timeout=5)
-    assert em.running and em.error is None
+    assert em.running and em.error is None and not em.internal_errors

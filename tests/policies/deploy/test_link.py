@@ -13,7 +13,6 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 from policies.deploy.link import Link, LinkError, TelemetrySample
 from waiting import wait_for
@@ -22,20 +21,20 @@ CONFIG = p.Config(v_max=[0.5] * 6, a_max=[0.3] * 6, q_min=[-3.0] * 6, q_max=[3.0
 
 
 
-def segment(q1: float) -> Segment:
-    z = np.zeros(6)
-    return Segment(z, z, np.full(6, q1), 2.0, np.full(6, 0.5), np.full(6, 1.5),
-                          np.full(6, q1 / 1.5), np.full(6, q1 / 1.5 * 0.5), np.full(6, -q1 / 1.5))  # fmt: skip
+def segment(q1: float) -> np.ndarray:
+    """A joint target (the MCU plans the segment to it)."""
+    return np.full(6, q1)
 
 
 class FakeMcu(threading.Thread):
     """A tiny STM32 stand-in on the pty master: answers like docs/protocol.md, sends telemetry."""
 
     def __init__(self, fd: int, *, drop_handshakes: int = 0, n_joints: int = 6,
-                 config_reply: p.NackReason | None = None, period: float = 0.02) -> None:  # fmt: skip
+                 config_reply: p.NackReason | None = None, period: float = 0.02, busy_configs: int = 0) -> None:  # fmt: skip
         super().__init__(daemon=True)
         self.fd, self.drop_handshakes, self.n_joints = fd, drop_handshakes, n_joints
         self.config_reply, self.period = config_reply, period
+        self.busy_configs = busy_configs  # CONFIGs answered NOT_AT_REST (the arm still braking)
         self.received: list[tuple[float, p.Frame]] = []
         self.telemetry_on = threading.Event()
         self.telemetry_on.set()
@@ -73,7 +72,7 @@ class FakeMcu(threading.Thread):
 
     def telemetry(self) -> p.Telemetry:
         z = [0.0] * self.n_joints
-        return p.Telemetry(1, self.last_applied, 0, 0, p.McuState.IDLE, z, z, z, z)
+        return p.Telemetry(1, self.last_applied, 0, 0, p.McuState.IDLE, z, z, z)
 
     def handle(self, frame: p.Frame) -> None:
         msg, seq = frame.msg, frame.seq
@@ -84,6 +83,9 @@ class FakeMcu(threading.Thread):
             self.rule.reset()
             self.session = True
             self.send(p.HandshakeAck(ack_seq=seq, n_joints=self.n_joints, tick=msg.tick, firmware=7))
+        elif isinstance(msg, p.Config) and self.busy_configs > 0:
+            self.busy_configs -= 1
+            self.send(p.Nack(seq, msg.TYPE, p.NackReason.NOT_AT_REST))
         elif isinstance(msg, p.Config) and self.config_reply is not None:
             self.send(p.Nack(seq, msg.TYPE, self.config_reply))
         elif isinstance(msg, p.SegmentCmd):
@@ -230,6 +232,17 @@ def test_pty_config_nack_names_reason(pty: Pty, mcu_factory: Callable[..., FakeM
             link.configure(p.Config([1] * 3, [1] * 3, [-1] * 3, [1] * 3))
 
 
+def test_pty_config_waits_while_the_arm_is_not_at_rest(pty: Pty, mcu_factory: Callable[..., FakeMcu]) -> None:
+    mcu = mcu_factory(busy_configs=3)
+    with Link(pty.path, **FAST) as link:
+        link.handshake()
+        link.configure(CONFIG)  # NOT_AT_REST three times, then ACK
+        assert len(mcu.of_type(p.Config)) == 4
+        mcu.busy_configs = 1000  # an arm that never comes to rest: bounded, then refused
+        with pytest.raises(LinkError, match="NOT_AT_REST"):
+            link.configure(CONFIG, settle_timeout=0.3)
+
+
 def test_pty_segments_newest_wins(pty: Pty, mcu_factory: Callable[..., FakeMcu]) -> None:
     mcu = mcu_factory()
     with Link(pty.path, **FAST) as link:
@@ -240,7 +253,7 @@ def test_pty_segments_newest_wins(pty: Pty, mcu_factory: Callable[..., FakeMcu])
         assert p.seq_newer(second, first)
         assert wait_for(lambda: len(mcu.of_type(p.SegmentCmd)) == 2)
         got = mcu.of_type(p.SegmentCmd)
-        assert got[0].msg == p.SegmentCmd.from_segment(segment(0.5))
+        assert got[0].msg == p.SegmentCmd.to(segment(0.5))
         assert got[1].msg.start_mode == p.StartMode.QUEUED
         assert wait_for(lambda: link.latest is not None and link.latest.msg.last_applied_seq == second)
         # a late duplicate of the first segment (written into the host's side of the pty) is
@@ -249,7 +262,7 @@ def test_pty_segments_newest_wins(pty: Pty, mcu_factory: Callable[..., FakeMcu])
         assert wait_for(lambda: any(f.msg.ack_seq == first for f in link.nacks))
         assert link.nacks[-1].msg.reason == p.NackReason.STALE_SEQ and mcu.last_applied == second
         with pytest.raises(ValueError, match="5 joints"):
-            link.send_segment(p.SegmentCmd(p.StartMode.IMMEDIATE, 1.0, *([[0.0] * 5] * 8)))
+            link.send_segment(p.SegmentCmd(p.StartMode.IMMEDIATE, [0.0] * 5))
 
 
 def test_pty_stale_telemetry_sends_stop(pty: Pty, mcu_factory: Callable[..., FakeMcu]) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import re
 import struct
-from dataclasses import fields, make_dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +13,6 @@ from cobs import cobs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from envs.robot import trapezoid
-from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 
 DOC = Path(__file__).resolve().parents[3] / "docs" / "protocol.md"
@@ -24,19 +21,7 @@ FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCh
 
 # --- samples ------------------------------------------------------------------------------------
 def _segment_cmd(mode: p.StartMode = p.StartMode.IMMEDIATE) -> p.SegmentCmd:
-    z = [0.0] * 6
-    return p.SegmentCmd(
-        start_mode=mode,
-        duration=2.5,
-        q0=[0, 0.38, 0, 1.5, -1.5, 0],
-        v0=z,
-        q1=[0, 0.38, 0, 0.75, -0.75, 0.5],
-        t_acc=[0.5] * 6,
-        t_dec=[2.0] * 6,
-        a_acc=[0, 0, 0, -0.75, 0.75, 0.5],
-        v_cruise=[0, 0, 0, -0.375, 0.375, 0.25],
-        a_dec=[0, 0, 0, 0.75, -0.75, -0.5],
-    )
+    return p.SegmentCmd(start_mode=mode, q1=[0, 0.38, 0, 0.75, -0.75, 0.5])
 
 
 def samples() -> list[p.Message]:
@@ -59,7 +44,6 @@ def samples() -> list[p.Message]:
             q=six,
             qd=six * 0.1,
             tau=six * 10,
-            power=six * six,
         ),
         p.Ack(ack_seq=3, ack_type=p.MsgType.CONFIG),
         p.Nack(ack_seq=9, ack_type=p.MsgType.SEGMENT, reason=p.NackReason.STALE_SEQ),
@@ -100,40 +84,32 @@ def test_messages_hold_float32_values() -> None:
 
 def test_encoded_sizes_match_doc_budget() -> None:
     sizes = {type(m).__name__: len(p.encode(m, 1)) for m in samples()}
-    assert sizes["Heartbeat"] == 18 and sizes["SegmentCmd"] == 214 and sizes["Telemetry"] == 122
+    assert sizes["Heartbeat"] == 18 and sizes["SegmentCmd"] == 42 and sizes["Telemetry"] == 98
+    # survive 1 % per-byte corruption about 2/3 and 1/3 of the time (0.99^42, 0.99^98)
+    assert 0.99 ** sizes["SegmentCmd"] > 0.65 and 0.99 ** sizes["Telemetry"] > 0.37
 
 
-def test_from_segment_accepts_any_object_with_the_fields() -> None:
-    StandIn = make_dataclass("StandIn", [f.name for f in fields(Segment)])
-
-    ref = _segment_cmd()
-    arrays = ref.arrays()
-    # float64 planner round-off just past the duration is clamped, not refused
-    arrays["t_dec"] = arrays["t_dec"] + np.array([0, 0, 0, 0, 0, 0.5 + 1e-9])
-    seg = StandIn(**arrays)
-    cmd = p.SegmentCmd.from_segment(seg)
-    assert cmd.t_dec[5] == 2.5 and cmd.q1 == ref.q1
-    assert p.decode_frame(p.encode(cmd, 8)).msg == cmd
-    seg.t_dec = seg.t_dec + 0.1  # a real error is not hidden
-    with pytest.raises(ValueError, match="t_dec"):
-        p.encode(p.SegmentCmd.from_segment(seg), 9)
+def test_telemetry_power_is_tau_times_qd() -> None:
+    tel = samples()[8]
+    assert isinstance(tel, p.Telemetry)
+    np.testing.assert_allclose(tel.power, np.asarray(tel.tau) * np.asarray(tel.qd), rtol=1e-6)
 
 
-def test_real_trapezoid_segment_round_trips() -> None:
+def test_segment_target_round_trips_in_float32() -> None:
     from envs.robot import params
 
-    first = trapezoid.plan(params.Q_PRE_PICK, params.Q_PICK)
-    q, qd, _ = first.sample(0.4 * first.duration)
-    moving = trapezoid.plan(q, params.Q_PLACE, v0=qd)  # re-planned from a moving state
-    for seg in (first, moving):
-        cmd = p.SegmentCmd.from_segment(seg)
-        back = p.decode_frame(p.encode(cmd, 11)).msg
-        assert back == cmd
-        for name in p.SEGMENT_ARRAYS:
-            np.testing.assert_allclose(getattr(back, name), getattr(seg, name), rtol=1e-6, atol=1e-6)
-        assert round(back.duration / params.CONTROL_TICK) * params.CONTROL_TICK == pytest.approx(seg.duration)
-        t = np.linspace(0.0, seg.duration, 50)
-        np.testing.assert_allclose(back.to_segment().sample(t)[0], seg.sample(t)[0], atol=1e-5)
+    cmd = p.SegmentCmd.to(params.Q_PICK)
+    back = p.decode_frame(p.encode(cmd, 11)).msg
+    assert back == cmd and back.start_mode == p.StartMode.IMMEDIATE
+    np.testing.assert_allclose(back.q1, params.Q_PICK, rtol=1e-7, atol=1e-7)
+    assert np.float32(back.q1[3]) == np.float32(params.Q_PICK[3])
+
+
+def test_handshake_periods_are_bounded() -> None:
+    for name in ("heartbeat_period", "telemetry_period"):
+        with pytest.raises(ValueError, match=name):
+            p.encode(p.Handshake(**{name: 1.5}), 1)
+        assert p.decode_frame(p.encode(p.Handshake(**{name: 1.0}), 1)).msg == p.Handshake(**{name: 1.0})
 
 
 # --- encoding errors ----------------------------------------------------------------------------
@@ -159,16 +135,12 @@ def test_encode_rejects_invalid_messages(msg: p.Message, match: str) -> None:
 
 def test_encode_rejects_bad_segment_and_seq() -> None:
     cmd = _segment_cmd()
-    arrays = cmd.arrays()
-    del arrays["duration"]
-    with pytest.raises(ValueError, match="t_acc"):
-        p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, 2.5, **{**arrays, "t_acc": [3.0] * 6}), 1)
-    with pytest.raises(ValueError, match="v0: wrong joint count 7"):
-        p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, 2.5, **{**arrays, "v0": [0.0] * 7}), 1)
+    with pytest.raises(ValueError, match=r"q1\[2\] = nan"):
+        p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, [0, 0, math.nan, 0, 0, 0]), 1)
+    with pytest.raises(ValueError, match="joint count 17"):
+        p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, [0.0] * 17), 1)
     with pytest.raises(ValueError, match="start_mode = 5"):
-        p.encode(p.SegmentCmd(5, 2.5, **arrays), 1)
-    with pytest.raises(ValueError, match="duration = inf"):
-        p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, math.inf, **arrays), 1)
+        p.encode(p.SegmentCmd(5, cmd.q1), 1)
     with pytest.raises(ValueError, match="seq = 65536"):
         p.encode(cmd, 65536)
 
@@ -179,7 +151,7 @@ def _frame_from_body(body: bytes, crc: int | None = None) -> bytes:
     return cobs.encode(body + struct.pack("<I", crc)) + b"\x00"
 
 
-def _body(mtype: int, payload: bytes, version: int = 1, length: int | None = None, reserved: int = 0) -> bytes:
+def _body(mtype: int, payload: bytes, version: int = p.PROTOCOL_VERSION, length: int | None = None, reserved: int = 0) -> bytes:
     length = len(payload) if length is None else length
     return p.HEADER.pack(version, mtype, 1, length, reserved) + payload
 
@@ -192,7 +164,7 @@ def _bad_frames() -> dict[str, bytes]:
         "cobs_error": b"\x05\x01\x02\x00",
         "too_short": _frame_from_body(b"\x01\x20\x01"),
         "crc_error": cobs.encode(raw[:-1] + bytes([raw[-1] ^ 0x01])) + b"\x00",
-        "bad_version": _frame_from_body(_body(0x20, b"\x00" * 4, version=2)),
+        "bad_version": _frame_from_body(_body(0x20, b"\x00" * 4, version=1)),
         "bad_header": _frame_from_body(_body(0x20, b"\x00" * 4, reserved=1)),
         "unknown_type": _frame_from_body(_body(0x7F, b"\x00" * 4)),
         "bad_length": _frame_from_body(_body(0x20, b"\x00" * 4, length=8)),
@@ -342,23 +314,20 @@ def messages(draw: st.DrawFn) -> p.Message:
     kind = draw(st.sampled_from(sorted(p.MESSAGE_CLASSES)))
     cls = p.MESSAGE_CLASSES[kind]
     if cls is p.Handshake:
-        return p.Handshake(draw(st.integers(0, 255)), n, draw(POS32), draw(POS32), draw(POS32))
+        period = st.floats(0.0009765625, 1.0, width=32)
+        return p.Handshake(draw(st.integers(0, 255)), n, draw(POS32), draw(period), draw(period))
     if cls is p.HandshakeAck:
         return p.HandshakeAck(draw(U16), draw(st.integers(0, 255)), n, draw(POS32), draw(st.integers(0, 2**32 - 1)))
     if cls is p.Config:
         lo, hi = np.sort([draw(arr), draw(arr)], axis=0)
         return p.Config(draw(st.lists(POS32, min_size=n, max_size=n)), draw(st.lists(POS32, min_size=n, max_size=n)), lo, hi)
     if cls is p.SegmentCmd:
-        duration = draw(st.floats(0, 100, width=32))
-        u = np.sort(draw(st.lists(st.lists(st.floats(0, 1), min_size=2, max_size=2), min_size=n, max_size=n)), axis=1)
-        t_dec = duration * u[:, 1]
-        return p.SegmentCmd(draw(st.sampled_from(list(p.StartMode))), duration, draw(arr), draw(arr), draw(arr),
-                            t_dec * u[:, 0], t_dec, draw(arr), draw(arr), draw(arr))  # fmt: skip
+        return p.SegmentCmd(draw(st.sampled_from(list(p.StartMode))), draw(arr))
     if cls is p.Heartbeat:
         return p.Heartbeat(draw(st.integers(0, 2**32 - 1)))
     if cls is p.Telemetry:
         return p.Telemetry(draw(st.integers(0, 2**32 - 1)), draw(U16), draw(st.integers(0, 255)), draw(U16),
-                           draw(st.sampled_from(list(p.McuState))), draw(arr), draw(arr), draw(arr), draw(arr))  # fmt: skip
+                           draw(st.sampled_from(list(p.McuState))), draw(arr), draw(arr), draw(arr))  # fmt: skip
     if cls is p.Ack:
         return p.Ack(draw(U16), draw(st.sampled_from(list(p.MsgType))))
     if cls is p.Nack:

@@ -3,6 +3,7 @@ against the emulator over a real pty, and a noisy line that still picks."""
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 
@@ -10,14 +11,16 @@ import numpy as np
 import pytest
 
 from envs.robot import params as P
-from envs.robot.trapezoid import Segment, plan
+from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
-from rawhost import AWAY
+from policies.deploy.emulator import limit_violation
+from rawhost import AWAY, CONFIG, raw_frame
 from waiting import wait_for
 
 
-def segment_from(q0: np.ndarray, q1: np.ndarray, **kw) -> p.SegmentCmd:
-    return p.SegmentCmd.from_segment(plan(q0, q1, **kw))
+def segment_from(q0: np.ndarray, q1: np.ndarray) -> p.SegmentCmd:
+    """A segment from q0 (where the arm is: the MCU plans from its own setpoint) to q1."""
+    return p.SegmentCmd.to(q1)
 
 
 def j1_toward(q: np.ndarray, j1: float) -> np.ndarray:
@@ -142,37 +145,53 @@ def test_config_mid_motion_is_refused_and_the_stop_stays_in_range(emulator, host
 # --- 3. no way around the speed and acceleration limits ------------------------------------------------------
 def test_a_stream_of_small_steps_cannot_exceed_v_max(emulator, host_factory) -> None:
     """60 segments stepping J6 by 0.0095 rad, one every 5 ms (each inside the old continuity
-    tolerance) drove J6 to 7.5 x v_max. The setpoint must stay within v_max."""
+    tolerance) drove J6 to 7.5 x v_max; adding 0.045 rad/s to v0 per segment accelerated it at
+    39 x a_max. A SEGMENT now carries only its target: the MCU plans from its own setpoint, so the
+    speed and acceleration stay within the limits whatever the stream."""
     em = emulator()
     host = host_factory(em.port)
     host.open_session()
     q = em.scene.q_start.copy()
     t0 = time.monotonic()
-    for k in range(60):
-        nxt = q.copy()
-        nxt[5] += 0.0095
-        host.send(zero_length(q, nxt))
-        q = nxt
+    for _ in range(60):
+        q[5] += 0.0095
+        host.send(p.SegmentCmd.to(q))
         time.sleep(0.005)
-    time.sleep(1.0)
+    assert wait_for(lambda: at_rest(host), timeout=10)
     speeds = [abs(m.qd[5]) for _, m in host.telemetry(t0)]
     assert max(speeds) <= 1.1 * P.V_MAX[5], max(speeds)
-
-
-def zero_length(q_from: np.ndarray, q_to: np.ndarray) -> p.SegmentCmd:
-    z = np.zeros(6)
-    return p.SegmentCmd(p.StartMode.IMMEDIATE, 0.0, q_to, z, q_to, z, z, z, z, z)
+    assert len(em.applied) >= 30
+    for a in em.applied:
+        assert limit_violation(a.segment, CONFIG) is None
+    for first, nxt in zip(em.applied, em.applied[1:]):  # each starts where the MCU's setpoint was
+        q_then, v_then, _ = first.segment.sample(nxt.t - first.t)
+        np.testing.assert_allclose(nxt.segment.q0, np.clip(q_then, P.JOINT_LOWER, P.JOINT_UPPER), atol=1e-9)
+        np.testing.assert_allclose(nxt.segment.v0, v_then, atol=1e-9)
+    assert float(np.asarray(host.latest().q)[5]) == pytest.approx(q[5], abs=5e-3)
 
 
 # --- 4. the heartbeat period is bounded ------------------------------------------------------------------------
 def test_handshake_heartbeat_period_is_bounded(emulator, host_factory) -> None:
+    """heartbeat_period = 1e6 s was accepted, and 3 s of host silence mid-motion tripped no watchdog."""
     em = emulator()
     host = host_factory(em.port)
-    r = host.reply(host.send(p.Handshake(heartbeat_period=1e6)))
-    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
-    r = host.reply(host.send(p.Handshake(heartbeat_period=p.MAX_HEARTBEAT_PERIOD * 1.01)))
-    assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE
+    for period in (1e6, p.MAX_HEARTBEAT_PERIOD * 1.01):
+        host.seq += 1
+        t = time.monotonic()
+        host.write(raw_frame(p.MsgType.HANDSHAKE, host.seq, struct.pack("<BBHfff", p.PROTOCOL_VERSION, 6, 0, 1e-3, period, 0.02)))
+        r = host.reply(host.seq, since=t)
+        assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE, period
+    with pytest.raises(ValueError, match="heartbeat_period"):
+        p.encode(p.Handshake(heartbeat_period=1e6), 1)  # the host cannot send one either
     assert isinstance(host.reply(host.send(p.Handshake(heartbeat_period=p.MAX_HEARTBEAT_PERIOD))), p.HandshakeAck)
+    assert isinstance(host.reply(host.send(CONFIG)), p.Ack)
+    q = em.scene.q_start
+    host.send(p.SegmentCmd.to(q + 0.4 * AWAY))
+    assert wait_for(lambda: np.max(np.abs(host.latest().qd)) > 0.05)
+    quiet = host.last_sent  # the host falls silent mid-motion: the watchdog trips within 3 periods
+    assert wait_for(lambda: host.latest().fault_bits & p.Fault.WATCHDOG, timeout=3 * p.MAX_HEARTBEAT_PERIOD + 1.5)
+    first = next(t for t, m in host.telemetry(quiet) if m.fault_bits & p.Fault.WATCHDOG)
+    assert first - quiet <= 3 * p.MAX_HEARTBEAT_PERIOD + 0.3
 
 
 # --- 5. a flood cannot grow memory or delay a STOP ----------------------------------------------------------------
