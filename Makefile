@@ -43,8 +43,9 @@ train: $(STAMP)
 
 # The committed reports: 500-episode comparisons at the default and heavy mixes (both baselines, the
 # planner with 4 attempts, the shipped policy's planner alone as its ablation, the one-attempt
-# residual and its planner), a held-out seed, why each failed, the picking cycle, the deployment check, and the shipped
-# policy's model card (after `make train`).
+# residual and its planner), a held-out seed, why each failed, the picking cycle, the deployment
+# check (50 scenes fault-free, the first 20 again on a noisy line), and the shipped policy's model
+# card (after `make train`).
 SHIPPED := ppo_best4
 COMPARED := scripted,rrt_connect,rrt_connect_best4,rrt_connect_checked,rrt_connect_checked_best4,ppo_shielded,$(SHIPPED)
 ANALYZED := rrt_connect rrt_connect_checked_best4 $(SHIPPED)
@@ -55,7 +56,7 @@ report: $(STAMP)
 	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_default/$$p --draws 8 || exit 1; done
 	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_heavy/$$p --draws 4 || exit 1; done
 	$(BIN)/python -m eval --policy $(SHIPPED) --episodes 60 --cycle --seed 3 --out docs/reports/cycle
-	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50
+	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50 --noisy 20
 	$(BIN)/python -m training.report --run runs/$(SHIPPED) --eval docs/reports/eval_default docs/reports/eval_heavy
 
 clean:

@@ -13,7 +13,9 @@ Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.runner's 
              env's max_steps * control_dt. The run ends there (or at the time limit).
 
 The emulator runs `--time-scale` times faster than the wall clock (the physics is the same); the host
-keeps step with the controller's clock. Faults can be injected (--corrupt, --drop, --latency).
+keeps step with the controller's clock. Faults can be injected (--corrupt, --drop, --latency), and
+`--noisy N` adds a second run of the first N scenes on a noisy line (NOISY: 1 % of bytes corrupted,
+5 % of frames lost, 20 ms more latency per frame and direction), reported beside the first.
 Emulator and host share one process; on a loaded machine the host can stall long enough for the
 controller's watchdog (150 ms) or the link's staleness guard to stop the arm, which the environment
 never does. Such a run is flagged "disturbed" and rerun (--retries, not with injected faults); the
@@ -37,6 +39,8 @@ from eval.stats import rate
 from policies.base import seed_episode
 
 DEFAULT_OUT = Path("docs/reports/deploy_check")
+#: The noisy line of `--noisy` (issue 12): per byte, per frame, s per frame and direction.
+NOISY = {"corrupt": 0.01, "drop": 0.05, "latency": 0.02}
 
 
 def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, corrupt: float = 0.0, drop: float = 0.0,
@@ -193,9 +197,17 @@ def _pct(r: dict) -> str:
 
 
 def markdown(res: dict[str, Any]) -> str:
+    lines = [f"# Deployment check: {res['label']}", "", *_section(res)]
+    if res.get("noisy"):
+        n = res["noisy"]
+        f = n["faults"]
+        lines += ["", f"## On a noisy line: {100 * f['corrupt']:g} % of bytes corrupted, {100 * f['drop']:g} % of frames lost, "
+                  f"{1000 * f['latency']:g} ms more latency per frame and direction", "", *_section(n)]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _section(res: dict[str, Any]) -> list[str]:
     lines = [
-        f"# Deployment check: {res['label']}",
-        "",
         f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`), each run in DragonFruitPick-v0 and through "
         f"the STM32 emulator + host adapter over a pty (time scale {res['time_scale']}, faults {res['faults']}).",
         "",
@@ -210,20 +222,30 @@ def markdown(res: dict[str, Any]) -> str:
     if res["time_to_success_diff_s"]:
         d = res["time_to_success_diff_s"]
         lines.append(f"Time to success, deployed minus env: mean {d['mean']:+.2f} s, largest {d['max_abs']:.2f} s.")
-    lines.append(
-        f"Runs rerun because the host stalled (watchdog trip, link STOP or a segment gap over 3 control periods; "
-        f"this machine's load, not the stack): {res['reruns']}; still disturbed after the reruns: {res['disturbed'] or 'none'}."
-    )
+    if any(res["faults"].values()):
+        lines.append(
+            f"Runs with a watchdog trip, a link STOP or a segment gap over 3 control periods (the injected faults; not "
+            f"rerun): {res['disturbed'] or 'none'}. Segments unconfirmed by telemetry (lost, or overtaken within a "
+            f"telemetry period): {sum(r['deployed']['segments_unconfirmed'] for r in res['per_scene'])}."
+        )
+    else:
+        lines.append(
+            f"Runs rerun because the host stalled (watchdog trip, link STOP or a segment gap over 3 control periods; "
+            f"this machine's load, not the stack): {res['reruns']}; still disturbed after the reruns: {res['disturbed'] or 'none'}."
+        )
     if res["errors"]:
         lines.append(f"Runs that ended with an error: {res['errors']}")
-    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs | watchdog trips | link stops |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for r in res["per_scene"]:
         f = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
+        d = r["deployed"]
         lines.append(
             f"| {r['index']} | {r['seed']} | {r['bucket']} | {'yes' if r['env_success'] else 'no'} | {f(r['env_time_s'])} | "
-            f"{'yes' if r['deployed_success'] else 'no'} | {f(r['deployed_time_s'])} | {sum(r['deployed']['rejected'].values())} |"
+            f"{'yes' if r['deployed_success'] else 'no'} | {f(r['deployed_time_s'])} | {sum(d['rejected'].values())} | "
+            f"{d['watchdog_trips']} | {d['link_stops']} |"
         )
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -236,16 +258,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability on the pty")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability on the pty")
     ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
+    ap.add_argument("--noisy", type=int, default=0, metavar="N", help=f"also run the first N scenes on a noisy line {NOISY}")
     ap.add_argument("--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output prefix (default {DEFAULT_OUT})")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    if args.scenes < 1:
-        print("error: --scenes must be >= 1", file=sys.stderr)
+    if args.scenes < 1 or not 0 <= args.noisy <= args.scenes:
+        print(f"error: need --scenes >= 1 and 0 <= --noisy <= --scenes, got {args.scenes} and {args.noisy}", file=sys.stderr)
         return 2
     try:
         res = check(args.policy, args.scenes, args.seed, args.mix, args.time_scale, args.corrupt, args.drop, args.latency,
                     progress=not args.no_progress, retries=args.retries)  # fmt: skip
+        if args.noisy:
+            res["noisy"] = check(args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2
@@ -255,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     md.write_text(markdown(res))
     print(f"deploy_check {res['label']}: env {_pct(res['env'])}; deployed {_pct(res['deployed'])}; agreement "
           f"{100 * res['agreement']:.0f} %; wrote {js} and {md}")  # fmt: skip
+    if args.noisy:
+        print(f"deploy_check on the noisy line {NOISY}: deployed {_pct(res['noisy']['deployed'])}")
     return 0
 
 

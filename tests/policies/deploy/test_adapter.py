@@ -386,7 +386,7 @@ def test_deploy_check_three_scenes(tmp_path: Path) -> None:
     from eval.deploy_check import main
 
     out = tmp_path / "deploy_check"
-    assert main(["--policy", "scripted", "--scenes", "3", "--out", str(out), "--time-scale", "3", "--no-progress"]) == 0
+    assert main(["--policy", "scripted", "--scenes", "3", "--noisy", "1", "--out", str(out), "--time-scale", "3", "--no-progress"]) == 0
     res = json.loads(out.with_suffix(".json").read_text())
     assert res["scenes"] == 3 and len(res["per_scene"]) == 3
     assert res["env"]["episodes"] == res["deployed"]["episodes"] == 3
@@ -395,6 +395,9 @@ def test_deploy_check_three_scenes(tmp_path: Path) -> None:
     assert not res["errors"]
     md = out.with_suffix(".md").read_text()
     assert "| environment |" in md and "| deployed" in md
+    assert res["noisy"]["scenes"] == 1 and res["noisy"]["faults"] == {"corrupt": 0.01, "drop": 0.05, "latency": 0.02}
+    assert "## On a noisy line" in md
+    assert main(["--policy", "scripted", "--scenes", "2", "--noisy", "3", "--out", str(out)]) == 2
 
 
 def test_streamed_line_stays_straight_through_the_float32_wire() -> None:
