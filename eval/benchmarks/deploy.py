@@ -82,9 +82,9 @@ def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
                         time.sleep(min(nxt - now, 0.002))
 
             pump(time.monotonic() + 0.3)  # warm-up: queues fill, rates settle
-            t0, a0, tel0, sent0 = time.monotonic(), len(em.applied), count["tel"], sent
+            t0, a0, tel0, sent0 = time.monotonic(), em.applied_count, count["tel"], sent
             pump(t0 + seconds)
-            t1, a1, tel1, sent1 = time.monotonic(), len(em.applied), count["tel"], sent
+            t1, a1, tel1, sent1 = time.monotonic(), em.applied_count, count["tel"], sent
     finally:
         em.stop()
         sys.setswitchinterval(old)

@@ -95,6 +95,8 @@ POS_ATOL = 1e-6
 HOST_TYPES = {p.MsgType.HANDSHAKE, p.MsgType.CONFIG, p.MsgType.SEGMENT, p.MsgType.STOP, p.MsgType.ESTOP,
               p.MsgType.CLEAR, p.MsgType.HEARTBEAT}  # fmt: skip
 LATCHED = p.LATCHED_FAULTS
+#: Applied segments kept for the report (several episodes' worth; older ones are counted, not kept).
+APPLIED_LOG = 20_000
 #: Frames served before the others when several are due at once.
 URGENT = (p.Stop, p.EStop)
 
@@ -435,7 +437,9 @@ class Emulator:
         self._next_check: int | None = None
         self._wall0: float | None = None
         # records
-        self.applied: list[AppliedSegment] = []
+        #: the newest applied segments (a bounded log: a flood of valid segments must not grow memory)
+        self.applied: deque[AppliedSegment] = deque(maxlen=APPLIED_LOG)
+        self.applied_count = 0
         self.rejected: Counter[str] = Counter()
         self.rejections: deque[tuple[int, str, str]] = deque(maxlen=1000)  # seq, reason, detail
         self.events: Counter[str] = Counter()
@@ -913,6 +917,7 @@ class Emulator:
     def _log_applied(self, seq: int, cmd: p.SegmentCmd, mode: str, seg: Segment) -> None:
         t = self.sim_time + (self._frac if mode != "QUEUED" else 0.0)
         self.applied.append(AppliedSegment(seq, t, mode, cmd, seg, self.config))
+        self.applied_count += 1
 
     def _watchdog(self, now: float) -> None:
         if self._wd_last is None or self.faults & p.Fault.WATCHDOG:
@@ -974,7 +979,7 @@ class Emulator:
                 "lag_max_s": self.lag_max,
                 "sessions": self.events["handshake"],
                 "segments": {
-                    "applied": len(self.applied),
+                    "applied": self.applied_count,
                     "rejected": int(sum(self.rejected.values())),
                     "rejected_by_reason": dict(self.rejected),
                 },

@@ -163,7 +163,8 @@ def test_a_stream_of_small_steps_cannot_exceed_v_max(emulator, host_factory) -> 
     assert len(em.applied) >= 30
     for a in em.applied:
         assert limit_violation(a.segment, CONFIG) is None
-    for first, nxt in zip(em.applied, em.applied[1:]):  # each starts where the MCU's setpoint was
+    applied = list(em.applied)
+    for first, nxt in zip(applied, applied[1:]):  # each starts where the MCU's setpoint was
         q_then, v_then, _ = first.segment.sample(nxt.t - first.t)
         np.testing.assert_allclose(nxt.segment.q0, np.clip(q_then, P.JOINT_LOWER, P.JOINT_UPPER), atol=1e-9)
         np.testing.assert_allclose(nxt.segment.v0, v_then, atol=1e-9)
