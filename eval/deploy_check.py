@@ -6,7 +6,7 @@ Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.runner's 
 
   env:       DragonFruitPickEnv + the policy, as eval.runner runs it (success as the env counts it);
   deployed:  the STM32 emulator (policies.deploy.emulator) holding that very scene and camera report,
-             the policy behind the host adapter (policies.deploy.adapter), the serial link over a real
+             the policy behind the host adapter (policies.deploy.host), the serial link over a real
              pty in between. Success is the environment's test, made by the emulator on the
              environment's control grid from the first segment on: the true V-cut pose within the
              tolerances, no contact in the last control period, no hard contact before, within the
@@ -47,7 +47,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
                  latency: float = 0.0, policy: Any = None) -> dict[str, Any]:  # fmt: skip
     """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts."""
     from envs.config import PickConfig
-    from policies.deploy.adapter import Adapter, AdapterConfig, AdapterError, DictTarget
+    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget
     from policies.deploy.emulator import Emulator, EmulatorConfig
     from policies.deploy.link import Link, LinkError
     from policies.registry import make_policy

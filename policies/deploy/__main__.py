@@ -6,7 +6,7 @@
 
 --policy: "scripted", "rrt_connect", a zoo name or a .npz file (policies.registry). --port: any
 pyserial URL (/dev/ttyUSB0, the emulator's pty, socket://host:port). --target-json: a target file
-(the emulator's twin file, or written by hand: policies.deploy.adapter.FileTarget); --target: the cut
+(the emulator's twin file, or written by hand: policies.deploy.host.FileTarget); --target: the cut
 pose in the base frame, metres, approach axis and claw roll in degrees. --max-time: seconds of control
 on the controller's clock (default: the environment's episode, max_steps * control_dt).
 
@@ -61,7 +61,7 @@ def _replay(argv: list[str]) -> int:
     ap.add_argument("log", type=Path, help="telemetry CSV written by a run")
     ap.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = ap.parse_args(argv)
-    from policies.deploy.adapter import replay
+    from policies.deploy.host import replay
 
     try:
         out = replay(args.log, args.out)
@@ -93,7 +93,7 @@ def _summary_md(s: dict) -> str:
 def _run(argv: list[str]) -> int:
     args = _run_parser().parse_args(argv)
     from envs.config import PickConfig
-    from policies.deploy.adapter import Adapter, AdapterConfig, AdapterError, FileTarget, PoseTarget, TargetError
+    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, FileTarget, PoseTarget, TargetError
     from policies.deploy.link import Link, LinkError
 
     # Everything that can be checked before the port opens is checked first: the arm never moves

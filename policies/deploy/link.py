@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import serial
+from numpy.typing import ArrayLike
 
 from policies.deploy import protocol as p
 
@@ -187,7 +188,7 @@ class Link:
                 raise LinkError(f"MCU refused CONFIG on {self.url!r}: {_reason(reply)}")
             self._closed.wait(self.telemetry_period)
 
-    def send_segment(self, seg: Any, start_mode: p.StartMode = p.StartMode.IMMEDIATE) -> int:
+    def send_segment(self, seg: p.SegmentCmd | ArrayLike, start_mode: p.StartMode = p.StartMode.IMMEDIATE) -> int:
         """Send one segment: a SegmentCmd, or the joint target q1 the MCU plans to (newest wins,
         never retried); returns its sequence number."""
         self._check()

@@ -14,6 +14,7 @@ from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 from cobs import cobs
 
 PROTOCOL_VERSION = 2
@@ -355,7 +356,7 @@ class SegmentCmd(Message):
     q1: tuple[float, ...]
 
     @classmethod
-    def to(cls, q1: Any, start_mode: StartMode = StartMode.IMMEDIATE) -> SegmentCmd:
+    def to(cls, q1: ArrayLike, start_mode: StartMode = StartMode.IMMEDIATE) -> SegmentCmd:
         """A segment to joint target q1 (float32 on the wire)."""
         return cls(start_mode=start_mode, q1=q1)
 

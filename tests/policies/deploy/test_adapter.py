@@ -20,7 +20,7 @@ from envs.config import PickConfig, VisionConfig
 from envs.picking import DragonFruitPickEnv
 from envs.robot import params as P
 from policies.deploy import protocol as p
-from policies.deploy.adapter import (
+from policies.deploy.host import (
     Adapter,
     AdapterConfig,
     AdapterError,
@@ -454,3 +454,34 @@ def test_deploy_check_plans_the_scene_as_the_environment_does() -> None:
     run_deployed("rrt_connect", "heavy", s, time_scale=3.0, policy=deployed)
     assert len(ref.path) >= 3 and len(deployed.path) == len(ref.path)
     assert np.allclose(np.array(deployed.path), np.array(ref.path), atol=1e-9)
+
+
+# --- the deployment's parts ------------------------------------------------------------------------------
+def test_emulator_and_host_import_nothing_of_each_other() -> None:
+    """They meet only in protocol, link and the camera report's format (a subprocess: a clean import)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, importlib; importlib.import_module(sys.argv[1]); "
+        "print(sorted(m for m in sys.modules if m.startswith('policies.deploy.' + sys.argv[2])))"
+    )
+    for mod, other in (("policies.deploy.emulator", "host"), ("policies.deploy.host", "emulator")):
+        out = subprocess.run([sys.executable, "-c", code, mod, other], capture_output=True, text=True, check=True)
+        assert out.stdout.strip() == "[]", (mod, out.stdout)
+
+
+def test_target_file_format_is_written_and_checked_from_one_constant(tmp_path: Path) -> None:
+    from policies.deploy import camera_report
+
+    root = Path(__file__).resolve().parents[3]
+    holders = [f for f in (root / "policies").rglob("*.py") if camera_report.TARGET_FORMAT in f.read_text()]
+    assert holders == [root / "policies" / "deploy" / "camera_report.py"]
+    q = P.Q_PRE_PICK.copy()
+    q[3] = 0.5
+    report = _target_at(q).data
+    (tmp_path / "ok.json").write_text(json.dumps({"format": camera_report.TARGET_FORMAT, **report}))
+    np.testing.assert_allclose(FileTarget(tmp_path / "ok.json").get(q).target.q, q)
+    (tmp_path / "old.json").write_text(json.dumps({"format": "dragonpick-target/0", **report}))
+    with pytest.raises(TargetError, match="dragonpick-target/0"):
+        FileTarget(tmp_path / "old.json").get(q)

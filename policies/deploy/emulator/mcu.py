@@ -1,380 +1,51 @@
-"""An STM32F407 lower-controller stand-in on a real pty pair, speaking docs/protocol.md.
+"""The STM32F407 lower controller's stand-in: the MCU state machine of docs/protocol.md (handshake,
+config, newest-wins segments planned from its own setpoint, queue, stop, latched e-stop, watchdog,
+fault bits, telemetry) over a real pty, driving the simulated arm of the digital twin in real time
+or faster (`time_scale`), in a background thread (or by hand: begin() then poll()).
 
-It runs the host's trapezoid segments with the simulated lower controller
-(envs.robot.controller.LowerController) on the MuJoCo arm in an orchard scene, in real time or faster
-(`time_scale`), in a background thread, and streams TELEMETRY like the HCA motors' feedback. It also
-plays the depth camera of the digital twin: `write_target` writes the camera's report of the cut pose
-and the branches it sees in the JSON format that policies.deploy.adapter.FileTarget reads.
-
-    python -m policies.deploy.emulator --scene-seed S [--corrupt P] [--drop P] [--latency S]
-
-prints `PORT <slave path>` (and `TARGET <file>`) and serves until SIGINT/SIGTERM, then writes what it
-ran to --out (default ./emulator_run.json).
-
-The scene of `--scene-seed S` is exactly the environment's after `DragonFruitPickEnv.reset(seed=S)`
-with the same `--mix` (the emulator builds it with that very code: load_scene_model, SceneHandles,
-SceneSampler), so that a deployment can be compared with the simulation on the same scenes; the
-camera's report is the environment's detection at reset (its bias and jitter), or the truth with
-`--vision perfect`. The camera reports once (the paper's pipeline detects, then moves).
-
-MCU behaviour (docs/protocol.md Sections 4-7):
-  - frames that fail checks 1-7 (COBS, length, CRC, version, header, type, size) are dropped and
-    counted; a frame with a trusted header but unacceptable values (NaN, Inf, bad enum, a heartbeat
-    period over 1 s) is answered NACK BAD_VALUE and never executed;
-  - a SEGMENT carries only its target q1: the MCU plans the segment itself with the motion law
-    (envs.robot.trapezoid.plan) from its own setpoint at the 1 ms tick on which the frame arrived
-    (IMMEDIATE) or from rest at the end of the queue (QUEUED), with the CONFIG limits. Nothing the
-    host claims about the current motion is trusted, so no stream of segments can exceed v_max or
-    a_max, and a lost segment cannot make a later one discontinuous;
-  - SEGMENT is refused, in this order, with NACK BAD_JOINT_COUNT, NOT_READY (no HANDSHAKE/CONFIG),
-    ESTOP_LATCHED, FAULT_ACTIVE, BAD_VALUE (seq 0), STALE_SEQ (newest wins), LIMIT (q1 outside
-    [q_min, q_max], or a planned path that would leave it), QUEUE_FULL;
-  - CONFIG only at rest (NACK NOT_AT_REST while moving), and not one that leaves the resting arm
-    outside its range (NACK LIMIT);
-  - STOP brakes every joint at a_max (trapezoid.brake: from any state, never refused, never out of
-    range); ESTOP brakes at `estop_decel` times a_max and latches until CLEAR; any valid frame feeds
-    the watchdog, and 3 heartbeat periods without one stop the arm with fault WATCHDOG (state FAULT
-    once at rest) until CLEAR or HANDSHAKE;
-  - latched faults POSITION_LIMIT (a joint past its range by more than `limit_margin`), TRACKING
-    (measured position off the setpoint by more than `tracking_limit`) and OVER_TORQUE (a drive at
-    its torque limit for `over_torque_time`) stop the arm too; an exception anywhere in the MCU's
-    loop stops it with fault INTERNAL and the loop goes on serving STOP and ESTOP;
-  - the receive buffer holds `rx_buffer` bytes: past that the oldest are dropped and counted, and
-    STOP and ESTOP among the frames due at once are served first.
-
-Clocks. The controller clock (tick counter, segment times, telemetry period) is simulated time,
-which runs `time_scale` times faster than the wall clock; the watchdog counts wall-clock time, since
-the host's heartbeat is wall-clock paced (at time_scale 1 the two agree).
-
-Fault injection (both directions, per frame between delimiters): `drop` loses a frame, `corrupt`
-flips each byte with that probability (XOR with a random non-zero byte: a corrupted delimiter merges
-frames, a byte corrupted to 0 splits one), `latency` delays each frame by that many wall-clock
-seconds. With `line_rate` the bytes are paced at the baud rate the host set on the port (10 bits per
-byte, read back with termios; or `baud`): telemetry that would queue more than `max_tx_backlog` of
-line time is skipped, as firmware skips a report while its UART is busy.
+The scene of `scene_seed` is exactly DragonFruitPickEnv.reset(seed=S)'s with the same mix, and the
+camera's report is the environment's detection at reset (or the truth with vision "perfect"), so a
+deployment can be compared with the simulation scene by scene. Clocks: the controller clock (tick
+counter, segment times, telemetry) is simulated time, `time_scale` times the wall clock; the
+watchdog counts wall time, since the host's heartbeat is wall-clock paced.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import select
-import signal
-import sys
-import termios
 import threading
 import time
 import tty
 from collections import Counter, deque
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
-from cobs import cobs
 
-from envs.jsonable import jsonable as _jsonable
 from envs.config import PickConfig, VisionConfig
 from envs.observation import Target, pose_errors
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot.trapezoid import Segment, plan
-from envs.scene.sampler import MIXES
 from policies.deploy import protocol as p
-
-N_JOINTS = P.N_JOINTS
-FIRMWARE = 0x0001_0000  # "emulator 1.0"
-#: Relative tolerance of the velocity and acceleration limits (docs/protocol.md, SEGMENT).
-LIMIT_RTOL = 1e-4
-#: Absolute tolerance of the position limits (float32 round-off of a position at a limit).
-POS_ATOL = 1e-6
-#: Host -> MCU message types.
-HOST_TYPES = {p.MsgType.HANDSHAKE, p.MsgType.CONFIG, p.MsgType.SEGMENT, p.MsgType.STOP, p.MsgType.ESTOP,
-              p.MsgType.CLEAR, p.MsgType.HEARTBEAT}  # fmt: skip
-LATCHED = p.LATCHED_FAULTS
-#: Applied segments kept for the report (several episodes' worth; older ones are counted, not kept).
-APPLIED_LOG = 20_000
-#: Frames served before the others when several are due at once.
-URGENT = (p.Stop, p.EStop)
-
-_BAUDS = {getattr(termios, n): int(n[1:]) for n in dir(termios) if n.startswith("B") and n[1:].isdigit()}
-
-
-def termios_baud(fd: int) -> int | None:
-    """The output baud rate set on a tty (what pyserial set when the host opened the port)."""
-    try:
-        return _BAUDS.get(termios.tcgetattr(fd)[5]) or None
-    except (termios.error, OSError):
-        return None
-
-
-@dataclass
-class EmulatorConfig:
-    """Options of the emulator (SI units; probabilities in [0, 1])."""
-
-    scene_seed: int = 0
-    mix: str = "default"
-    vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
-    time_scale: float = 1.0  # simulated seconds per wall-clock second
-    #: heartbeat periods without a valid frame before the watchdog stops the arm (protocol: 3);
-    #: more only for tests whose subject is not the watchdog, on a loaded machine
-    watchdog_misses: int = p.WATCHDOG_MISSES
-    corrupt: float = 0.0  # per byte, both directions
-    drop: float = 0.0  # per frame, both directions
-    latency: float = 0.0  # s added to every frame, each direction
-    line_rate: bool = True  # pace bytes at the port's baud rate
-    baud: int | None = None  # None: the baud the host set on the port (termios)
-    max_tx_backlog: float = 0.05  # s of line time queued before telemetry is skipped
-    rx_buffer: int = 4096  # bytes the receive buffer holds; past that the oldest are dropped
-    queue_size: int = 4
-    estop_decel: float = 4.0  # ESTOP deceleration as a multiple of a_max
-    tracking_limit: tuple[float, ...] = (0.3, 0.05, 0.3, 0.3, 0.3, 0.3)  # rad (J2: m)
-    limit_margin: tuple[float, ...] = (0.02, 0.005, 0.02, 0.02, 0.02, 0.02)  # rad (J2: m)
-    over_torque_time: float = 0.1  # s at the torque limit before OVER_TORQUE
-    fault_seed: int = 0
-    firmware: int = FIRMWARE
-
-    def validate(self) -> "EmulatorConfig":
-        if not isinstance(self.scene_seed, int) or self.scene_seed < 0:
-            raise ValueError(f"scene_seed = {self.scene_seed!r}: expected an integer >= 0")
-        if self.mix not in MIXES:
-            raise ValueError(f"mix = {self.mix!r}: expected one of {sorted(MIXES)}")
-        if self.vision not in ("env", "perfect"):
-            raise ValueError(f"vision = {self.vision!r}: expected 'env' or 'perfect'")
-        if not (math.isfinite(self.time_scale) and 0.01 <= self.time_scale <= 100):
-            raise ValueError(f"time_scale = {self.time_scale!r}: expected a number in [0.01, 100]")
-        for name in ("corrupt", "drop"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise ValueError(f"{name} = {v!r}: expected a probability in [0, 1]")
-        if not (math.isfinite(self.latency) and 0.0 <= self.latency <= 10.0):
-            raise ValueError(f"latency = {self.latency!r}: expected seconds in [0, 10]")
-        if self.baud is not None and not (isinstance(self.baud, int) and self.baud > 0):
-            raise ValueError(f"baud = {self.baud!r}: expected a positive integer or None")
-        for name in ("estop_decel", "over_torque_time", "max_tx_backlog"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r}: expected a number > 0")
-        if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
-            raise ValueError(f"queue_size = {self.queue_size!r}: expected an integer >= 1")
-        if not (isinstance(self.rx_buffer, int) and self.rx_buffer >= 2 * p.MAX_ENCODED):
-            raise ValueError(f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)")
-        for name in ("tracking_limit", "limit_margin"):
-            v = np.asarray(getattr(self, name), float)
-            if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v) & (v > 0)):
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected {N_JOINTS} numbers > 0")
-        return self
-
-
-# --- the wire: fault injection and line-rate pacing ---------------------------------------------
-class _Wire:
-    """The master end of the pty, with per-frame faults, latency and line pacing, both directions."""
-
-    def __init__(self, master: int, slave: int, cfg: EmulatorConfig) -> None:
-        self.master, self.slave, self.cfg = master, slave, cfg
-        self.rng = np.random.default_rng(cfg.fault_seed)
-        self._partial = bytearray()
-        #: the receive buffer, oldest first: (wall time the frame reached the line, bytes)
-        self.rx: deque[tuple[float, bytes]] = deque()
-        self.tx: deque[tuple[float, bytes]] = deque()  # (wall time it is written, bytes)
-        self._rx_bytes = 0
-        self._rx_line_free = 0.0  # wall time the line has carried the frames already delivered
-        self._tx_free = 0.0
-        self._tx_pending = b""
-        self.stats = Counter()
-
-    def baud(self) -> int | None:
-        if self.cfg.baud:
-            return self.cfg.baud
-        b = termios_baud(self.slave)
-        if b is not None:
-            self._baud = b
-        return b if b is not None else getattr(self, "_baud", None)
-
-    def _line_time(self, n: int) -> float:
-        baud = self.baud() if self.cfg.line_rate else None
-        return 10.0 * n / baud if baud else 0.0
-
-    def _faults(self, frame: bytes, direction: str) -> bytes | None:
-        cfg = self.cfg
-        if cfg.drop and self.rng.random() < cfg.drop:
-            self.stats[f"{direction}_frames_dropped"] += 1
-            return None
-        if cfg.corrupt:
-            hit = self.rng.random(len(frame)) < cfg.corrupt
-            if hit.any():
-                buf = np.frombuffer(frame, np.uint8).copy()
-                buf[hit] ^= self.rng.integers(1, 256, int(hit.sum()), dtype=np.uint8)
-                self.stats[f"{direction}_bytes_corrupted"] += int(hit.sum())
-                frame = buf.tobytes()
-        return frame
-
-    def received(self, data: bytes, now: float) -> None:
-        """Bytes read from the master: split into frames (up to each delimiter), fault, schedule."""
-        self.stats["rx_bytes"] += len(data)
-        self._partial += data
-        while (i := self._partial.find(0)) >= 0:
-            frame = bytes(self._partial[: i + 1])
-            del self._partial[: i + 1]
-            self._schedule_rx(frame, now)
-        if len(self._partial) > 4 * p.MAX_ENCODED:  # garbage without delimiters: pass it on
-            frame, self._partial = bytes(self._partial), bytearray()
-            self._schedule_rx(frame, now)
-
-    def _schedule_rx(self, frame: bytes, now: float) -> None:
-        self.stats["rx_frames"] += 1
-        out = self._faults(frame, "rx")
-        if out is None:
-            return
-        self.rx.append((now, out))
-        self._rx_bytes += len(out)
-        while self._rx_bytes > self.cfg.rx_buffer:  # a fixed buffer: the oldest bytes go
-            _, old = self.rx.popleft()
-            self._rx_bytes -= len(old)
-            self.stats["rx_overflow_bytes"] += len(old)
-        self.stats["rx_backlog_peak_bytes"] = max(self.stats["rx_backlog_peak_bytes"], self._rx_bytes)
-
-    def _rx_end(self) -> float:
-        """Wall time the line has carried the frame at the head of the buffer (latency not added)."""
-        t_in, data = self.rx[0]
-        return max(t_in, self._rx_line_free) + self._line_time(len(data))
-
-    def pop_due(self, now: float) -> list[tuple[float, bytes]]:
-        """The received frames due by `now`, oldest first, each with the wall time it became due."""
-        out = []
-        while self.rx and (end := self._rx_end()) + self.cfg.latency <= now:
-            data = self.rx.popleft()[1]
-            self._rx_bytes -= len(data)
-            self._rx_line_free = end
-            out.append((end + self.cfg.latency, data))
-        return out
-
-    def send(self, frame: bytes, now: float, droppable: bool = False) -> None:
-        """Queue one encoded frame for the host."""
-        if droppable and self.cfg.line_rate and self._tx_free - now > self.cfg.max_tx_backlog:
-            self.stats["tx_skipped_busy"] += 1
-            return
-        self.stats["tx_frames"] += 1
-        self._tx_free = max(self._tx_free, now) + self._line_time(len(frame))
-        out = self._faults(frame, "tx")
-        if out is not None:
-            self.tx.append((self._tx_free + self.cfg.latency, out))
-
-    def flush(self, now: float) -> None:
-        """Write what is due; a host that does not read loses bytes (a UART does not wait)."""
-        data = self._tx_pending
-        while self.tx and self.tx[0][0] <= now:
-            data += self.tx.popleft()[1]
-        if not data:
-            return
-        try:
-            n = os.write(self.master, data)
-        except BlockingIOError:
-            n = 0
-        except OSError:
-            self.stats["tx_errors"] += 1
-            n = len(data)
-        self.stats["tx_bytes"] += n
-        rest = data[n:]
-        if len(rest) > 65536:
-            self.stats["tx_overrun_bytes"] += len(rest)
-            rest = b""
-        self._tx_pending = rest
-
-    def next_due(self) -> float:
-        times = [self.tx[0][0]] if self.tx else []
-        if self.rx:
-            times.append(self._rx_end() + self.cfg.latency)
-        if self._tx_pending:
-            times.append(0.0)
-        return min(times) if times else math.inf
-
-
-# --- frame reading with the receiver's checks ---------------------------------------------------
-class _Reader:
-    """Splits the byte stream at delimiters and decodes each chunk with protocol.Decoder, so that the
-    failed check of every dropped frame is known (bad_value frames have a trusted header)."""
-
-    def __init__(self) -> None:
-        self.decoder = p.Decoder()
-        self._buf = bytearray()
-
-    @property
-    def stats(self) -> dict[str, int]:
-        return self.decoder.stats
-
-    def feed(self, data: bytes) -> list[p.Frame | tuple[int, int]]:
-        """Good frames, and (seq, type) of frames that failed only the value check (check 8)."""
-        out: list[p.Frame | tuple[int, int]] = []
-        self._buf += data
-        while (i := self._buf.find(0)) >= 0:
-            chunk = bytes(self._buf[: i + 1])
-            del self._buf[: i + 1]
-            before = self.decoder.stats["bad_value"]
-            frames = self.decoder.feed(chunk)
-            out.extend(frames)
-            if self.decoder.stats["bad_value"] > before:
-                header = _trusted_header(chunk[:-1])
-                if header is not None:
-                    out.append(header)
-        if len(self._buf) > p.MAX_ENCODED:
-            self.decoder.feed(bytes(self._buf))  # counts the overflow and discards to the next 0
-            self._buf.clear()
-        return out
-
-
-def _trusted_header(chunk: bytes) -> tuple[int, int] | None:
-    """(seq, type) of a chunk whose header passed the CRC (the Decoder already said: bad_value)."""
-    try:
-        raw = cobs.decode(chunk)
-        _, mtype, seq, _, _ = p.HEADER.unpack_from(raw)
-    except Exception:  # noqa: BLE001 - not a frame the Decoder would have got this far with
-        return None
-    return seq, mtype
-
-
-# --- segment checks (the firmware's view) --------------------------------------------------------
-def limit_violation(seg: Segment, cfg: p.Config) -> str | None:
-    """Why a planned segment breaks the CONFIG limits (None if it does not): its whole path against
-    [q_min, q_max], its speeds and accelerations against v_max and a_max (relative LIMIT_RTOL)."""
-    lo, hi = np.asarray(cfg.q_min), np.asarray(cfg.q_max)
-    vmax, amax = np.asarray(cfg.v_max) * (1 + LIMIT_RTOL), np.asarray(cfg.a_max) * (1 + LIMIT_RTOL)
-    low, high = seg.extent()
-    for name, bad, val in (("lowest", low < lo - POS_ATOL, low), ("highest", high > hi + POS_ATOL, high)):
-        if bad.any():
-            j = int(np.flatnonzero(bad)[0])
-            return f"path of joint {j + 1} reaches {val[j]:.6g} ({name}), outside [{lo[j]:.6g}, {hi[j]:.6g}]"
-    for name, lim in (("v0", vmax), ("v_cruise", vmax), ("a_acc", amax), ("a_dec", amax)):
-        v = np.abs(np.asarray(getattr(seg, name)))
-        if (v > lim).any():
-            j = int(np.flatnonzero(v > lim)[0])
-            return f"|{name}| of joint {j + 1} = {v[j]:.6g} above {lim[j] / (1 + LIMIT_RTOL):.6g}"
-    return None
-
-
-@dataclass
-class AppliedSegment:
-    """One SEGMENT that started on the controller (the applied-segment log)."""
-
-    seq: int
-    t: float  # simulated time it started [s]
-    mode: str
-    cmd: p.SegmentCmd
-    segment: Segment  # what the MCU planned from its own setpoint
-    config: p.Config
-
-    def record(self) -> dict[str, Any]:
-        return {
-            "seq": self.seq,
-            "t": self.t,
-            "mode": self.mode,
-            "duration": self.segment.duration,
-            "q0": self.segment.q0.tolist(),
-            "q1": list(self.cmd.q1),
-        }
+from policies.deploy.camera_report import report_dict
+from policies.deploy.emulator.checks import FrameReader, config_refusal, limit_violation
+from policies.deploy.emulator.config import (
+    APPLIED_LOG,
+    HOST_TYPES,
+    LATCHED,
+    N_JOINTS,
+    POS_ATOL,
+    URGENT,
+    EmulatorConfig,
+)
+from policies.deploy.emulator.report import AppliedSegment, run_report
+from policies.deploy.emulator.wire import Wire
 
 
 # --- the emulator ---------------------------------------------------------------------------------
@@ -412,8 +83,8 @@ class Emulator:
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
-        self._wire = _Wire(self._master, self._slave, cfg)
-        self._reader = _Reader()
+        self._wire = Wire(self._master, self._slave, cfg)
+        self._reader = FrameReader()
         # protocol state
         self.session = False
         self.config: p.Config | None = None
@@ -501,22 +172,12 @@ class Emulator:
 
     # --- the twin's camera -----------------------------------------------------------------------
     def twin(self) -> dict[str, Any]:
-        """The camera's report for the host (policies.deploy.adapter target-file format)."""
-        from policies.deploy.adapter import layout_to_dict, target_to_dict
-
-        return {
-            "format": "dragonpick-target/1",
-            "source": "emulator",
-            "scene_seed": self.cfg.scene_seed,
-            "mix": self.cfg.mix,
-            "vision": self.cfg.vision,
-            "port": self.port,
-            "target": target_to_dict(self.camera_target),
-            "camera": {"valid": 1.0, "age": 0},
-            "layout": layout_to_dict(self.seen_layout),
-        }
+        """The camera's report for the host (policies.deploy.camera_report's format)."""
+        return report_dict(self.camera_target, self.seen_layout, source="emulator", scene_seed=self.cfg.scene_seed,
+                           mix=self.cfg.mix, vision=self.cfg.vision, port=self.port)  # fmt: skip
 
     def write_target(self, path: str | Path) -> Path:
+        """Write the camera's report atomically (a host may read it any time)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(path.suffix + ".tmp")
@@ -785,22 +446,9 @@ class Emulator:
         if msg.joint_count != N_JOINTS:
             self._nack(seq, msg.TYPE, p.NackReason.BAD_JOINT_COUNT)
             return
-        tol = 1 + LIMIT_RTOL
-        ok = (
-            np.all(np.asarray(msg.v_max) <= P.V_MAX * tol)
-            and np.all(np.asarray(msg.a_max) <= P.A_MAX * tol)
-            and np.all(np.asarray(msg.q_min) >= P.JOINT_LOWER - POS_ATOL - 1e-6 * np.abs(P.JOINT_LOWER))
-            and np.all(np.asarray(msg.q_max) <= P.JOINT_UPPER + POS_ATOL + 1e-6 * np.abs(P.JOINT_UPPER))
-        )
-        if not ok:
-            self._nack(seq, msg.TYPE, p.NackReason.BAD_VALUE)
-            return
-        if not self.ctrl.idle:  # limits change only at rest: a stop plans with the ones it started under
-            self._nack(seq, msg.TYPE, p.NackReason.NOT_AT_REST)
-            return
-        hold = self.ctrl.hold
-        if np.any(hold < np.asarray(msg.q_min) - POS_ATOL) or np.any(hold > np.asarray(msg.q_max) + POS_ATOL):
-            self._nack(seq, msg.TYPE, p.NackReason.LIMIT)  # the arm would be trapped outside its range
+        refusal = config_refusal(msg, self.ctrl.hold, self.ctrl.idle)
+        if refusal is not None:
+            self._nack(seq, msg.TYPE, refusal)
             return
         self.config = msg
         self.ctrl.v_max = np.asarray(msg.v_max, float)
@@ -963,114 +611,6 @@ class Emulator:
         return time_limit is None or self.reached_at <= time_limit + 1e-9
 
     def report(self) -> dict[str, Any]:
-        from policies.deploy.adapter import target_to_dict
-
+        """What the emulator ran (report.run_report), taken under the loop's lock."""
         with self._lock:
-            pk = self.pick
-            err = self.pose_errors()
-            return {
-                "scene_seed": self.cfg.scene_seed,
-                "mix": self.cfg.mix,
-                "vision": self.cfg.vision,
-                "occlusion_bucket": self.scene.occlusion.bucket,
-                "occlusion": float(self.scene.occlusion.value),
-                "config": _jsonable(asdict(self.cfg)),
-                "sim_time": self.sim_time,
-                "lag_max_s": self.lag_max,
-                "sessions": self.events["handshake"],
-                "segments": {
-                    "applied": self.applied_count,
-                    "rejected": int(sum(self.rejected.values())),
-                    "rejected_by_reason": dict(self.rejected),
-                },
-                "frames": dict(self._reader.stats),
-                "wire": dict(self._wire.stats),
-                "baud": self._wire.baud(),
-                "telemetry_sent": self.telemetry_sent,
-                "events": dict(self.events),
-                "faults": {"active": p.fault_names(self.faults), "seen": dict(self.faults_seen)},
-                "internal_errors": list(self.internal_errors),
-                "target": {
-                    "reached": self.at_target(),
-                    "final_errors": err,
-                    "tolerances": {"position": pk.position_tolerance, "axis": pk.axis_tolerance, "roll": pk.roll_tolerance},
-                    "reached_at": self.reached_at,
-                    "success": self.success(pk.max_steps * pk.control_dt),
-                    "contact": self.first_contact_at is not None,
-                    "first_contact_at": self.first_contact_at,
-                    "hard_contact_at": self.hard_contact_at,
-                    "true_target": target_to_dict(self.true_target),
-                    "camera_target": target_to_dict(self.camera_target),
-                },
-                "final_q": self.ctrl.q.tolist(),
-                "energy_j": float(self.energy.sum()),
-                "peak_torque": self.peak_torque.tolist(),
-                "error": repr(self.error) if self.error is not None else None,
-            }
-
-
-# --- CLI ------------------------------------------------------------------------------------------
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m policies.deploy.emulator",
-        description="STM32 lower-controller emulator on a pty: runs the protocol's segments on the MuJoCo arm. "
-        "Prints 'PORT <path>' and 'TARGET <file>', serves until SIGINT/SIGTERM, then writes --out.",
-    )
-    ap.add_argument("--scene-seed", type=int, required=True, help="scene of DragonFruitPickEnv.reset(seed=S)")
-    ap.add_argument("--mix", default="default", choices=sorted(MIXES), help="occlusion mix of the scene sampler")
-    ap.add_argument("--vision", default="env", choices=("env", "perfect"), help="camera report: the env's noisy detection or the truth")
-    ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability (both directions)")
-    ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability (both directions)")
-    ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
-    ap.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second (physics stays real)")
-    ap.add_argument("--baud", type=int, default=None, help="line rate to emulate (default: what the host sets on the port)")
-    ap.add_argument("--no-line-rate", action="store_true", help="do not pace bytes at the baud rate")
-    ap.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
-    ap.add_argument("--out", type=Path, default=Path("emulator_run.json"), help="run report written on exit")
-    ap.add_argument("--target-out", type=Path, default=None, help="camera report for the host (default: next to --out)")
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        cfg = EmulatorConfig(
-            scene_seed=args.scene_seed, mix=args.mix, vision=args.vision, time_scale=args.time_scale,
-            corrupt=args.corrupt, drop=args.drop, latency=args.latency, line_rate=not args.no_line_rate,
-            baud=args.baud, fault_seed=args.fault_seed,
-        ).validate()  # fmt: skip
-        em = Emulator(cfg)
-    except (ValueError, RuntimeError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    target_out = args.target_out or args.out.with_name("emulator_target.json")
-    em.write_target(target_out)
-    done = threading.Event()
-
-    def on_signal(signum: int, frame: object) -> None:
-        done.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    em.start()
-    print(f"PORT {em.port}", flush=True)
-    print(f"TARGET {target_out}", flush=True)
-    while not done.wait(0.2):
-        if not em.running:
-            break
-    em.stop()
-    rep = em.report()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(rep, indent=1))
-    t = rep["target"]
-    print(
-        f"emulator: {rep['segments']['applied']} segments applied, {rep['segments']['rejected']} rejected, "
-        f"faults seen {rep['faults']['seen'] or 'none'}, V-cut pose {'reached' if t['reached'] else 'not reached'} "
-        f"(position {t['final_errors']['position'] * 1000:.1f} mm); report {args.out}",
-        flush=True,
-    )
-    return 1 if em.error is not None else 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+            return run_report(self)

@@ -1,0 +1,80 @@
+"""The emulator on a pty from the command line: `python -m policies.deploy.emulator --scene-seed S`
+prints `PORT <path>` and `TARGET <file>`, serves until SIGINT/SIGTERM, then writes its run report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from envs.scene.sampler import MIXES
+from policies.deploy.emulator.config import EmulatorConfig
+from policies.deploy.emulator.mcu import Emulator
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m policies.deploy.emulator",
+        description="STM32 lower-controller emulator on a pty: runs the protocol's segments on the MuJoCo arm. "
+        "Prints 'PORT <path>' and 'TARGET <file>', serves until SIGINT/SIGTERM, then writes --out.",
+    )
+    ap.add_argument("--scene-seed", type=int, required=True, help="scene of DragonFruitPickEnv.reset(seed=S)")
+    ap.add_argument("--mix", default="default", choices=sorted(MIXES), help="occlusion mix of the scene sampler")
+    ap.add_argument("--vision", default="env", choices=("env", "perfect"), help="camera report: the env's noisy detection or the truth")
+    ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability (both directions)")
+    ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability (both directions)")
+    ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
+    ap.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second (physics stays real)")
+    ap.add_argument("--baud", type=int, default=None, help="line rate to emulate (default: what the host sets on the port)")
+    ap.add_argument("--no-line-rate", action="store_true", help="do not pace bytes at the baud rate")
+    ap.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
+    ap.add_argument("--out", type=Path, default=Path("emulator_run.json"), help="run report written on exit")
+    ap.add_argument("--target-out", type=Path, default=None, help="camera report for the host (default: next to --out)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        cfg = EmulatorConfig(
+            scene_seed=args.scene_seed, mix=args.mix, vision=args.vision, time_scale=args.time_scale,
+            corrupt=args.corrupt, drop=args.drop, latency=args.latency, line_rate=not args.no_line_rate,
+            baud=args.baud, fault_seed=args.fault_seed,
+        ).validate()  # fmt: skip
+        em = Emulator(cfg)
+    except (ValueError, RuntimeError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    target_out = args.target_out or args.out.with_name("emulator_target.json")
+    em.write_target(target_out)
+    done = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        done.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    em.start()
+    print(f"PORT {em.port}", flush=True)
+    print(f"TARGET {target_out}", flush=True)
+    while not done.wait(0.2):
+        if not em.running:
+            break
+    em.stop()
+    rep = em.report()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(rep, indent=1))
+    t = rep["target"]
+    print(
+        f"emulator: {rep['segments']['applied']} segments applied, {rep['segments']['rejected']} rejected, "
+        f"faults seen {rep['faults']['seen'] or 'none'}, V-cut pose {'reached' if t['reached'] else 'not reached'} "
+        f"(position {t['final_errors']['position'] * 1000:.1f} mm); report {args.out}",
+        flush=True,
+    )
+    return 1 if em.error is not None else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

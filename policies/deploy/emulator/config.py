@@ -1,0 +1,85 @@
+"""The emulator's options and the firmware constants it keeps (docs/protocol.md has the rules)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.robot import params as P
+from envs.scene.sampler import MIXES
+from policies.deploy import protocol as p
+
+N_JOINTS = P.N_JOINTS
+FIRMWARE = 0x0001_0000  # "emulator 1.0"
+#: Relative tolerance of the velocity and acceleration limits (docs/protocol.md, SEGMENT).
+LIMIT_RTOL = 1e-4
+#: Absolute tolerance of the position limits (float32 round-off of a position at a limit).
+POS_ATOL = 1e-6
+#: Host -> MCU message types.
+HOST_TYPES = {p.MsgType.HANDSHAKE, p.MsgType.CONFIG, p.MsgType.SEGMENT, p.MsgType.STOP, p.MsgType.ESTOP,
+              p.MsgType.CLEAR, p.MsgType.HEARTBEAT}  # fmt: skip
+LATCHED = p.LATCHED_FAULTS
+#: Applied segments kept for the report (several episodes' worth; older ones are counted, not kept).
+APPLIED_LOG = 20_000
+#: Frames served before the others when several are due at once.
+URGENT = (p.Stop, p.EStop)
+
+
+@dataclass
+class EmulatorConfig:
+    """Options of the emulator (SI units; probabilities in [0, 1])."""
+
+    scene_seed: int = 0
+    mix: str = "default"
+    vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
+    time_scale: float = 1.0  # simulated seconds per wall-clock second
+    #: heartbeat periods without a valid frame before the watchdog stops the arm (protocol: 3);
+    #: more only for tests whose subject is not the watchdog, on a loaded machine
+    watchdog_misses: int = p.WATCHDOG_MISSES
+    corrupt: float = 0.0  # per byte, both directions
+    drop: float = 0.0  # per frame, both directions
+    latency: float = 0.0  # s added to every frame, each direction
+    line_rate: bool = True  # pace bytes at the port's baud rate
+    baud: int | None = None  # None: the baud the host set on the port (termios)
+    max_tx_backlog: float = 0.05  # s of line time queued before telemetry is skipped
+    rx_buffer: int = 4096  # bytes the receive buffer holds; past that the oldest are dropped
+    queue_size: int = 4
+    estop_decel: float = 4.0  # ESTOP deceleration as a multiple of a_max
+    tracking_limit: tuple[float, ...] = (0.3, 0.05, 0.3, 0.3, 0.3, 0.3)  # rad (J2: m)
+    limit_margin: tuple[float, ...] = (0.02, 0.005, 0.02, 0.02, 0.02, 0.02)  # rad (J2: m)
+    over_torque_time: float = 0.1  # s at the torque limit before OVER_TORQUE
+    fault_seed: int = 0
+    firmware: int = FIRMWARE
+
+    def validate(self) -> "EmulatorConfig":
+        if not isinstance(self.scene_seed, int) or self.scene_seed < 0:
+            raise ValueError(f"scene_seed = {self.scene_seed!r}: expected an integer >= 0")
+        if self.mix not in MIXES:
+            raise ValueError(f"mix = {self.mix!r}: expected one of {sorted(MIXES)}")
+        if self.vision not in ("env", "perfect"):
+            raise ValueError(f"vision = {self.vision!r}: expected 'env' or 'perfect'")
+        if not (math.isfinite(self.time_scale) and 0.01 <= self.time_scale <= 100):
+            raise ValueError(f"time_scale = {self.time_scale!r}: expected a number in [0.01, 100]")
+        for name in ("corrupt", "drop"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name} = {v!r}: expected a probability in [0, 1]")
+        if not (math.isfinite(self.latency) and 0.0 <= self.latency <= 10.0):
+            raise ValueError(f"latency = {self.latency!r}: expected seconds in [0, 10]")
+        if self.baud is not None and not (isinstance(self.baud, int) and self.baud > 0):
+            raise ValueError(f"baud = {self.baud!r}: expected a positive integer or None")
+        for name in ("estop_decel", "over_torque_time", "max_tx_backlog"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r}: expected a number > 0")
+        if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
+            raise ValueError(f"queue_size = {self.queue_size!r}: expected an integer >= 1")
+        if not (isinstance(self.rx_buffer, int) and self.rx_buffer >= 2 * p.MAX_ENCODED):
+            raise ValueError(f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)")
+        for name in ("tracking_limit", "limit_margin"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v) & (v > 0)):
+                raise ValueError(f"{name} = {getattr(self, name)!r}: expected {N_JOINTS} numbers > 0")
+        return self
