@@ -485,3 +485,36 @@ def test_target_file_format_is_written_and_checked_from_one_constant(tmp_path: P
     (tmp_path / "old.json").write_text(json.dumps({"format": "dragonpick-target/0", **report}))
     with pytest.raises(TargetError, match="dragonpick-target/0"):
         FileTarget(tmp_path / "old.json").get(q)
+
+
+_NO_TRAINER = """
+import sys
+class _NoTrainer:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("torch", "stable_baselines3", "tensorboard"):
+            raise ImportError(f"{name} is not installed on this robot host")
+sys.meta_path.insert(0, _NoTrainer())
+import runpy
+sys.argv = [sys.argv[1], *sys.argv[2:]]
+runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
+"""
+
+
+def test_robot_host_runs_shipped_policies_without_a_trainer(emulator, tmp_path: Path) -> None:
+    """`pip install .` without the train extra: deploy and evaluate the shipped policy (its planner and
+    numpy network) in processes where importing torch, stable-baselines3 or tensorboard fails."""
+    import subprocess
+    import sys
+
+    em = emulator(scene_seed=2)
+    twin = em.write_target(tmp_path / "twin.json")
+    run = lambda *argv: subprocess.run([sys.executable, "-c", _NO_TRAINER, *argv], capture_output=True, text=True, timeout=300)  # noqa: E731
+    r = run("policies.deploy", "--policy", "ppo_best4", "--port", em.port, "--target-json", str(twin), "--log",
+            str(tmp_path / "tel.csv"), "--max-time", "6", "--no-progress")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert em.reached_at is not None, em.report()["target"]
+    r = run("eval", "--policy", "ppo_best4", "--episodes", "2", "--mix", "clear", "--out", str(tmp_path / "ev"), "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "ev" / "results.json").read_text())["episodes"] == 2
+    r = run("training", "--config", "training/configs/ppo_best4.yaml")
+    assert r.returncode == 2 and "train extra" in r.stderr
