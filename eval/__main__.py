@@ -6,7 +6,7 @@
 
 Writes DIR/results.json, DIR/summary.md and DIR/success_vs_occlusion.png (with --compare: one such
 directory per policy, DIR/<policy>/, plus DIR/compare.json, compare.md and one plot). Episode i uses
-the environment seed S * 100003 + i, so every policy sees the same scenes (eval/runner.py).
+the environment seed S * 100003 + i, so every policy sees the same scenes (eval/episodes.py).
 Bad input (unknown policy, missing or corrupt policy file, episodes < 1, unknown mix) exits with
 status 2 and a one-line message on stderr.
 """
@@ -92,16 +92,17 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"policy {spec!r}: {_one_line(e)}")
 
     from eval import runner
+    from eval.report import print_summary
 
     progress = not args.no_progress
     if args.compare is not None:
         cmp = runner.compare(specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress)
         for lab in cmp["policies"]:
-            runner.print_summary(json.loads((args.out / lab / "results.json").read_text()))
+            print_summary(json.loads((args.out / lab / "results.json").read_text()))
         print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'} and one directory per policy")
     else:
         res = runner.evaluate(specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress)
-        runner.print_summary(res)
+        print_summary(res)
         print(f"wrote {args.out / 'results.json'}, {args.out / 'summary.md'}, {args.out / 'success_vs_occlusion.png'}")
     return 0
 

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from eval import paper, runner
+from eval.report import compare_markdown
 from policies.registry import zoo_entries
 
 SHIPPED = "ppo_best4"
@@ -29,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = ["scripted", "rrt_connect"] + ([SHIPPED] if SHIPPED in zoo_entries() else [])
     cmp = runner.compare(specs, args.episodes, seed=0, mix="default", out=args.out / "compare", workers=args.workers)
     print()
-    print(runner.compare_markdown(cmp))
+    print(compare_markdown(cmp))
     print()
     paper.main(["--out", str(args.out / "paper"), "--samples", str(args.samples)])
     print(f"\nreports: {args.out / 'compare' / 'compare.md'}, {args.out / 'paper' / 'paper.md'}")

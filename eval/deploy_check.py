@@ -2,9 +2,9 @@
 
     python -m eval.deploy_check --policy SPEC --scenes 50 [--seed 0] [--mix default] [--time-scale 2]
 
-Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.runner's seeds). Each scene runs
+Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.episodes' seeds). Each scene runs
 
-  env:       DragonFruitPickEnv + the policy, as eval.runner runs it (success as the env counts it);
+  env:       DragonFruitPickEnv + the policy, as eval.episodes runs it (success as the env counts it);
   deployed:  the STM32 emulator (policies.deploy.emulator) holding that very scene and camera report,
              the policy behind the host adapter (policies.deploy.adapter), the serial link over a real
              pty in between. Success is the environment's test, made by the emulator on the
@@ -34,7 +34,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from eval.runner import _jsonable, episode_seed
+from envs.jsonable import jsonable
+from eval.episodes import episode_seed
 from eval.stats import rate
 from policies.base import seed_episode
 
@@ -63,7 +64,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     try:
         em.start()
         policy = make_policy(spec) if policy is None else policy
-        seed_episode(policy, seed)  # the planner seeded as eval.runner seeds it: both sides plan alike
+        seed_episode(policy, seed)  # the planner seeded as eval.episodes seeds it: both sides plan alike
         link = Link(em.port)
         try:
             cfg = AdapterConfig(pick=pick, max_time=limit + 2.0, settle=False)
@@ -118,7 +119,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
 def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scale: float = 2.0, corrupt: float = 0.0,
           drop: float = 0.0, latency: float = 0.0, progress: bool = True, retries: int = 2) -> dict[str, Any]:  # fmt: skip
     """Run both sides on `scenes` scenes; the results structure that main() writes."""
-    from eval.runner import EpisodeRunner
+    from eval.episodes import EpisodeRunner
     from policies.registry import make_policy, policy_label
 
     make_policy(spec)  # fail early on a bad spec
@@ -147,10 +148,10 @@ def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scal
         rows.append({
             "index": i,
             "seed": s,
-            "bucket": env_rec["bucket"],
-            "env_success": bool(env_rec["success"]),
-            "env_time_s": env_rec["time_s"] if env_rec["success"] else None,
-            "env_failure": env_rec["failure"],
+            "bucket": env_rec.bucket,
+            "env_success": env_rec.success,
+            "env_time_s": env_rec.time_s if env_rec.success else None,
+            "env_failure": env_rec.failure,
             "deployed_success": dep["success"],
             "deployed_time_s": dep["reached_at"],
             "deployed": dep,
@@ -165,7 +166,7 @@ def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scal
     same = sum(r["env_success"] == r["deployed_success"] for r in rows)
     both = [r for r in rows if r["env_success"] and r["deployed_success"]]
     dt = [r["deployed_time_s"] - r["env_time_s"] for r in both]
-    return _jsonable({
+    return jsonable({
         "policy": spec,
         "label": policy_label(spec),
         "scenes": n,

@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from envs.jsonable import jsonable
-from eval.runner import run_tasks
+from eval.pool import run_tasks
+from eval.records import EpisodeRecord
 from policies.base import seed_episode
 
 #: Planner seed of draw k (1..) of an episode with env seed s: s + k * DRAW_STRIDE.
@@ -47,23 +48,24 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
     if draws < 0:
         raise ValueError(f"draws must be >= 0, got {draws}")
     spec, mix = results["policy_spec"], results["mix"]
-    failed = [r for r in results["episodes_detail"] if not r["success"]]
+    failed = [r for r in map(EpisodeRecord.from_json, results["episodes_detail"]) if not r.success]
     draws = draws if _has_draws(spec) else 0
     tasks, what = [], []
     for r in failed:
-        tasks += [(len(tasks), r["seed"]), (len(tasks) + 1, r["seed"], {"detect_all": True})]
-        what += [(r["index"], "replay"), (r["index"], "oracle camera")]
+        tasks += [(len(tasks), r.seed), (len(tasks) + 1, r.seed, {"detect_all": True})]
+        what += [(r.index, "replay"), (r.index, "oracle camera")]
         for k in range(1, draws + 1):
-            tasks.append((len(tasks), r["seed"], None, _draw_seed(r["seed"], k)))
-            what.append((r["index"], "draw"))
-    recs = {rec["index"]: rec for rec in run_tasks(spec, tasks, mix, workers, progress=progress, desc=f"{results['policy']} failures")}
-    rows = {r["index"]: {"replay": None, "oracle camera": None, "draw": []} for r in failed}
+            tasks.append((len(tasks), r.seed, None, _draw_seed(r.seed, k)))
+            what.append((r.index, "draw"))
+    done = run_tasks(spec, tasks, mix, workers, progress=progress, desc=f"{results['policy']} failures")
+    recs = {rec.index: rec for rec in done}
+    rows = {r.index: {"replay": None, "oracle camera": None, "draw": []} for r in failed}
     for tid, (index, kind) in enumerate(what):
         if kind == "draw":
             rows[index]["draw"].append(recs[tid])
         else:
             rows[index][kind] = recs[tid]
-    episodes = [_verdict(r, rows[r["index"]]) for r in failed]
+    episodes = [_verdict(r, rows[r.index]) for r in failed]
     return {
         "policy": results["policy"],
         "policy_spec": spec,
@@ -78,33 +80,33 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
     }
 
 
-def _path_time(rec: dict) -> float | None:
-    t = rec["policy_stats"].get("path_time")
-    return float(t) if t and rec["policy_stats"].get("planned") else None
+def _path_time(rec: EpisodeRecord) -> float | None:
+    t = rec.policy_stats.get("path_time")
+    return float(t) if t and rec.policy_stats.get("planned") else None
 
 
-def _verdict(r: dict, got: dict) -> dict:
+def _verdict(r: EpisodeRecord, got: dict[str, Any]) -> dict:
     replay, oracle, draws = got["replay"], got["oracle camera"], got["draw"]
     drawn_times = [t for d in draws if (t := _path_time(d)) is not None]
-    if replay["success"] or replay["failure"] != r["failure"]:
+    if replay.success or replay.failure != r.failure:
         verdict = "not reproduced"
-    elif r["failure"] == "unreachable":
+    elif r.failure == "unreachable":
         verdict = "target out of reach"
-    elif oracle["success"]:
+    elif oracle.success:
         verdict = "perception"
-    elif any(d["success"] for d in draws):
+    elif any(d.success for d in draws):
         verdict = "planner draw"
     else:
         verdict = "not fixed"
     return {
-        "index": r["index"],
-        "seed": r["seed"],
-        "bucket": r["bucket"],
-        "failure": r["failure"],
-        "contact_unseen": bool(replay["contact_unseen"]),
+        "index": r.index,
+        "seed": r.seed,
+        "bucket": r.bucket,
+        "failure": r.failure,
+        "contact_unseen": replay.contact_unseen,
         "path_time": _path_time(replay),
-        "oracle_camera": {"success": bool(oracle["success"]), "failure": oracle["failure"], "path_time": _path_time(oracle)},
-        "draw_successes": sum(bool(d["success"]) for d in draws),
+        "oracle_camera": {"success": oracle.success, "failure": oracle.failure, "path_time": _path_time(oracle)},
+        "draw_successes": sum(d.success for d in draws),
         "draw_path_time_min": min(drawn_times) if drawn_times else None,
         "verdict": verdict,
     }

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval import runner
+from eval import episodes, pool
+from eval.records import strip_timing
 from eval.stats import describe, wilson
 from policies.registry import PolicyFileNotFoundError, known_policies, make_policy, policy_label
 
@@ -54,8 +55,8 @@ def test_wilson_is_the_score_test_inversion():
 
 # -- pieces ---------------------------------------------------------------------------------------
 def test_seed_rule_and_failure_precedence():
-    assert runner.episode_seed(0, 5) == 5 and runner.episode_seed(2, 3) == 2 * 100003 + 3
-    fr = runner.failure_reason
+    assert episodes.episode_seed(0, 5) == 5 and episodes.episode_seed(2, 3) == 2 * 100003 + 3
+    fr = episodes.failure_reason
     assert fr(True, False, True, True, True, True) is None
     assert fr(False, True, False, True, True, False) == "collision"
     assert fr(False, False, True, True, True, True) == "collision"  # any contact
@@ -79,14 +80,14 @@ def test_registry_names_and_errors(tmp_path):
 
 
 def test_scripted_on_clear_scenes_mostly_succeeds():
-    recs = runner.run_episodes("scripted", 8, seed=3, mix="clear", workers=1, progress=False)
-    assert [r["seed"] for r in recs] == [3 * 100003 + i for i in range(8)]
-    assert all(r["bucket"] == "none" for r in recs)
-    assert sum(r["success"] for r in recs) >= 6
+    recs = pool.run_episodes("scripted", 8, seed=3, mix="clear", workers=1, progress=False)
+    assert [r.seed for r in recs] == [3 * 100003 + i for i in range(8)]
+    assert all(r.bucket == "none" for r in recs)
+    assert sum(r.success for r in recs) >= 6
     for r in recs:
-        assert (r["failure"] is None) == r["success"]
-        assert r["time_s"] == pytest.approx(r["steps"] * 0.1)
-        assert len(r["peak_torque"]) == 6 and r["energy"] > 0
+        assert (r.failure is None) == r.success
+        assert r.time_s == pytest.approx(r.steps * 0.1)
+        assert len(r.peak_torque) == 6 and r.energy > 0
 
 
 # -- the CLI: reproducibility ------------------------------------------------------------------
@@ -117,12 +118,12 @@ def test_results_files_and_keys(runs):
 
 
 def test_same_seed_same_results(runs):
-    assert runner.strip_timing(runs["a"]) == runner.strip_timing(runs["b"])
+    assert strip_timing(runs["a"]) == strip_timing(runs["b"])
 
 
 def test_two_workers_match_one(runs):
-    one = runner.strip_timing(runs["a"]["episodes_detail"])
-    two = runner.strip_timing(runs["w2"]["episodes_detail"])
+    one = strip_timing(runs["a"]["episodes_detail"])
+    two = strip_timing(runs["w2"]["episodes_detail"])
     assert one == two
 
 

@@ -100,7 +100,7 @@ def test_checked_corners_pass_sooner_and_stay_clear():
 
 def test_more_attempts_keep_the_fastest_path():
     """Episode 285 of the default-mix report (seed 1): one attempt plans a 19 s detour (a timeout)."""
-    from eval.runner import EpisodeRunner, episode_seed
+    from eval.episodes import EpisodeRunner, episode_seed
 
     env = EpisodeRunner("scripted").env
     seed = episode_seed(1, 285)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from eval.runner import EpisodeRunner
+from eval.episodes import EpisodeRunner
 from policies.learned import load_policy
 from policies.registry import ZOO_DIR, zoo_entries
 
@@ -28,4 +28,4 @@ def test_shipped_policy_replays_its_committed_evaluation(name):
     runner = EpisodeRunner(name)
     for rec in recorded:
         got = runner.run(rec["index"], rec["seed"])
-        assert (got["success"], got["failure"], got["steps"]) == (rec["success"], rec["failure"], rec["steps"]), rec["index"]
+        assert (got.success, got.failure, got.steps) == (rec["success"], rec["failure"], rec["steps"]), rec["index"]

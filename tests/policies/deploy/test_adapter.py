@@ -435,12 +435,12 @@ def test_watchdog_fault_before_the_first_step_is_cleared(emulator) -> None:
 
 
 def test_deploy_check_plans_the_scene_as_the_environment_does() -> None:
-    """The deployed planner is seeded as eval.runner seeds it, so scene by scene both sides run the
+    """The deployed planner is seeded as eval.episodes seeds it, so scene by scene both sides run the
     same path (whatever OMPL's generator did before), and a disagreement is the stack's."""
     from envs.config import PickConfig
     from envs.picking import DragonFruitPickEnv
     from eval.deploy_check import run_deployed
-    from eval.runner import episode_seed
+    from eval.episodes import episode_seed
     from policies.planner import RRTConnectPolicy
 
     s = episode_seed(0, 4)

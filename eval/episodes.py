@@ -1,0 +1,207 @@
+"""One evaluated episode of a picking policy on DragonFruitPick-v0, and the rest of its picking cycle.
+
+Seeds. Episode i of a run with seed S resets the environment with seed `S * 100003 + i`
+(`episode_seed`). The scene, the camera's noise and dropouts all come from that seed and do not depend
+on what the policy does, so every policy sees the same scenes on the same seeds, and a run gives the
+same per-episode results whether it runs in one process or in many.
+
+A randomized policy is reproducible per episode only if it draws from a generator seeded per episode:
+the runner calls `policy.set_episode_seed(seed)` (the episode's env seed) before `reset` where a
+policy has that method.
+
+Failure reasons of an episode that did not succeed, first match wins:
+  1. "collision"    a hard collision ended it, or the arm touched the world at any step;
+  2. "unreachable"  the policy's stats say `unreachable` (no IK solution / no plan);
+  3. "target_lost"  the stem was hidden (where the env exposes a `stem_hidden` flag), or the camera
+                    had no valid detection at the end (info camera_valid False);
+  4. "timeout"      the episode was truncated at max_steps;
+  5. "other"        it ended otherwise (terminated without success or hard collision).
+Collision comes first because it is what physically happened; unreachable before the others because
+a policy that gave up explains the timeout that follows. Note that camera dropouts are random per
+step (VisionConfig.dropout, more under occlusion), so some timeouts end on a dropped frame and count
+as target_lost.
+
+The picking cycle (`cycle=True`, the paper's Sec. 2.3 / 5.2.2): after a successful approach (p1, by
+the policy under test, which ends once the arm has come to rest at the pick pose) the environment's
+lower controller runs the rest with the trapezoid law: the cut (J6 +90 deg and back; -90 deg where +90
+would pass the J6 limit), p2 to the placement pose params.Q_PLACE, p3 back to params.Q_PRE_PICK. Each
+stage reports its time (trapezoid duration plus a SETTLE_S settle), J3-J6 peak torque and energy; the
+cycle time is their sum (arm motion only: no detection, claw closing or chassis time, which the
+paper's 42.4 s per fruit includes). The record's fields: eval/records.py.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from envs.jsonable import jsonable
+from eval.records import CycleRecord, EpisodeRecord, StageRecord
+from policies.base import seed_episode
+
+SEED_STRIDE = 100003
+FAILURE_REASONS = ("collision", "unreachable", "target_lost", "timeout", "other")
+SETTLE_S = 0.1  # s of hold after each cycle stage's trapezoid, counted in the stage time
+CUT_ANGLE = math.pi / 2  # J6 turn of the cut (Sec. 2.3: "Joint 6 is actuated to rotate and cut")
+STAGES = ("p1", "cut", "p2", "p3")
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """Environment seed of episode `index` in a run with seed `seed`."""
+    return int(seed) * SEED_STRIDE + int(index)
+
+
+def failure_reason(
+    success: bool, hard: bool, contact: bool, unreachable: bool, target_lost: bool, truncated: bool
+) -> str | None:
+    """The failure reason of an episode (module docstring for the precedence); None on success."""
+    if success:
+        return None
+    if hard or contact:
+        return "collision"
+    if unreachable:
+        return "unreachable"
+    if target_lost:
+        return "target_lost"
+    if truncated:
+        return "timeout"
+    return "other"
+
+
+class EpisodeRunner:
+    """Runs episodes of one policy in one environment (both built once, reused for every episode)."""
+
+    def __init__(self, spec: str, mix: str = "default", cycle: bool = False):
+        import envs  # noqa: F401  (registers the id)
+        from envs.config import PickConfig
+        from envs.picking import DragonFruitPickEnv
+        from policies.registry import make_policy
+
+        self.env = DragonFruitPickEnv(PickConfig(mix=mix))
+        self.policy = make_policy(spec)
+        self.cycle = cycle
+
+    def run(self, index: int, seed: int, options: dict | None = None, policy_seed: int | None = None) -> EpisodeRecord:
+        """One episode on env seed `seed`. options: the env's reset options; policy_seed: seed the
+        policy with this instead of `seed` (failure analysis replays a scene with other planner draws)."""
+        env, policy = self.env, self.policy
+        t0 = time.perf_counter()
+        env.controller.recording = self.cycle  # per-joint energy of p1 for the cycle report
+        obs, info = env.reset(seed=seed, options=options)
+        scene = env.scene
+        seed_episode(policy, seed if policy_seed is None else policy_seed)
+        policy.reset(env)
+        terminated = truncated = hard = False
+        while not (terminated or truncated):
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            hard |= bool(info["hard_collision"])
+        env.controller.recording = False
+        stats = jsonable(dict(policy.stats() or {}))
+        success = bool(info["is_success"])
+        contact = int(info["contact_steps"]) > 0
+        stem_hidden = bool(getattr(env, "stem_hidden", getattr(scene, "stem_hidden", False)))
+        target_lost = stem_hidden or not bool(info["camera_valid"])
+        unreachable = bool(stats.get("unreachable", False))
+        time_s = float(env.steps * env.config.control_dt)
+        cycle = self._cycle(time_s, contact) if self.cycle and success else None
+        return EpisodeRecord(
+            index=int(index),
+            seed=int(seed),
+            success=success,
+            bucket=info["occlusion_bucket"],
+            requested_bucket=scene.requested,
+            occlusion=float(info["occlusion"]),
+            occlusion_view=float(info["occlusion_view"]),
+            occlusion_path=float(info["occlusion_path"]),
+            collision=contact,
+            hard_collision=hard,
+            contact_unseen=bool(info["contact_unseen"]),
+            contact_steps=int(info["contact_steps"]),
+            steps=int(env.steps),
+            time_s=time_s,
+            energy=float(info["energy"]),
+            peak_torque=_floats(info["peak_torque"]),
+            position_error=float(info["position_error"]),
+            axis_error=float(info["axis_error"]),
+            roll_error=float(info["roll_error"]),
+            camera_valid=bool(info["camera_valid"]),
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            failure=failure_reason(success, hard, contact, unreachable, target_lost, truncated),
+            policy_stats=stats,
+            cycle=cycle,
+            wall_s=time.perf_counter() - t0,
+            cycle_run=self.cycle,
+        )
+
+    # -- the rest of the picking cycle ------------------------------------------------------------
+    def _cycle(self, p1_time: float, p1_contact: bool) -> CycleRecord:
+        from envs.robot import params as P
+
+        env = self.env
+        ctrl = env.controller
+        arr = ctrl.record.arrays()
+        p1_energy, p1_peak = np.abs(arr["power"]).sum(0) * ctrl.dt, np.abs(arr["tau"]).max(0)
+        ctrl.record = type(ctrl.record)()
+        arm = env.handles.is_arm_geom
+        data = env.data
+
+        def touching() -> bool:
+            for i in range(data.ncon):
+                c = data.contact[i]
+                if arm[c.geom1] != arm[c.geom2]:
+                    return True
+            return False
+
+        def move(targets: list[np.ndarray]) -> StageRecord:
+            motion = total = 0.0
+            energy, peak, hit = np.zeros(6), np.zeros(6), False
+            for q in targets:
+                seg = ctrl.command(np.clip(q, P.JOINT_LOWER, P.JOINT_UPPER))
+                dur = math.ceil(seg.duration / ctrl.dt - 1e-9) * ctrl.dt + SETTLE_S
+                st = ctrl.advance(dur, touching)
+                motion += seg.duration
+                total += dur
+                energy += st.energy
+                np.maximum(peak, st.peak_torque, out=peak)
+                hit |= st.flagged
+            return _stage(total, motion, energy, peak, hit)
+
+        # p1 ends when the arm has stopped at the pick pose (the claws close at rest): the env's
+        # success test fires once the TCP is within tolerance, possibly while still moving.
+        q_pick = np.asarray(env.q_cmd, float).copy()
+        if ctrl.segment is not None:
+            rest = max(0.0, ctrl.segment.duration - ctrl.t_seg)
+            dur = math.ceil(rest / ctrl.dt - 1e-9) * ctrl.dt + SETTLE_S
+            st = ctrl.advance(dur, touching)
+            p1_time += dur
+            p1_energy = p1_energy + st.energy
+            p1_peak = np.maximum(p1_peak, st.peak_torque)
+            p1_contact |= st.flagged
+        stages = {"p1": _stage(p1_time, p1_time, p1_energy, p1_peak, p1_contact)}
+        turn = CUT_ANGLE if q_pick[5] + CUT_ANGLE <= P.JOINT_UPPER[5] else -CUT_ANGLE
+        q_cut = q_pick.copy()
+        q_cut[5] += turn
+        stages["cut"] = move([q_cut, q_pick])
+        stages["p2"] = move([P.Q_PLACE])
+        stages["p3"] = move([P.Q_PRE_PICK])
+        return CycleRecord(stages, sum(s.time_s for s in stages.values()), math.degrees(turn))
+
+
+def _floats(x: np.ndarray) -> tuple[float, ...]:
+    """An array as a tuple of Python floats."""
+    return tuple(float(v) for v in np.asarray(x, float))
+
+
+def _stage(time_s: float, motion_s: float, energy: np.ndarray, peak: np.ndarray, contact: bool) -> StageRecord:
+    """A cycle stage's record from its time and per-joint (J1..J6) energy and peak torque."""
+    return StageRecord(
+        time_s=float(time_s),
+        motion_s=float(motion_s),
+        energy_j3_j6=_floats(np.asarray(energy)[2:6]),
+        energy_total=float(np.sum(energy)),
+        peak_torque_j3_j6=_floats(np.asarray(peak)[2:6]),
+        contact=bool(contact),
+    )
