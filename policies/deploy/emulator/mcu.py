@@ -132,6 +132,7 @@ class Emulator:
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> Emulator:
+        """Run the MCU loop in a background thread; returns self."""
         if self._thread is not None:
             raise RuntimeError("emulator already started")
         self._thread = threading.Thread(target=self._run, name=f"emulator {self.port}", daemon=True)
@@ -159,10 +160,12 @@ class Emulator:
 
     @property
     def running(self) -> bool:
+        """The loop thread is alive."""
         return self._thread is not None and self._thread.is_alive()
 
     @property
     def sim_time(self) -> float:
+        """Controller time since the start [s] (physics steps times their length)."""
         return self.steps * self.dt
 
     @property
@@ -575,6 +578,7 @@ class Emulator:
             self._raise_fault(p.Fault.WATCHDOG)
 
     def state(self) -> p.McuState:
+        """The state TELEMETRY reports: ESTOPPED, STOPPING, FAULT, MOVING or IDLE, in that priority."""
         ctrl = self.ctrl
         if self.faults & p.Fault.ESTOP:
             return p.McuState.ESTOPPED
@@ -595,6 +599,7 @@ class Emulator:
 
     # --- results ----------------------------------------------------------------------------------
     def pose_errors(self) -> dict[str, float]:
+        """The measured TCP against the true cut pose: position [m], axis and roll [rad]."""
         pos, axis, roll = pose_errors(K.fk_unchecked(self.ctrl.q), self.true_target)
         return {"position": pos, "axis": axis, "roll": roll}
 

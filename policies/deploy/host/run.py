@@ -95,27 +95,33 @@ class Adapter:
     # --- RobotView -------------------------------------------------------------------------------
     @property
     def camera_target(self) -> Target:
+        """The camera's cut pose of this run (RobotView); AdapterError before the run starts."""
         if self.info is None:
             raise AdapterError("no target yet: the camera target is read when the run starts")
         return self.info.target
 
     @property
     def q_cmd(self) -> np.ndarray:
+        """The joint target the policy steers (RobotView), as the environment's q_cmd."""
         return self._q_cmd
 
     @property
     def step_size(self) -> np.ndarray:
+        """Largest joint-target step per control period (PickConfig.action_step) [rad; J2 m]."""
         return self._step_size
 
     @property
     def q(self) -> np.ndarray:
+        """Measured joint positions from the newest TELEMETRY [rad; J2 m]."""
         return self._q.copy()
 
     @property
     def qd(self) -> np.ndarray:
+        """Measured joint velocities from the newest TELEMETRY [rad/s; J2 m/s]."""
         return self._qd.copy()
 
     def seen_layout(self) -> Layout:
+        """The branches the camera reported (RobotView); AdapterError before the run starts."""
         if self.info is None:
             raise AdapterError("no target yet")
         return self.info.layout
@@ -301,6 +307,7 @@ class Adapter:
 
     # --- one control period -----------------------------------------------------------------------
     def step(self, s: TelemetrySample) -> None:
+        """One control period from TELEMETRY s: observe, act, gate, send the target."""
         self._take(s)
         self._supervise(s)
         t0 = time.perf_counter()
@@ -420,6 +427,7 @@ class Adapter:
         return {"position": pos, "axis": axis, "roll": roll}
 
     def summary(self, ended: str = "", wall: float = 0.0) -> dict[str, Any]:
+        """The run's summary (counters, events, timings, final state, the link's statistics) as JSON-ready data."""
         pt = np.array(self.policy_times) if self.policy_times else np.zeros(1)
         ot = np.array(self.obs_times) if self.obs_times else np.zeros(1)
         err = self.estimate_errors()
