@@ -60,6 +60,10 @@ class VisionConfig:
     #: probability that the stem is hidden for the episode and its direction is unknown
     #: (the paper's 11.25 % failure cause); 0 by default so that success measures reaching.
     stem_hidden: float = 0.0
+    #: how much an occluded view raises the dropout probability:
+    #: p = min(dropout_max, dropout * (1 + dropout_occlusion_gain * occlusion.view))
+    dropout_occlusion_gain: float = 2.0
+    dropout_max: float = 0.95  # cap of the per-step dropout probability
 
     def validate(self) -> None:
         check_number("vision.position_noise", self.position_noise, 0, 0.1)
@@ -68,6 +72,8 @@ class VisionConfig:
         check_number("vision.jitter", self.jitter, 0, 2)
         check_number("vision.dropout", self.dropout, 0, 0.9)
         check_number("vision.stem_hidden", self.stem_hidden, 0, 1)
+        check_number("vision.dropout_occlusion_gain", self.dropout_occlusion_gain, 0, 100)
+        check_number("vision.dropout_max", self.dropout_max, 0, 1)
 
     @classmethod
     def perfect(cls) -> "VisionConfig":
@@ -77,17 +83,26 @@ class VisionConfig:
 
 @dataclass
 class RewardConfig:
-    """Weights of the reward terms; the reward is their plain sum (every term is in info)."""
+    """Weights of the reward terms; the reward is their plain sum (every term is in info). The
+    progress potential is -(potential_position * position error + potential_axis * axis error +
+    potential_roll * roll error + potential_joint * joint distance to the true IK goal, each joint
+    scaled by envs.picking.JOINT_WEIGHT)."""
 
     progress: float = 5.0  # times the change of the progress potential
     collision: float = -0.5  # per control step with any arm-branch contact
     hard_collision: float = -5.0  # once, when a hard collision ends the episode
     energy: float = -0.01  # per joule of motor work
-    success: float = 10.0
+    success: float = 10.0  # once, on the step that reaches the cut pose
     time: float = -0.01  # per control step
+    potential_position: float = 2.0  # per m of TCP to cut point
+    potential_axis: float = 0.3  # per rad of tool axis to fruit axis
+    potential_roll: float = 0.3  # per rad of claw roll to the stem
+    potential_joint: float = 0.5  # per unit of weighted joint distance to the true IK goal
 
     def validate(self) -> None:
         check_number("reward.progress", self.progress, 0, 1e3)
+        for name in ("potential_position", "potential_axis", "potential_roll", "potential_joint"):
+            check_number(f"reward.{name}", getattr(self, name), 0, 1e3)
         for name in ("collision", "hard_collision", "energy", "time"):
             check_number(f"reward.{name}", getattr(self, name), -1e3, 0)
         check_number("reward.success", self.success, 0, 1e4)
@@ -97,19 +112,21 @@ class RewardConfig:
 class PickConfig:
     """Options of DragonFruitPick-v0. Angles in rad, lengths in m, times in s."""
 
-    control_dt: float = 0.1
-    physics_dt: float = 0.004  # 25 substeps per control step: stable with these servos, 1.7x faster than 2 ms
-    max_steps: int = 150  # 15 s: room for a detour around branches
+    control_dt: float = 0.1  # s per step() (one policy action)
+    physics_dt: float = 0.004  # s; 25 substeps per control step: stable with these servos, 1.7x faster than 2 ms
+    max_steps: int = 150  # control steps per episode; 15 s: room for a detour around branches
     #: largest change of the joint target per control step (rad, J2 in m); actions in [-1, 1]
     #: scale it, values outside are clipped.
     action_step: tuple[float, ...] = (0.1, 0.03, 0.1, 0.1, 0.1, 0.1)
+    #: occlusion mix of the sampled scenes: a name in envs.scene.sampler.MIXES or weights per
+    #: bucket (none / partial / heavy) that sum to 1
     mix: dict[str, float] | str = "default"
-    position_tolerance: float = 0.015  # TCP to cut point
-    axis_tolerance: float = 15 * DEG  # tool axis to fruit axis
-    roll_tolerance: float = 20 * DEG  # claws to stem, modulo the claws' 90 deg symmetry
+    position_tolerance: float = 0.015  # m: TCP to cut point
+    axis_tolerance: float = 15 * DEG  # rad: tool axis to fruit axis
+    roll_tolerance: float = 20 * DEG  # rad: claws to stem, modulo the claws' 90 deg symmetry
     hard_contact_force: float = 40.0  # N: a contact pushing harder than this damages the branch
-    vision: VisionConfig = field(default_factory=VisionConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)  # the camera model (VisionConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)  # reward weights (RewardConfig)
 
     def validate(self) -> "PickConfig":
         check_number("physics_dt", self.physics_dt, 1e-4, 0.01)

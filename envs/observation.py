@@ -1,48 +1,54 @@
 """The observation a real robot can build: motor feedback, the camera's target and its IK joints,
 and clearance from the arm links to the branches the camera sees. Shared by the environment and the
-deployment adapter so that both build the same vector."""
+deployment adapter so that both build the same vector; OBS_LAYOUT says what each element is.
+(Target and pose_errors live in envs.target and are re-exported here.)"""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from envs.camera import MAX_AGE
 from envs.robot import kinematics as K
 from envs.robot import params as P
-from envs.scene.orchard import GROUP_BRANCH, Layout, SceneHandles
+from envs.scene.orchard import SceneHandles
+from envs.target import PoseErrors, Target, pose_errors, roll_error_signed
+from envs.task import OBS_BOUND
+
+__all__ = ["OBS_DIM", "OBS_LAYOUT", "Observer", "obs_slice", "PoseErrors", "Target", "pose_errors", "roll_error_signed"]
 
 #: Arm geoms whose clearance to the nearest seen branch is observed (link 3 to the cutter).
 CLEARANCE_GEOMS = ("link3", "upper_arm", "forearm", "motor6", "bucket")
 CLEARANCE_MAX = 0.3  # m: clearances are reported up to this distance
-#: q, qd, target lead, IK goal error, point error, axis error, roll (sin, cos 4x), camera flags,
-#: clearances (distance + direction per link), time left.
-OBS_DIM = 6 + 6 + 6 + 6 + 3 + 3 + 2 + 2 + 4 * len(CLEARANCE_GEOMS) + 1
+
+#: The observation vector, in order: (name, size, meaning, unit, scaling). The class docstring of
+#: DragonFruitPickEnv and docs/env.md are generated from it (envs.reference).
+OBS_LAYOUT: tuple[tuple[str, int, str, str, str], ...] = (
+    ("q", 6, "joint positions J1-J6 (motor feedback)", "rad (J2: m)", "-"),
+    ("qd", 6, "joint velocities J1-J6 (motor feedback)", "rad/s (J2: m/s)", "/ V_MAX of the joint"),
+    ("target_lead", 6, "joint target minus joint position, q_cmd - q", "rad (J2: m)", "-"),
+    ("goal_error", 6, "the camera's IK joint goal minus q", "rad (J2: m)", "-"),
+    ("point_error", 3, "the camera's cut point minus the TCP position (x, y, z, base frame)", "m", "-"),
+    ("axis_error", 3, "the camera's approach axis minus the tool axis (x, y, z)", "unit vector", "-"),
+    ("roll", 2, "sin, cos of 4x the signed roll error to the camera's stem direction", "-", "4x: the claws' 90 deg symmetry"),
+    ("camera", 2, "camera flags: this step's frame had a detection (1/0), age of the report", "-, steps", f"age: min(age, {MAX_AGE}) / {MAX_AGE}"),
+    *(
+        (f"clearance_{g}", 4, f"{g}: distance to the nearest seen branch, unit direction to it (x, y, z)", "m, -", f"distance / {CLEARANCE_MAX} m, capped at 1")
+        for g in CLEARANCE_GEOMS
+    ),
+    ("time_left", 1, "1 - steps / max_steps", "-", "-"),
+)
+OBS_DIM = sum(size for _, size, *_ in OBS_LAYOUT)
 
 
-@dataclass
-class Target:
-    """A cut pose in the base frame: point, approach axis, roll reference, and the IK joints."""
-
-    point: np.ndarray
-    approach: np.ndarray
-    roll_ref: np.ndarray
-    q: np.ndarray
-
-
-def pose_errors(g: np.ndarray, target: Target) -> tuple[float, float, float]:
-    """(position [m], axis [rad], roll [rad, mod 90 deg]) errors of TCP pose g against the target."""
-    pos = float(np.linalg.norm(g[:3, 3] - target.point))
-    axis = float(np.arccos(np.clip(g[:3, 2] @ target.approach, -1.0, 1.0)))
-    psi = np.arctan2(target.roll_ref @ g[:3, 1], target.roll_ref @ g[:3, 0])
-    roll = float(abs((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4))
-    return pos, axis, roll
-
-
-def roll_error_signed(g: np.ndarray, roll_ref: np.ndarray) -> float:
-    psi = np.arctan2(roll_ref @ g[:3, 1], roll_ref @ g[:3, 0])
-    return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+def obs_slice(name: str) -> slice:
+    """Indices of the named part of the observation (OBS_LAYOUT)."""
+    start = 0
+    for part, size, *_ in OBS_LAYOUT:
+        if part == name:
+            return slice(start, start + size)
+        start += size
+    raise ValueError(f"no observation part {name!r}, expected one of {[n for n, *_ in OBS_LAYOUT]}")
 
 
 class Observer:
@@ -50,25 +56,7 @@ class Observer:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles):
         self.model, self.data, self.handles = model, data, handles
-        self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "depth_camera")
         self.clear_geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in CLEARANCE_GEOMS])
-
-    def visible_branches(self, layout: Layout) -> np.ndarray:
-        """Wing geoms of the branches the camera sees (a ray to the branch centre or either end hits it)."""
-        m, d = self.model, self.data
-        cam = d.cam_xpos[self.cam_id].copy()
-        out = []
-        geomid = np.zeros(1, dtype=np.int32)
-        group = np.zeros(6, dtype=np.uint8)
-        group[GROUP_BRANCH] = 1
-        for b, br in enumerate(layout.branches):
-            wings = set(self.handles.branch_geoms[b])
-            for t in (0.15, 0.5, 0.85):
-                p = br.start + br.direction * br.length * t
-                if mujoco.mj_ray(m, d, cam, p - cam, group, 1, -1, geomid) >= 0 and int(geomid[0]) in wings:
-                    out.extend(self.handles.branch_geoms[b])
-                    break
-        return np.array(out, dtype=int)
 
     def clearances(self, visible: np.ndarray) -> np.ndarray:
         """Per arm link: distance to the nearest seen branch (capped) and the unit direction to it."""
@@ -99,7 +87,7 @@ class Observer:
         time_left: float,
         g: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The observation vector (float32, clipped to +-10); geom poses must be current for q.
+        """The observation vector (OBS_LAYOUT; float32, clipped to +-OBS_BOUND); geom poses must be current for q.
         `g` is the TCP pose at q if the caller has it already."""
         g = K.fk_unchecked(q) if g is None else g
         roll = roll_error_signed(g, cam.roll_ref)
@@ -113,9 +101,9 @@ class Observer:
                 cam.point - g[:3, 3],
                 cam.approach - g[:3, 2],
                 [np.sin(4 * roll), np.cos(4 * roll)],
-                [cam_valid, min(cam_age, 10) / 10],
+                [cam_valid, min(cam_age, MAX_AGE) / MAX_AGE],
                 clear,
                 [time_left],
             ]
         )
-        return np.clip(obs, -10, 10).astype(np.float32)
+        return np.clip(obs, -OBS_BOUND, OBS_BOUND).astype(np.float32)

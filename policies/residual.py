@@ -19,7 +19,7 @@ import numpy as np
 
 from envs.config import check_number
 from envs.observation import OBS_DIM
-from envs.robot import params as P
+from envs.task import OBS_BOUND, joint_target
 from policies.base import RobotView
 from policies.planner import CORNER_RULES, MAX_PLANS, RRTConnectPolicy
 
@@ -105,10 +105,10 @@ class ResidualComposer:
         q = self.view.q
         wp = self.planner.waypoint
         wp = self.view.q_cmd if wp is None else wp
-        parts = [obs, np.clip(wp - q, -10, 10), self.base]
+        parts = [obs, np.clip(wp - q, -OBS_BOUND, OBS_BOUND), self.base]
         if self.spec.lookahead:
             after = self.planner.waypoint_after
-            parts.insert(2, np.clip((wp if after is None else after) - q, -10, 10))
+            parts.insert(2, np.clip((wp if after is None else after) - q, -OBS_BOUND, OBS_BOUND))
         return np.concatenate(parts).astype(np.float32)
 
     def compose(self, residual: np.ndarray) -> np.ndarray:
@@ -120,7 +120,7 @@ class ResidualComposer:
         a = np.clip(self.base + self.spec.scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0)
         if self.spec.shield_margin > 0 and not np.array_equal(a, self.base):
             v = self.view
-            q_next = np.clip(v.q_cmd + a * v.step_size, P.JOINT_LOWER, P.JOINT_UPPER)
+            q_next = joint_target(v.q_cmd, a, v.step_size)  # the target the environment would set
             if not self.planner.keeps_clear(q_next, self.spec.shield_margin):
                 self.shielded += 1
                 return self.base.copy()

@@ -7,6 +7,7 @@ import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
 from envs.picking import JOINT_WEIGHT, DragonFruitPickEnv
+from envs.task import OBS_BOUND
 from policies.residual import ResidualComposer, ResidualSpec
 
 
@@ -33,7 +34,7 @@ class ResidualWrapper(gym.Wrapper):
         super().__init__(env)
         self.composer = ResidualComposer(spec, seed=seed)
         self.path_shaping, self.penalty = path_shaping, float(penalty)
-        self.observation_space = gym.spaces.Box(-10.0, 10.0, (spec.obs_dim,), np.float32)
+        self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (spec.obs_dim,), np.float32)
 
     def _to_go(self) -> float | None:
         path = self.composer.planner.path

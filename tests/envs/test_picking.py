@@ -26,7 +26,7 @@ def perfect_env(**kw) -> DragonFruitPickEnv:
 
 def scripted_action(env: DragonFruitPickEnv) -> np.ndarray:
     """Straight line in joint space toward the camera's IK goal, all joints in proportion."""
-    delta = env._cam.q - env.q_cmd
+    delta = env.camera_target.q - env.q_cmd
     scale = np.max(np.abs(delta) / env._step_size)
     return delta / env._step_size / max(scale, 1.0)
 
@@ -175,6 +175,8 @@ def test_nan_action_raises_and_out_of_range_is_clipped():
         ({"mix": {"none": 0.5, "heavy": 0.2}}, "sum to 0.7"),
         ({"action_step": (0.1,) * 5}, "action_step"),
         ({"vision": {"dropout": 2.0}}, r"vision.dropout.*\[0, 0.9\]"),
+        ({"vision": {"dropout_max": 1.5}}, r"vision.dropout_max.*\[0, 1\]"),
+        ({"reward": {"potential_joint": -0.5}}, r"reward.potential_joint.*\[0, 1000.0\]"),
         ({"speed": 3}, "unknown config field 'speed'"),
     ],
 )
@@ -223,3 +225,47 @@ def test_view_cli_writes_png_and_mp4(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert (tmp_path / "scene.png").stat().st_size > 10_000 and (tmp_path / "episode.mp4").stat().st_size > 10_000
     assert "heavy" in out.stdout
+
+
+def test_every_episode_attribute_exists_after_init_and_state_needs_a_reset():
+    env = DragonFruitPickEnv()
+    before = set(vars(env))
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(np.zeros(6))
+    for name in ("q_cmd", "scene", "true_target", "steps", "energy", "peak_torque", "contact_steps", "contact_unseen", "stem_hidden", "camera_target"):
+        with pytest.raises(RuntimeError, match=rf"call reset\(\) before reading {name}"):
+            getattr(env, name)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.seen_layout()
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    env.privileged_observation()
+    gym_own = {"_np_random", "_np_random_seed"}  # gymnasium.Env sets its generator on the first reset
+    assert set(vars(env)) - gym_own == before, set(vars(env)) ^ before  # reset and step add no attribute of ours
+
+
+def test_potential_weights_come_from_the_config():
+    env = perfect_env()
+    scene = clear_scene(env)
+    env.reset(seed=0, options={"scene": scene})
+    phi = env._phi()
+    heavy = perfect_env(reward=dataclasses.replace(env.config.reward, potential_position=4.0, potential_axis=0.6, potential_roll=0.6, potential_joint=1.0))
+    heavy.reset(seed=0, options={"scene": scene})
+    assert phi < 0 and heavy._phi() == pytest.approx(2 * phi, rel=1e-12)
+
+
+def test_camera_dropout_grows_with_occlusion_up_to_its_cap():
+    env = DragonFruitPickEnv(PickConfig(vision=VisionConfig(dropout=0.3, dropout_occlusion_gain=2.0, dropout_max=0.5)))
+    env.reset(seed=0)
+    cam, rng = env.camera, np.random.default_rng(0)
+
+    def rate(view):
+        drops = 0
+        for _ in range(2000):
+            cam.step(rng, view)
+            drops += cam.valid == 0.0
+        return drops / 2000
+
+    assert abs(rate(0.0) - 0.3) < 0.04 and abs(rate(1.0) - 0.5) < 0.04  # 0.3 * 3 = 0.9, capped at 0.5
+    assert cam.age == 0 or cam.valid == 0.0

@@ -1,0 +1,41 @@
+"""The cut pose (`Target`: point, approach axis, roll reference, IK joints) and a TCP pose's errors
+against it. The success test (envs.task) and the observation (envs.observation) read them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+
+@dataclass
+class Target:
+    """A cut pose in the base frame: point, approach axis, roll reference, and the IK joints."""
+
+    point: np.ndarray
+    approach: np.ndarray
+    roll_ref: np.ndarray
+    q: np.ndarray
+
+
+class PoseErrors(NamedTuple):
+    """A TCP pose's errors against a cut pose: position [m], axis [rad], roll [rad, mod 90 deg]."""
+
+    position: float
+    axis: float
+    roll: float
+
+
+def pose_errors(g: np.ndarray, target: Target) -> PoseErrors:
+    """(position [m], axis [rad], roll [rad, mod 90 deg]) errors of TCP pose g against the target."""
+    pos = float(np.linalg.norm(g[:3, 3] - target.point))
+    axis = float(np.arccos(np.clip(g[:3, 2] @ target.approach, -1.0, 1.0)))
+    roll = abs(roll_error_signed(g, target.roll_ref))
+    return PoseErrors(pos, axis, roll)
+
+
+def roll_error_signed(g: np.ndarray, roll_ref: np.ndarray) -> float:
+    """Signed roll [rad] of the claws about the tool axis from the roll reference, in [-45, 45) deg."""
+    psi = np.arctan2(roll_ref @ g[:3, 1], roll_ref @ g[:3, 0])
+    return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)

@@ -1,0 +1,66 @@
+"""DragonFruitPick-v0 keeps its behaviour: a few episodes (random actions and the scripted policy)
+replay the values recorded on the commit before issue 13's refactor (data/v0_golden.json, written
+by `digests()` on that commit). The tolerance only absorbs last-bit differences between machines;
+on the recording machine the values were equal to the bit."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+GOLDEN = Path(__file__).resolve().parent / "data" / "v0_golden.json"
+INFO_FLOATS = ("occlusion", "position_error", "axis_error", "roll_error", "energy", "time")
+INFO_FLAGS = ("is_success", "collision", "hard_collision", "contact_steps", "contact_unseen", "camera_valid", "occlusion_bucket")
+
+
+def _episode(env, seed, act, steps, on_reset=None):
+    obs, info = env.reset(seed=seed)
+    if on_reset is not None:
+        on_reset(env)
+    rec = {"obs": [obs.tolist()], "reward": [], "info": []}
+    for t in range(steps):
+        obs, r, term, trunc, info = env.step(act(obs, t))
+        rec["reward"].append(r)
+        if t % 5 == 4 or term or trunc:
+            rec["obs"].append(obs.tolist())
+        rec["info"].append([float(info[k]) for k in INFO_FLOATS] + [info[k] for k in INFO_FLAGS] + [info["peak_torque"].tolist()])
+        if term or trunc:
+            break
+    return rec
+
+
+def digests() -> dict:
+    """What the golden file holds: 3 random-action episodes and 3 scripted ones (only public API)."""
+    import envs  # noqa: F401
+    from envs.config import PickConfig
+    from envs.picking import DragonFruitPickEnv
+    from policies.registry import make_policy
+
+    out = {}
+    env = DragonFruitPickEnv()
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(500 + seed)
+        out[f"random_{seed}"] = _episode(env, seed, lambda obs, t: rng.uniform(-1.2, 1.2, 6), 25)
+    env = DragonFruitPickEnv(PickConfig(mix="heavy"))
+    pol = make_policy("scripted")
+    for seed in (3, 4):
+        out[f"scripted_heavy_{seed}"] = _episode(env, seed, lambda obs, t: pol.act(obs), 150, on_reset=pol.reset)
+    env = DragonFruitPickEnv(PickConfig(mix="clear"))
+    out["scripted_clear_5"] = _episode(env, 5, lambda obs, t: pol.act(obs), 150, on_reset=pol.reset)
+    return out
+
+
+def test_v0_replays_the_recorded_values():
+    golden = json.loads(GOLDEN.read_text())
+    got = json.loads(json.dumps(digests()))
+    assert sorted(got) == sorted(golden)
+    for name, rec in golden.items():
+        g = got[name]
+        assert len(g["reward"]) == len(rec["reward"]), name
+        np.testing.assert_allclose(g["reward"], rec["reward"], rtol=1e-7, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(np.array(g["obs"]), np.array(rec["obs"]), rtol=1e-6, atol=1e-7, err_msg=name)
+        for a, b in zip(g["info"], rec["info"]):
+            n = len(INFO_FLOATS)
+            np.testing.assert_allclose(a[:n], b[:n], rtol=1e-7, atol=1e-9, err_msg=name)
+            assert a[n:-1] == b[n:-1], name
+            np.testing.assert_allclose(a[-1], b[-1], rtol=1e-7, atol=1e-9, err_msg=name)
