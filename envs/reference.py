@@ -1,0 +1,203 @@
+"""The environment's reference, generated from the code: observation (OBS_LAYOUT), action, reward
+terms and weights, episode end, info keys, every config field with its default and comment, reset
+options and the version history. It is DragonFruitPickEnv's class docstring and docs/env.md;
+tests/envs/test_reference.py fails when either drifts from what this generates.
+
+    python -m envs.reference --write     rewrite docs/env.md and the class docstring
+    python -m envs.reference --check     exit 1 if either differs
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import re
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+from envs import ENV_ID
+from envs.config import DEG, PickConfig, RewardConfig, VisionConfig
+from envs.observation import OBS_DIM, OBS_LAYOUT
+from envs.picking import INFO_KEYS, JOINT_WEIGHT, REWARD_TERMS
+from envs.robot import params as P
+from envs.task import OBS_BOUND, RESET_OPTIONS
+
+ROOT = Path(__file__).resolve().parent.parent
+DOC_PATH = ROOT / "docs" / "env.md"
+ENV_SOURCE = Path(__file__).resolve().parent / "picking.py"
+SUMMARY = f"{ENV_ID}: reach the fruit's V-cut pose past randomized occluding branches."
+#: The joints in the paper's order (DESIGN.md, The robot).
+JOINTS = ("base yaw (z)", "lift (prismatic, z)", "roll of the arm", "shoulder pitch", "elbow pitch", "cutter roll (tool axis)")
+#: (version, what changed)
+VERSIONS = (("v0", "first version: the observation of OBS_LAYOUT, the rewards and the success test above."),)
+_FIELD = re.compile(r"^    (\w+): [^=]+?=\s*(.+?)(?:\s+#\s*(.*))?$")
+
+
+def _table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    return out + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+
+
+def _num(x: object) -> str:
+    if isinstance(x, float):
+        return f"{x:.6g}"
+    if isinstance(x, tuple):
+        return "(" + ", ".join(_num(v) for v in x) + ")"
+    return repr(x) if isinstance(x, str) else str(x)
+
+
+def field_docs(cls: type) -> dict[str, tuple[str, str]]:
+    """Per dataclass field: (default as written in the source, its comment: the `#:` lines above
+    and the trailing `#` one). A field without a comment is a ValueError naming it."""
+    out: dict[str, tuple[str, str]] = {}
+    pending: list[str] = []
+    for line in textwrap.dedent(inspect.getsource(cls)).splitlines():
+        s = line.strip()
+        if s.startswith("#:"):
+            pending.append(s[2:].strip())
+            continue
+        m = _FIELD.match(line)
+        if m:
+            name, expr, trailing = m.groups()
+            out[name] = (expr, " ".join(pending + ([trailing] if trailing else [])))
+        pending = [] if not s.startswith("#") else pending
+    for f in dataclasses.fields(cls):
+        if f.name not in out or not out[f.name][1]:
+            raise ValueError(f"config field {cls.__name__}.{f.name} has no comment: the reference needs one")
+    return out
+
+
+def _config_rows(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
+    docs, default = field_docs(cls), cls()
+    rows = []
+    for f in dataclasses.fields(cls):
+        expr, text = docs[f.name]
+        value = getattr(default, f.name)
+        if dataclasses.is_dataclass(value):
+            rows.append((f"`{prefix}{f.name}`", f"`{type(value).__name__}()`", text))
+            continue
+        shown = _num(value)
+        if "DEG" in expr:
+            shown = f"{expr} = {value:.6g}"
+            assert np.isclose(value, eval(expr, {"DEG": DEG}))  # noqa: S307 (our own source)
+        rows.append((f"`{prefix}{f.name}`", f"`{shown}`", text))
+    return rows
+
+
+def reference() -> str:
+    """The reference text: the class docstring of DragonFruitPickEnv, and docs/env.md's body."""
+    cfg, w = PickConfig(), RewardConfig()
+    L = [SUMMARY, ""]
+    L += ["## Action Space", ""]
+    L += [
+        f"`Box(-1, 1, ({P.N_JOINTS},), float32)`: a step of the joint target per control period (`control_dt` = {cfg.control_dt} s).",
+        "envs.task.joint_target: q_cmd = clip(q_cmd + clip(a, -1, 1) * action_step,",
+        "joint range). Values outside [-1, 1] are clipped; a non-finite value is a ValueError naming the joint.",
+        "The lower controller runs to q_cmd with the trapezoid motion law.",
+        "",
+    ]
+    rows = []
+    for j, (name, what) in enumerate(zip(P.JOINT_NAMES, JOINTS)):
+        unit = "m" if P.PRISMATIC[j] else "rad"
+        rows.append((str(j), f"{name.upper()} {what}", "-1", "1", f"{cfg.action_step[j]:g} {unit}", f"{P.JOINT_LOWER[j]:.4g} .. {P.JOINT_UPPER[j]:.4g} {unit}"))
+    L += _table(("Num", "Joint target step of", "Min", "Max", "Step at 1 (`action_step`)", "Joint range"), rows) + [""]
+    L += ["## Observation Space", "", f"`Box(-{OBS_BOUND:g}, {OBS_BOUND:g}, ({OBS_DIM},), float32)` (envs.task.OBS_BOUND; values are clipped to it).", ""]
+    L += ["Only what the real robot knows; envs.observation.OBS_LAYOUT, `obs_slice(name)` gives the indices.", ""]
+    rows, i = [], 0
+    for name, size, meaning, unit, scaling in OBS_LAYOUT:
+        rows.append((f"{i}" if size == 1 else f"{i}-{i + size - 1}", f"`{name}`", meaning, unit, scaling))
+        i += size
+    L += _table(("Num", "Name", "Observation", "Unit", "Scaling"), rows) + [""]
+    L += ["## Rewards", "", "The reward is the plain sum of the terms (`info['reward_terms']`); weights are `RewardConfig` fields.", ""]
+    L += _table(("Term", "Weight (default)", "Paid"), [(f"`{t}`", f"`reward.{f}` = {getattr(w, f):g}", when) for t, f, when in REWARD_TERMS]) + [""]
+    L += [
+        "Progress potential: phi = -(potential_position * position error [m] + potential_axis * axis error [rad]",
+        f"+ potential_roll * roll error [rad] + potential_joint * |(q - q_goal) * JOINT_WEIGHT|), JOINT_WEIGHT = {_num(tuple(JOINT_WEIGHT.tolist()))},",
+        f"defaults {w.potential_position:g} / {w.potential_axis:g} / {w.potential_roll:g} / {w.potential_joint:g}, against the true cut pose and its IK joints.",
+        "",
+    ]
+    L += ["## Episode End", "", "### Termination", ""]
+    L += [
+        "Success (envs.task.is_success, checked after each control period): the TCP within `position_tolerance`,",
+        "`axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a",
+        "hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).",
+        "",
+        "### Truncation",
+        "",
+        f"After `max_steps` = {cfg.max_steps} steps ({cfg.max_steps * cfg.control_dt:g} s) without termination.",
+        "",
+    ]
+    L += ["## Info", "", "reset() and step() return the same keys.", ""]
+    L += _table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in INFO_KEYS]) + [""]
+    L += ["## Arguments", "", "`DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from", "YAML); unknown fields and values out of range are ValueErrors naming the field. Angles in rad, lengths in m, times in s.", ""]
+    rows = _config_rows(PickConfig) + _config_rows(VisionConfig, "vision.") + _config_rows(RewardConfig, "reward.")
+    L += _table(("Field", "Default", "Meaning"), rows) + [""]
+    L += ["## Reset Options", "", "`reset(seed=..., options={...})`; an unknown key is a ValueError. envs.task.World.reset draws the episode.", ""]
+    L += _table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in RESET_OPTIONS]) + [""]
+    L += ["Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() is a RuntimeError.", ""]
+    L += ["## Version History", ""] + [f"* {v}: {text}" for v, text in VERSIONS]
+    return "\n".join(L)
+
+
+def markdown() -> str:
+    """docs/env.md: a title and the reference."""
+    head = [f"# {ENV_ID}", "", "<!-- generated by `python -m envs.reference --write` from the code; tests/envs/test_reference.py checks it -->", ""]
+    return "\n".join(head) + "\n" + reference().split("\n", 2)[2] + "\n"
+
+
+def docstring_source(text: str) -> str:
+    """The class docstring as it stands in picking.py (indented, between triple quotes)."""
+    if '"""' in text or "\\" in text:
+        raise ValueError("the reference cannot hold triple quotes or backslashes")
+    body = "\n".join(("    " + line) if line else "" for line in text.split("\n")[1:])
+    return f'    """{text.split(chr(10))[0]}\n{body}\n    """'
+
+
+_DOCSTRING = re.compile(r'(class DragonFruitPickEnv\(gym\.Env\):\n)    """.*?"""', re.S)
+
+
+def write_docstring(path: Path = ENV_SOURCE) -> bool:
+    """Rewrite DragonFruitPickEnv's class docstring in place; True if it changed."""
+    src = path.read_text()
+    new, n = _DOCSTRING.subn(lambda m: m.group(1) + docstring_source(reference()), src)
+    if n != 1:
+        raise ValueError(f"{path}: found {n} DragonFruitPickEnv class docstrings, expected 1")
+    if new != src:
+        path.write_text(new)
+    return new != src
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: --write rewrites docs/env.md and the docstring, --check compares, --out writes the Markdown there."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, help="write the Markdown reference to this file")
+    ap.add_argument("--write", action="store_true", help=f"rewrite {DOC_PATH.relative_to(ROOT)} and the class docstring")
+    ap.add_argument("--check", action="store_true", help="exit 1 if docs/env.md or the class docstring differ from the code")
+    args = ap.parse_args(argv)
+    if args.check:
+        from envs.picking import DragonFruitPickEnv
+
+        stale = [str(DOC_PATH)] if not DOC_PATH.exists() or DOC_PATH.read_text() != markdown() else []
+        if inspect.cleandoc(DragonFruitPickEnv.__doc__ or "") != reference():
+            stale.append(f"{ENV_SOURCE} (DragonFruitPickEnv docstring)")
+        for s in stale:
+            print(f"stale: {s} (run python -m envs.reference --write)")
+        return 1 if stale else 0
+    if args.write:
+        DOC_PATH.write_text(markdown())
+        changed = write_docstring()
+        print(f"wrote {DOC_PATH}" + (f"; rewrote the docstring in {ENV_SOURCE}" if changed else ""))
+    if args.out:
+        args.out.write_text(markdown())
+        print(f"wrote {args.out}")
+    if not (args.write or args.out or args.check):
+        print(markdown(), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
