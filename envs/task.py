@@ -105,6 +105,11 @@ def at_cut_pose(errors: PoseErrors | Sequence[float] | Mapping[str, float], conf
     return bool(pos <= config.position_tolerance and axis <= config.axis_tolerance and roll <= config.roll_tolerance)
 
 
+def tolerances(config: PickConfig) -> dict[str, float]:
+    """The cut pose's tolerances by error name (position [m], axis and roll [rad]), for reports."""
+    return {"position": config.position_tolerance, "axis": config.axis_tolerance, "roll": config.roll_tolerance}
+
+
 def is_success(
     errors: PoseErrors | Sequence[float] | Mapping[str, float], config: PickConfig, *, contact: bool, hard_contact: bool = False
 ) -> bool:

@@ -145,15 +145,7 @@ class EpisodeRunner:
         arr = ctrl.record.arrays()
         p1_energy, p1_peak = np.abs(arr["power"]).sum(0) * ctrl.dt, np.abs(arr["tau"]).max(0)
         ctrl.record = type(ctrl.record)()
-        arm = env.handles.is_arm_geom
-        data = env.data
-
-        def touching() -> bool:
-            for i in range(data.ncon):
-                c = data.contact[i]
-                if arm[c.geom1] != arm[c.geom2]:
-                    return True
-            return False
+        touching = env.contacts.touching  # any arm-versus-world contact (envs.task)
 
         def move(targets: list[np.ndarray]) -> StageRecord:
             motion = total = 0.0

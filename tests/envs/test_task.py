@@ -34,15 +34,10 @@ CONTRACT_ONLY = {
     "contact force": (r"\bmj_contactForce\b", set()),
     "arm-geom mask": (r"\.is_arm_geom\b", {"envs/scene/orchard.py"}),
 }
-#: Files that still keep their own copy until the lead wires them to envs.task (issue 13): the
-#: emulator (_check_target, at_target, _on_contact), the adapter (summary's reached) and the
-#: runner's picking cycle (_cycle.touching). Empty it as they are wired; an entry that no longer
-#: needs its exemption fails the test, so the list cannot go stale.
-PENDING_WIRING = {
-    "policies/deploy/emulator.py": {"tolerance fields", "contact force", "arm-geom mask"},
-    "policies/deploy/adapter.py": {"tolerance fields"},
-    "eval/runner.py": {"arm-geom mask"},
-}
+#: Files that may still keep their own copy while being wired to envs.task: none (the emulator, the
+#: adapter and the runner's picking cycle call the contract). An entry that no longer needs its
+#: exemption fails the test, so the list cannot go stale.
+PENDING_WIRING: dict[str, set[str]] = {}
 
 
 def _sources():

@@ -24,12 +24,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from envs.config import PickConfig, VisionConfig
-from envs.observation import Target, pose_errors
-from envs.robot import kinematics as K
+from envs.target import Target
+from envs.task import World, at_cut_pose, is_success, pose_errors_at
 from envs.robot import params as P
 from envs.robot.trapezoid import Segment, plan
 from policies.deploy import protocol as p
@@ -54,29 +53,25 @@ class Emulator:
     a context manager; `port` is the path the host opens."""
 
     def __init__(self, config: EmulatorConfig | None = None, **overrides: Any) -> None:
-        from envs.picking import DragonFruitPickEnv
-
         cfg = config if config is not None else EmulatorConfig()
         if overrides:
             cfg = EmulatorConfig(**{**asdict(cfg), **overrides})
         self.cfg = cfg.validate()
         vision = VisionConfig.perfect() if cfg.vision == "perfect" else VisionConfig()
         self.pick = PickConfig(mix=cfg.mix, vision=vision).validate()
-        # The environment's own scene construction (load_scene_model, SceneHandles, SceneSampler):
-        # the scene and the camera's report equal DragonFruitPickEnv.reset(seed=scene_seed)'s.
-        self._env = env = DragonFruitPickEnv(self.pick)
-        env.reset(seed=cfg.scene_seed)
-        self.scene = env.scene
-        self.model, self.data, self.handles = env.model, env.data, env.handles
-        self.ctrl = env.controller
+        # The environment's own episode world (envs.task.World): the scene and the camera's report
+        # equal DragonFruitPickEnv.reset(seed=scene_seed)'s.
+        self.world = world = World.for_seed(self.pick, cfg.scene_seed)
+        assert world.episode is not None and world.camera.report is not None
+        self.scene = world.episode.scene
+        self.model, self.data, self.handles = world.model, world.data, world.handles
+        self.ctrl = world.controller
         self.dt = float(self.model.opt.timestep)
         self.tick = float(self.ctrl.tick)
-        cam = env.camera_target
+        cam = world.camera.report
         self.camera_target = Target(*(np.array(x, float) for x in (cam.point, cam.approach, cam.roll_ref, cam.q)))
-        self.seen_layout = env.seen_layout()
-        self.true_target = Target(self.scene.cut_point, self.scene.approach, self.scene.roll_ref, self.scene.q_goal.copy())
-        self._is_arm = self.handles.is_arm_geom
-        self._force = np.zeros(6)
+        self.seen_layout = world.episode.seen_layout()
+        self.true_target = world.episode.true_target
         self._ctrl_steps = int(round(self.pick.control_dt / self.dt))
         # pty
         self._master, self._slave = os.openpty()
@@ -120,6 +115,7 @@ class Emulator:
         self.reached_at: float | None = None
         self.first_contact_at: float | None = None
         self.hard_contact_at: float | None = None
+        self.unseen_contact_at: float | None = None  # first contact with a branch the camera missed
         self._contact_window = False
         self.energy = np.zeros(N_JOINTS)
         self.peak_torque = np.zeros(N_JOINTS)
@@ -313,16 +309,15 @@ class Emulator:
         self._monitor(n)
 
     def _on_contact(self) -> bool:
-        """After a physics step with contacts: the arm touching the world (as the environment checks)."""
-        d = self.data
-        arm = self._is_arm
-        pairs = np.flatnonzero(arm[d.contact.geom1] != arm[d.contact.geom2])
-        if len(pairs) == 0:
+        """After a physics step with contacts: the arm touching the world, classified as the
+        environment classifies it (envs.task.ArmContacts)."""
+        c = self.world.contacts.classify()
+        if c is None:
             return False
-        for i in pairs:
-            mujoco.mj_contactForce(self.model, d, int(i), self._force)
-            if self._force[0] > self.pick.hard_contact_force and self.hard_contact_at is None:
-                self.hard_contact_at = self.sim_time
+        if c.hard and self.hard_contact_at is None:
+            self.hard_contact_at = self.sim_time
+        if c.unseen and self.unseen_contact_at is None:
+            self.unseen_contact_at = self.sim_time
         self._contact_window = True
         if self.first_contact_at is None:
             self.first_contact_at = self.sim_time
@@ -360,9 +355,7 @@ class Emulator:
         """The environment's success test on its control grid: the true cut pose within the
         tolerances, no contact during the last control period, no hard contact before."""
         if self.reached_at is None and self.hard_contact_at is None:
-            pos, axis, roll = pose_errors(K.fk_unchecked(self.ctrl.q), self.true_target)
-            pk = self.pick
-            if pos <= pk.position_tolerance and axis <= pk.axis_tolerance and roll <= pk.roll_tolerance and not self._contact_window:
+            if is_success(pose_errors_at(self.ctrl.q, self.true_target), self.pick, contact=self._contact_window):
                 self.reached_at = self.elapsed
         self._contact_window = False
 
@@ -600,13 +593,11 @@ class Emulator:
     # --- results ----------------------------------------------------------------------------------
     def pose_errors(self) -> dict[str, float]:
         """The measured TCP against the true cut pose: position [m], axis and roll [rad]."""
-        pos, axis, roll = pose_errors(K.fk_unchecked(self.ctrl.q), self.true_target)
-        return {"position": pos, "axis": axis, "roll": roll}
+        return pose_errors_at(self.ctrl.q, self.true_target)._asdict()
 
     def at_target(self) -> bool:
         """The final TCP at the true V-cut pose within the environment's tolerances."""
-        e, pk = self.pose_errors(), self.pick
-        return e["position"] <= pk.position_tolerance and e["axis"] <= pk.axis_tolerance and e["roll"] <= pk.roll_tolerance
+        return at_cut_pose(pose_errors_at(self.ctrl.q, self.true_target), self.pick)
 
     def success(self, time_limit: float | None = None) -> bool:
         """As the environment counts it: the pose reached on its control grid, before any hard

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from envs.jsonable import jsonable
+from envs.task import tolerances
 from envs.robot.trapezoid import Segment
 from policies.deploy.camera_report import target_to_dict
 
@@ -65,12 +66,13 @@ def run_report(em: Emulator) -> dict[str, Any]:
         "target": {
             "reached": em.at_target(),
             "final_errors": err,
-            "tolerances": {"position": pk.position_tolerance, "axis": pk.axis_tolerance, "roll": pk.roll_tolerance},
+            "tolerances": tolerances(pk),
             "reached_at": em.reached_at,
             "success": em.success(pk.max_steps * pk.control_dt),
             "contact": em.first_contact_at is not None,
             "first_contact_at": em.first_contact_at,
             "hard_contact_at": em.hard_contact_at,
+            "unseen_contact_at": em.unseen_contact_at,
             "true_target": target_to_dict(em.true_target),
             "camera_target": target_to_dict(em.camera_target),
         },

@@ -23,8 +23,9 @@ import mujoco
 import numpy as np
 
 from envs.jsonable import jsonable as _jsonable
-from envs.observation import Observer, Target, pose_errors
-from envs.robot import kinematics as K
+from envs.observation import Observer
+from envs.target import Target
+from envs.task import at_cut_pose, joint_target_step, pose_errors_at
 from envs.robot import params as P
 from envs.robot.model import joint_ids
 from envs.scene.orchard import Layout, SceneHandles, load_scene_model
@@ -326,13 +327,12 @@ class Adapter:
             self._event("nonfinite_action", action=_jsonable(np.asarray(action, dtype=object).tolist()) if _listable(action) else repr(action))
             self._command_stop("non-finite action")
             return
-        a_c = np.clip(a, -1.0, 1.0)
-        if np.any(a_c != a):
-            self._event("action_clamp", joints=joint_list(a_c != a), action=a.tolist())
-        raw = self._q_cmd + a_c * self._step_size
-        q_env = np.clip(raw, P.JOINT_LOWER, P.JOINT_UPPER)  # the environment's update
-        target, clipped = self.gate.clamp_target(q_env)
-        clipped |= q_env != raw
+        update = joint_target_step(self._q_cmd, a, self._step_size)  # the environment's update (envs.task)
+        if np.any(update.action_clipped):
+            self._event("action_clamp", joints=joint_list(update.action_clipped), action=a.tolist())
+        raw = update.raw
+        target, clipped = self.gate.clamp_target(update.q_cmd)
+        clipped |= update.range_clipped
         if np.any(clipped):
             self._event("position_clamp", joints=joint_list(clipped), requested=raw[clipped].tolist(), sent=target[clipped].tolist())
         self._q_cmd = target
@@ -423,8 +423,7 @@ class Adapter:
         """Pose errors of the measured TCP against the camera's target (what the host can know)."""
         if self.info is None:
             return None
-        pos, axis, roll = pose_errors(K.fk_unchecked(self._q), self.info.target)
-        return {"position": pos, "axis": axis, "roll": roll}
+        return pose_errors_at(self._q, self.info.target)._asdict()
 
     def summary(self, ended: str = "", wall: float = 0.0) -> dict[str, Any]:
         """The run's summary (counters, events, timings, final state, the link's statistics) as JSON-ready data."""
@@ -432,7 +431,7 @@ class Adapter:
         ot = np.array(self.obs_times) if self.obs_times else np.zeros(1)
         err = self.estimate_errors()
         pk = self.pick
-        reached = err is not None and err["position"] <= pk.position_tolerance and err["axis"] <= pk.axis_tolerance and err["roll"] <= pk.roll_tolerance
+        reached = err is not None and at_cut_pose(err, pk)
         return {
             "policy": getattr(self.policy, "name", type(self.policy).__name__),
             "ended": ended,
