@@ -52,15 +52,34 @@ _seed = _int_at_least("seed", 0)
 def build_parser() -> argparse.ArgumentParser:
     from envs.scene.sampler import MIXES
 
-    p = _Parser(prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p = _Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n\n", 1)[1],
+    )
     p.add_argument("--policy", help="policy: scripted, rrt_connect, a zoo name or a path to a .npz policy file")
     p.add_argument("--compare", metavar="A,B,C", help="comma-separated policies to run on the same seeds, side by side")
     p.add_argument("--episodes", type=_positive_int("episodes"), default=100, help="episodes per policy (default 100)")
     p.add_argument("--seed", type=_seed, default=0, help="run seed S; episode i uses env seed S*100003+i (default 0)")
     p.add_argument("--out", type=Path, default=Path("runs/eval"), help="output directory (default runs/eval)")
-    p.add_argument("--mix", default="default", metavar="|".join(MIXES), help="occlusion mix of the scenes (default: default, the paper's 75/25 field mix)")
-    p.add_argument("--workers", type=_positive_int("workers"), default=None, help=f"processes (default: all cores, {os.cpu_count()}); 1 runs in this process")
-    p.add_argument("--cycle", action="store_true", help="after a successful approach run the paper's cut, place (p2) and reset (p3) and report the cycle")
+    p.add_argument(
+        "--mix",
+        default="default",
+        metavar="|".join(MIXES),
+        help="occlusion mix of the scenes (default: default, the paper's 75/25 field mix)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_positive_int("workers"),
+        default=None,
+        help=f"processes (default: all cores, {os.cpu_count()}); 1 runs in this process",
+    )
+    p.add_argument(
+        "--cycle",
+        action="store_true",
+        help="after a successful approach run the paper's cut, place (p2) and reset (p3) and report the cycle",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -101,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
             print_summary(json.loads((args.out / lab / "results.json").read_text()))
         print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'} and one directory per policy")
     else:
-        res = runner.evaluate(specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress)
+        res = runner.evaluate(
+            specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress
+        )
         print_summary(res)
         print(f"wrote {args.out / 'results.json'}, {args.out / 'summary.md'}, {args.out / 'success_vs_occlusion.png'}")
     return 0

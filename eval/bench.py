@@ -1,6 +1,6 @@
 """`make bench`: every benchmark, each printing ratios against a reference measured in the same run.
 
-    .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner]
+.venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner]
 """
 
 from __future__ import annotations
@@ -22,7 +22,13 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown benchmark {name!r}, expected one of {BENCHES}")
         print(f"\n== {name} ==", flush=True)
         mod = importlib.import_module(f"eval.benchmarks.{name}")
-        quick = {"robot": ["--quick"], "trapezoid": ["--quick"], "env": ["--steps", "500"], "vecenv": ["--steps", "2048"], "planner": ["--scenes", "10"]}
+        quick = {
+            "robot": ["--quick"],
+            "trapezoid": ["--quick"],
+            "env": ["--steps", "500"],
+            "vecenv": ["--steps", "2048"],
+            "planner": ["--scenes", "10"],
+        }
         mod.main(quick.get(name, []) if args.quick else [])
     return 0
 

@@ -55,7 +55,17 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
 
     pick = PickConfig(mix=mix).validate()
     limit = pick.max_steps * pick.control_dt
-    em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency, fault_seed=seed))
+    em = Emulator(
+        EmulatorConfig(
+            scene_seed=seed,
+            mix=mix,
+            time_scale=time_scale,
+            corrupt=corrupt,
+            drop=drop,
+            latency=latency,
+            fault_seed=seed,
+        )
+    )
     error = None
     summary: dict[str, Any] = {}
     old_switch = sys.getswitchinterval()
@@ -259,19 +269,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability on the pty")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability on the pty")
     ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
-    ap.add_argument("--noisy", type=int, default=0, metavar="N", help=f"also run the first N scenes on a noisy line {NOISY}")
-    ap.add_argument("--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)")
+    ap.add_argument(
+        "--noisy", type=int, default=0, metavar="N", help=f"also run the first N scenes on a noisy line {NOISY}"
+    )
+    ap.add_argument(
+        "--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)"
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output prefix (default {DEFAULT_OUT})")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.scenes < 1 or not 0 <= args.noisy <= args.scenes:
-        print(f"error: need --scenes >= 1 and 0 <= --noisy <= --scenes, got {args.scenes} and {args.noisy}", file=sys.stderr)
+        print(
+            f"error: need --scenes >= 1 and 0 <= --noisy <= --scenes, got {args.scenes} and {args.noisy}",
+            file=sys.stderr,
+        )
         return 2
     try:
         res = check(args.policy, args.scenes, args.seed, args.mix, args.time_scale, args.corrupt, args.drop, args.latency,
                     progress=not args.no_progress, retries=args.retries)  # fmt: skip
         if args.noisy:
-            res["noisy"] = check(args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress)
+            res["noisy"] = check(
+                args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress
+            )
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2

@@ -20,10 +20,16 @@ class PolicyFileError(ValueError):
     """A policy file that is missing pieces, has the wrong shapes, or is not a policy file at all."""
 
 
-def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], obs_mean, obs_var, meta: dict[str, Any]) -> Path:
+def save_policy(
+    path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], obs_mean, obs_var, meta: dict[str, Any]
+) -> Path:
     """Write weights [(W (out, in), b (out,)), ...], the normalization and a JSON header to `path`."""
     meta = {"format": FORMAT, **meta}
-    arrays = {"meta": np.array(json.dumps(meta)), "obs_mean": np.asarray(obs_mean, np.float64), "obs_var": np.asarray(obs_var, np.float64)}
+    arrays = {
+        "meta": np.array(json.dumps(meta)),
+        "obs_mean": np.asarray(obs_mean, np.float64),
+        "obs_var": np.asarray(obs_var, np.float64),
+    }
     for i, (W, b) in enumerate(layers):
         arrays[f"W{i}"] = np.asarray(W, np.float32)
         arrays[f"b{i}"] = np.asarray(b, np.float32)
@@ -82,9 +88,20 @@ def _read(path: Path) -> tuple[dict[str, Any], MLP]:
             raise PolicyFileError(f"{path}: layer shapes do not chain ({W.shape} -> {W2.shape})")
     if layers[-1][0].shape[0] != 6:
         raise PolicyFileError(f"{path}: output size {layers[-1][0].shape[0]}, expected 6 joint actions")
-    if not all(np.all(np.isfinite(a)) for W, b in layers for a in (W, b)) or not np.all(np.isfinite(mean)) or np.any(var < 0):
+    if (
+        not all(np.all(np.isfinite(a)) for W, b in layers for a in (W, b))
+        or not np.all(np.isfinite(mean))
+        or np.any(var < 0)
+    ):
         raise PolicyFileError(f"{path}: non-finite weights or normalization")
-    mlp = MLP(layers, mean, var, float(meta.get("clip_obs", 10.0)), float(meta.get("epsilon", 1e-8)), meta.get("activation", "tanh"))
+    mlp = MLP(
+        layers,
+        mean,
+        var,
+        float(meta.get("clip_obs", 10.0)),
+        float(meta.get("epsilon", 1e-8)),
+        meta.get("activation", "tanh"),
+    )
     return meta, mlp
 
 

@@ -195,7 +195,10 @@ class RRTConnectPolicy:
     def _best_plan(self, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray] | None:
         """The fastest of `plans` paths. The first run stops at max_checks counted from the episode's
         start (the baseline's rule); each further run gets max_checks of its own."""
-        paths = [self._plan(start, goal, self.max_checks if k == 0 else self._checks + self.max_checks) for k in range(self.plans)]
+        paths = [
+            self._plan(start, goal, self.max_checks if k == 0 else self._checks + self.max_checks)
+            for k in range(self.plans)
+        ]
         paths = [p for p in paths if p is not None]
         return min(paths, key=path_time) if paths else None
 
@@ -219,7 +222,9 @@ class RRTConnectPolicy:
         if not ss.solve(stop) or not ss.haveExactSolutionPath():
             return None
         budget = self._checks + SIMPLIFY_CHECKS
-        ss.simplifySolution(ob.PlannerTerminationCondition(lambda: self._checks > budget or time.perf_counter() > deadline))
+        ss.simplifySolution(
+            ob.PlannerTerminationCondition(lambda: self._checks > budget or time.perf_counter() > deadline)
+        )
         p = ss.getSolutionPath()
         return [np.array([p.getState(i)[j] for j in range(6)]) for i in range(p.getStateCount())]
 
@@ -251,4 +256,3 @@ class RRTConnectPolicy:
 
     def stats(self) -> dict[str, Any]:
         return dict(self._stats)
-

@@ -84,7 +84,9 @@ def _load_file(path: Path) -> Policy:
     try:
         from policies.learned import load_policy
     except ImportError as e:
-        raise PolicyUnavailableError(f"cannot load {path}: the policy loader policies.learned is unavailable: {e}") from e
+        raise PolicyUnavailableError(
+            f"cannot load {path}: the policy loader policies.learned is unavailable: {e}"
+        ) from e
     return load_policy(path)
 
 
@@ -102,7 +104,9 @@ def resolve(spec: str) -> tuple[str, Path | None]:
         if (ZOO_DIR / spec).is_dir():
             raise PolicyFileNotFoundError(zoo, what=f"zoo entry {spec!r} has no {ZOO_FILE}")
         if not Path(spec).exists():
-            raise ValueError(f"unknown policy {spec!r}; known policies: {', '.join(known_policies())} (or a path to a .npz file)")
+            raise ValueError(
+                f"unknown policy {spec!r}; known policies: {', '.join(known_policies())} (or a path to a .npz file)"
+            )
     path = Path(spec).expanduser()
     if path.is_dir():
         path = path / ZOO_FILE

@@ -52,7 +52,16 @@ class BucketEvalCallback(BaseCallback):
     """Every `every` steps: deterministic episodes per occlusion bucket on fixed seeds; writes the
     learning curve (steps, wall time, success per bucket) to CSV and TensorBoard."""
 
-    def __init__(self, make_eval_env, every: int, episodes: int, csv_path: Path, seed: int = 10_000, verbose: int = 0, wall_offset: float = 0.0):
+    def __init__(
+        self,
+        make_eval_env,
+        every: int,
+        episodes: int,
+        csv_path: Path,
+        seed: int = 10_000,
+        verbose: int = 0,
+        wall_offset: float = 0.0,
+    ):
         """wall_offset [s]: training time before this process (a resumed run), added to the curve's."""
         super().__init__(verbose)
         self.make_eval_env, self.every, self.episodes = make_eval_env, every, episodes
@@ -95,7 +104,10 @@ class BucketEvalCallback(BaseCallback):
                 w.writeheader()
             w.writerow(row)
         if self.verbose:
-            print(f"eval @ {row['steps']}: " + ", ".join(f"{k}={v:.2f}" for k, v in row.items() if k.startswith("success")))
+            print(
+                f"eval @ {row['steps']}: "
+                + ", ".join(f"{k}={v:.2f}" for k, v in row.items() if k.startswith("success"))
+            )
         return row
 
     def _on_step(self) -> bool:

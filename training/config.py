@@ -45,8 +45,14 @@ class PPOConfig:
         _num("ppo.clip_range", self.clip_range, 0.01, 1.0)
         _num("ppo.ent_coef", self.ent_coef, 0.0, 1.0)
         _num("ppo.log_std_init", self.log_std_init, -5.0, 2.0)
-        if not (isinstance(self.net_arch, list) and self.net_arch and all(isinstance(h, int) and 1 <= h <= 4096 for h in self.net_arch)):
-            raise ValueError(f"training config field 'ppo.net_arch' = {self.net_arch!r}, expected a list of layer sizes in [1, 4096]")
+        if not (
+            isinstance(self.net_arch, list)
+            and self.net_arch
+            and all(isinstance(h, int) and 1 <= h <= 4096 for h in self.net_arch)
+        ):
+            raise ValueError(
+                f"training config field 'ppo.net_arch' = {self.net_arch!r}, expected a list of layer sizes in [1, 4096]"
+            )
 
 
 @dataclass
@@ -111,13 +117,17 @@ class TrainConfig:
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)
         if self.residual_corners not in CORNER_RULES:
-            raise ValueError(f"training config field 'residual_corners' = {self.residual_corners!r}, expected one of {sorted(CORNER_RULES)}")
+            raise ValueError(
+                f"training config field 'residual_corners' = {self.residual_corners!r}, expected one of {sorted(CORNER_RULES)}"
+            )
         _num("residual_shield", self.residual_shield, 0.0, 0.1)
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
         _num("residual_goal_zone", self.residual_goal_zone, 0.0, 1.0)
         _num("residual_plans", self.residual_plans, 1, MAX_PLANS, True)
         if not isinstance(self.residual_lookahead, bool):
-            raise ValueError(f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false")
+            raise ValueError(
+                f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false"
+            )
         self.residual_spec()  # the composition's own checks (an integer count of plans)
         if not isinstance(self.path_shaping, bool):
             raise ValueError(f"training config field 'path_shaping' = {self.path_shaping!r}, expected true or false")
@@ -136,7 +146,12 @@ class TrainConfig:
 
     def residual_spec(self) -> ResidualSpec:
         return ResidualSpec.with_corners(
-            self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead, self.residual_goal_zone, self.residual_plans
+            self.residual_corners,
+            self.residual_scale,
+            self.residual_shield,
+            self.residual_lookahead,
+            self.residual_goal_zone,
+            self.residual_plans,
         )
 
     def env_config(self) -> PickConfig:
@@ -144,7 +159,9 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
-        return dataclass_from_dict(cls, raw, {"ppo": PPOConfig, "curriculum": CurriculumConfig}, "training config").validate()
+        return dataclass_from_dict(
+            cls, raw, {"ppo": PPOConfig, "curriculum": CurriculumConfig}, "training config"
+        ).validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "TrainConfig":

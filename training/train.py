@@ -33,7 +33,14 @@ def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
     def f():
         torch.set_num_threads(1)
         spec = cfg.residual_spec() if cfg.residual else None
-        return make_env(cfg.env_config(), spec, seed=cfg.seed * 1000 + rank, monitor=monitor, path_shaping=cfg.path_shaping, penalty=cfg.residual_penalty)
+        return make_env(
+            cfg.env_config(),
+            spec,
+            seed=cfg.seed * 1000 + rank,
+            monitor=monitor,
+            path_shaping=cfg.path_shaping,
+            penalty=cfg.residual_penalty,
+        )
 
     return f
 
@@ -41,7 +48,11 @@ def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
 def build(cfg: TrainConfig, out: Path, resume: bool) -> tuple[PPO, VecNormalize]:
     """The vectorized env, its normalization, and PPO (fresh, or from the latest checkpoint)."""
     fns = [_env_fn(cfg, i) for i in range(cfg.n_envs)]
-    vec = SubprocVecEnv(fns, start_method="forkserver") if cfg.vec_env == "subproc" and cfg.n_envs > 1 else DummyVecEnv(fns)
+    vec = (
+        SubprocVecEnv(fns, start_method="forkserver")
+        if cfg.vec_env == "subproc" and cfg.n_envs > 1
+        else DummyVecEnv(fns)
+    )
     ckpt = out / "checkpoints"
     if resume:
         if not (ckpt / "latest.zip").exists():
@@ -90,7 +101,9 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
 
 
-def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | None = None, config_file: str | None = None) -> dict:
+def train(
+    cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | None = None, config_file: str | None = None
+) -> dict:
     """Run (or continue) training to `total_steps`; returns the run summary that is also written
     (`config_file` is where the config came from, for the model card)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -124,7 +137,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | 
     try:
         with _stop_signals_interrupt():
             if total > model.num_timesteps:
-                model.learn(total - model.num_timesteps, callback=callbacks, reset_num_timesteps=not resume, tb_log_name="ppo")
+                model.learn(
+                    total - model.num_timesteps, callback=callbacks, reset_num_timesteps=not resume, tb_log_name="ppo"
+                )
     except KeyboardInterrupt:
         interrupted = True
         print("\ninterrupted: saving a checkpoint", file=sys.stderr)

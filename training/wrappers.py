@@ -29,7 +29,9 @@ class ResidualWrapper(gym.Wrapper):
     the planner's path (same weight), so the shaping no longer pulls the correction toward branches.
     `penalty` adds a reward term -penalty * |correction|^2 per step."""
 
-    def __init__(self, env: gym.Env, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0):
+    def __init__(
+        self, env: gym.Env, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0
+    ):
         super().__init__(env)
         self.composer = ResidualComposer(spec, seed=seed)
         self.path_shaping, self.penalty = path_shaping, float(penalty)
@@ -64,7 +66,14 @@ class ResidualWrapper(gym.Wrapper):
         return self.composer.augment(obs), reward, terminated, truncated, info
 
 
-def make_env(env_config, spec: ResidualSpec | None, seed: int, monitor: bool = True, path_shaping: bool = False, penalty: float = 0.0) -> gym.Env:
+def make_env(
+    env_config,
+    spec: ResidualSpec | None,
+    seed: int,
+    monitor: bool = True,
+    path_shaping: bool = False,
+    penalty: float = 0.0,
+) -> gym.Env:
     """One training environment, seeded (a residual one when `spec` is given); Monitor records
     success and bucket per episode."""
     env: gym.Env = DragonFruitPickEnv(env_config)

@@ -40,7 +40,11 @@ def _frame_sizes() -> dict[str, int]:
     z = [0.0] * 6
     seg = p.SegmentCmd.to(z)
     tel = p.Telemetry(0, 0, 0, 0, p.McuState.IDLE, z, z, z)
-    return {"segment": len(p.encode(seg, 1)), "telemetry": len(p.encode(tel, 1)), "heartbeat": len(p.encode(p.Heartbeat(), 1))}
+    return {
+        "segment": len(p.encode(seg, 1)),
+        "telemetry": len(p.encode(tel, 1)),
+        "heartbeat": len(p.encode(p.Heartbeat(), 1)),
+    }
 
 
 def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
@@ -62,7 +66,9 @@ def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
     sys.setswitchinterval(0.0005)
     em = Emulator(EmulatorConfig(scene_seed=0, mix="clear", time_scale=TIME_SCALE, line_rate=line_rate)).start()
     try:
-        with Link(em.port, baudrate=baud, telemetry_period=0.001, stale_after=2.0, ack_timeout=0.5, on_telemetry=on_tel) as link:
+        with Link(
+            em.port, baudrate=baud, telemetry_period=0.001, stale_after=2.0, ack_timeout=0.5, on_telemetry=on_tel
+        ) as link:
             link.handshake()
             link.configure()
             s = link.wait_telemetry(timeout=2.0)
@@ -185,7 +191,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     fb = res["frame_bytes"]
     print(f"deploy link (frames on the wire: SEGMENT {fb['segment']} B, TELEMETRY {fb['telemetry']} B, HEARTBEAT {fb['heartbeat']} B; "
           f"{BITS_PER_BYTE} bits/byte)")  # fmt: skip
-    print(f"  {'baud':>7s} {'wire':9s} {'seg applied/s':>14s} {'limit':>7s} {'ratio':>6s}   {'telemetry/s':>11s} {'limit':>7s} {'ratio':>6s}")
+    print(
+        f"  {'baud':>7s} {'wire':9s} {'seg applied/s':>14s} {'limit':>7s} {'ratio':>6s}   {'telemetry/s':>11s} {'limit':>7s} {'ratio':>6s}"
+    )
     for r in res["links"]:
         print(
             f"  {r['baud']:7d} {'paced' if r['line_rate'] else 'raw pty':9s} {r['segments_applied_per_s']:14.0f} {r['segment_limit_per_s']:7.0f} "
@@ -201,7 +209,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=1, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x))
+        args.json.write_text(
+            json.dumps(res, indent=1, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x)
+        )
     return res
 
 

@@ -60,7 +60,13 @@ def run(quick: bool = False) -> list[dict]:
     n_ws = 100_000 if quick else 1_000_000
     t0 = time.perf_counter()
     workspace.sample_workspace(n_ws, seed=0)
-    row(f"workspace Monte Carlo (n = {n_ws:.0e})", n_ws / (time.perf_counter() - t0), "samples/s", "mj_kinematics", ref_kin)
+    row(
+        f"workspace Monte Carlo (n = {n_ws:.0e})",
+        n_ws / (time.perf_counter() - t0),
+        "samples/s",
+        "mj_kinematics",
+        ref_kin,
+    )
     row("FK fk(q), single", _rate(lambda k: kinematics.fk(Q[k]), n), "calls/s", "mj_kinematics", ref_kin)
 
     n_ik = 10 if quick else 40
@@ -101,7 +107,9 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--quick", action="store_true", help="fewer samples (workspace at 10^5), for a smoke run")
     ap.add_argument("--json", type=Path, help="also write the rows to this JSON file")
     args = ap.parse_args(argv)

@@ -28,7 +28,16 @@ def measure(steps: int = 4096, n_envs: int = 2) -> dict[str, float]:
     out = {}
     for name, cls in (("dummy", DummyVecEnv), ("subproc", SubprocVecEnv)):
         vec = VecNormalize(cls([_fn(i) for i in range(n_envs)]), norm_reward=False)
-        model = PPO("MlpPolicy", vec, n_steps=1024, batch_size=256, n_epochs=5, policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=0)
+        model = PPO(
+            "MlpPolicy",
+            vec,
+            n_steps=1024,
+            batch_size=256,
+            n_epochs=5,
+            policy_kwargs={"net_arch": [256, 256]},
+            device="cpu",
+            seed=0,
+        )
         model.learn(1024)  # warm up (imports, first planning)
         t = time.perf_counter()
         model.learn(steps, reset_num_timesteps=False)
@@ -44,8 +53,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     ap.add_argument("--envs", type=int, default=2)
     args = ap.parse_args(argv)
     r = measure(args.steps, args.envs)
-    print(f"PPO with {args.envs} envs: DummyVecEnv {r['dummy_steps_per_s']:.0f} steps/s, "
-          f"SubprocVecEnv {r['subproc_steps_per_s']:.0f} steps/s, ratio subproc/dummy {r['subproc_over_dummy']:.2f}")
+    print(
+        f"PPO with {args.envs} envs: DummyVecEnv {r['dummy_steps_per_s']:.0f} steps/s, "
+        f"SubprocVecEnv {r['subproc_steps_per_s']:.0f} steps/s, ratio subproc/dummy {r['subproc_over_dummy']:.2f}"
+    )
     return r
 
 

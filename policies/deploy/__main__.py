@@ -48,10 +48,17 @@ def _run_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", required=True, help="pyserial URL: /dev/ttyUSB0, a pty path, socket://host:port")
     tgt = ap.add_mutually_exclusive_group(required=True)
     tgt.add_argument("--target-json", type=Path, help="target file (the emulator's --target-out, or by hand)")
-    tgt.add_argument("--target", help='cut pose "x y z ax ay az roll_deg": base frame, m; approach axis; roll in degrees')
+    tgt.add_argument(
+        "--target", help='cut pose "x y z ax ay az roll_deg": base frame, m; approach axis; roll in degrees'
+    )
     ap.add_argument("--baud", type=int, default=p.DEFAULT_BAUDRATE, help=f"baud rate (default {p.DEFAULT_BAUDRATE})")
     ap.add_argument("--log", type=Path, default=DEFAULT_LOG, help=f"telemetry CSV (default {DEFAULT_LOG})")
-    ap.add_argument("--max-time", type=float, default=None, help="seconds of control on the controller's clock (default: one episode)")
+    ap.add_argument(
+        "--max-time",
+        type=float,
+        default=None,
+        help="seconds of control on the controller's clock (default: one episode)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -115,7 +122,9 @@ def _run(argv: list[str]) -> int:
                 raise TargetError(f"target file not found: {args.target_json}")
         else:
             source = PoseTarget.parse(args.target)
-        config = AdapterConfig(pick=PickConfig(), max_time=args.max_time, log_path=args.log, progress=not args.no_progress).validate()
+        config = AdapterConfig(
+            pick=PickConfig(), max_time=args.max_time, log_path=args.log, progress=not args.no_progress
+        ).validate()
     except (TargetError, ValueError) as e:
         return _fail(_one_line(e))
     try:

@@ -195,9 +195,7 @@ class Link:
         if self._session_start is None:
             raise LinkError("send_segment before handshake()")
         if self.stale:
-            raise LinkError(
-                f"telemetry stale ({self.telemetry_age():.3f} s > {self.stale_after} s): arm stopped"
-            )
+            raise LinkError(f"telemetry stale ({self.telemetry_age():.3f} s > {self.stale_after} s): arm stopped")
         cmd = seg if isinstance(seg, p.SegmentCmd) else p.SegmentCmd.to(seg, start_mode)
         if cmd.joint_count != self.n_joints:
             raise ValueError(f"segment has {cmd.joint_count} joints, link has {self.n_joints}")
@@ -242,15 +240,12 @@ class Link:
                 for seq in sent:
                     self._replies.pop(seq, None)
         raise LinkError(
-            f"no answer to {msg.TYPE.name} after {self.retries} tries of {self.ack_timeout} s "
-            f"on {self.url!r}"
+            f"no answer to {msg.TYPE.name} after {self.retries} tries of {self.ack_timeout} s on {self.url!r}"
         )
 
     def _matching(self, msg: p.Message, reply: p.Message) -> p.Message:
         if isinstance(reply, (p.Ack, p.Nack)) and reply.ack_type != msg.TYPE:
-            raise LinkError(
-                f"MCU answered {msg.TYPE.name} with a {type(reply).__name__} for {reply.ack_type.name}"
-            )
+            raise LinkError(f"MCU answered {msg.TYPE.name} with a {type(reply).__name__} for {reply.ack_type.name}")
         return reply
 
     def _wait_reply(self, seqs: list[int], deadline: float) -> p.Message | None:
@@ -381,9 +376,7 @@ class Link:
 
 def _open(url: str, baudrate: int, read_timeout: float, write_timeout: float) -> serial.SerialBase:
     try:
-        return serial.serial_for_url(
-            url, baudrate=baudrate, timeout=read_timeout, write_timeout=write_timeout
-        )
+        return serial.serial_for_url(url, baudrate=baudrate, timeout=read_timeout, write_timeout=write_timeout)
     except (serial.SerialException, OSError, ValueError) as e:
         raise LinkError(f"cannot open serial port {url!r}: {e}") from e
 

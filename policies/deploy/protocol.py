@@ -193,9 +193,7 @@ class Message:
         for name in self.ARRAYS:
             values = getattr(self, name)
             if len(values) != n:
-                raise ValueError(
-                    f"{cls}.{name}: wrong joint count {len(values)}, {self.ARRAYS[0]} has {n}"
-                )
+                raise ValueError(f"{cls}.{name}: wrong joint count {len(values)}, {self.ARRAYS[0]} has {n}")
             for i, v in enumerate(values):
                 if not math.isfinite(v):
                     raise ValueError(f"{cls}.{name}[{i}] = {v!r}: not a finite float32")

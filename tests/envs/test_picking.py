@@ -108,7 +108,17 @@ def test_reward_is_sum_of_terms_and_every_key_is_there():
         _, r, term, trunc, info = env.step(env.action_space.sample())
         assert isinstance(r, float)
         assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
-        for key in ("is_success", "occlusion", "occlusion_bucket", "collision", "position_error", "axis_error", "roll_error", "energy", "peak_torque"):
+        for key in (
+            "is_success",
+            "occlusion",
+            "occlusion_bucket",
+            "collision",
+            "position_error",
+            "axis_error",
+            "roll_error",
+            "energy",
+            "peak_torque",
+        ):
             assert key in info
         assert isinstance(info["is_success"], bool) and isinstance(info["occlusion_bucket"], str)
         if term or trunc:
@@ -218,7 +228,9 @@ def test_rgb_array_render_headless():
 def test_view_cli_writes_png_and_mp4(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "envs.view", "--seed", "3", "--bucket", "heavy", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert (tmp_path / "scene.png").stat().st_size > 10_000 and (tmp_path / "episode.mp4").stat().st_size > 10_000

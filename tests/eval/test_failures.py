@@ -87,7 +87,9 @@ def test_policy_without_draws_and_no_failures():
 
 def test_cli_writes_reports_and_rejects_bad_input(tmp_path, unseen_hit):
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "eval.failures", *args], capture_output=True, text=True, cwd=ROOT, timeout=300)
+        return subprocess.run(
+            [sys.executable, "-m", "eval.failures", *args], capture_output=True, text=True, cwd=ROOT, timeout=300
+        )
 
     r = cli(str(tmp_path / "missing"))
     assert r.returncode == 2 and "results.json" in r.stderr

@@ -88,7 +88,10 @@ def test_cli_writes_report_files(tmp_path):
     cut = tmp_path / "cut_frame.png"
     r = subprocess.run(
         [sys.executable, "-m", "eval.paper", "--samples", "20000", "--out", str(out), "--cut-frame", str(cut)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert r.returncode == 0, r.stderr
     assert "Table 3" in r.stdout

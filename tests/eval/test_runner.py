@@ -96,7 +96,19 @@ def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("eval")
     out = {}
     for name, workers in (("a", "1"), ("b", "1"), ("w2", "2")):
-        p = cli("--policy", "scripted", "--episodes", "6", "--seed", "7", "--workers", workers, "--no-progress", "--out", str(base / name))
+        p = cli(
+            "--policy",
+            "scripted",
+            "--episodes",
+            "6",
+            "--seed",
+            "7",
+            "--workers",
+            workers,
+            "--no-progress",
+            "--out",
+            str(base / name),
+        )
         assert p.returncode == 0, p.stderr
         out[name] = json.loads((base / name / "results.json").read_text())
     out["dir"] = base
@@ -105,7 +117,19 @@ def runs(tmp_path_factory):
 
 def test_results_files_and_keys(runs):
     res = runs["a"]
-    for key in ("policy", "episodes", "seed", "mix", "success_rate", "success_ci95", "by_bucket", "collision_rate", "mean_time_s", "failures", "episodes_detail"):
+    for key in (
+        "policy",
+        "episodes",
+        "seed",
+        "mix",
+        "success_rate",
+        "success_ci95",
+        "by_bucket",
+        "collision_rate",
+        "mean_time_s",
+        "failures",
+        "episodes_detail",
+    ):
         assert key in res
     assert res["episodes"] == len(res["episodes_detail"]) == 6
     k = sum(r["success"] for r in res["episodes_detail"])
@@ -157,7 +181,22 @@ def test_corrupt_policy_file_exits_2(tmp_path):
 
 # -- the picking cycle and side by side ---------------------------------------------------------
 def test_cycle_reports_stages(tmp_path):
-    p = cli("--policy", "scripted", "--episodes", "3", "--seed", "1", "--mix", "clear", "--workers", "1", "--cycle", "--no-progress", "--out", str(tmp_path))
+    p = cli(
+        "--policy",
+        "scripted",
+        "--episodes",
+        "3",
+        "--seed",
+        "1",
+        "--mix",
+        "clear",
+        "--workers",
+        "1",
+        "--cycle",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    )
     assert p.returncode == 0, p.stderr
     res = json.loads((tmp_path / "results.json").read_text())
     cyc = res["cycle"]
@@ -176,7 +215,19 @@ def test_cycle_reports_stages(tmp_path):
 
 
 def test_compare_same_seeds(tmp_path):
-    p = cli("--compare", "scripted,scripted", "--episodes", "3", "--seed", "2", "--workers", "1", "--no-progress", "--out", str(tmp_path))
+    p = cli(
+        "--compare",
+        "scripted,scripted",
+        "--episodes",
+        "3",
+        "--seed",
+        "2",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    )
     assert p.returncode == 0, p.stderr
     cmp = json.loads((tmp_path / "compare.json").read_text())
     assert cmp["policies"] == ["scripted", "scripted-2"] and cmp["same_scenes"]

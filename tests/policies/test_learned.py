@@ -9,7 +9,13 @@ from policies.learned import PolicyFileError, load_policy, save_policy
 def write(path, dim=5, **meta):
     rng = np.random.default_rng(0)
     layers = [(rng.normal(size=(8, dim)), rng.normal(size=8)), (rng.normal(size=(6, 8)), rng.normal(size=6))]
-    save_policy(path, layers, rng.normal(size=dim), rng.uniform(0.5, 2, dim), {"n_layers": 2, "obs_dim": dim, "activation": "tanh", **meta})
+    save_policy(
+        path,
+        layers,
+        rng.normal(size=dim),
+        rng.uniform(0.5, 2, dim),
+        {"n_layers": 2, "obs_dim": dim, "activation": "tanh", **meta},
+    )
     return layers
 
 

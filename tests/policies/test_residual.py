@@ -18,7 +18,10 @@ def test_strict_base_with_zero_correction_is_the_baseline():
     env = DragonFruitPickEnv(PickConfig(mix="heavy"))
     for seed in (3, 4):
         runs = []
-        for make in (lambda: RRTConnectPolicy(), lambda: ResidualComposer(ResidualSpec.with_corners("strict", 0.5, 0.01))):
+        for make in (
+            lambda: RRTConnectPolicy(),
+            lambda: ResidualComposer(ResidualSpec.with_corners("strict", 0.5, 0.01)),
+        ):
             pol = make()
             obs, _ = env.reset(seed=seed)
             planner = pol if isinstance(pol, RRTConnectPolicy) else pol.planner

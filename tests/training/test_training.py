@@ -143,7 +143,12 @@ def test_report_ships_the_policy_with_a_model_card(run_dir, tmp_path):
     dest = tmp_path / "zoo" / "smoke"
     card = (dest / "MODEL_CARD.md").read_text()
     assert "| steps |" in card and "machine" in card
-    assert "corners loose, shield off" in card and "planner attempts 1" in card and "straight-line progress" in card and "A smoke run." in card
+    assert (
+        "corners loose, shield off" in card
+        and "planner attempts 1" in card
+        and "straight-line progress" in card
+        and "A smoke run." in card
+    )
     assert load(dest / "policy.npz").kind == "residual"
     assert report(["--run", str(tmp_path / "nothing")]) == 2
 

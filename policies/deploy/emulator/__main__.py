@@ -14,6 +14,7 @@ from envs.scene.sampler import MIXES
 from policies.deploy.emulator.config import EmulatorConfig
 from policies.deploy.emulator.mcu import Emulator
 
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m policies.deploy.emulator",
@@ -22,12 +23,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--scene-seed", type=int, required=True, help="scene of DragonFruitPickEnv.reset(seed=S)")
     ap.add_argument("--mix", default="default", choices=sorted(MIXES), help="occlusion mix of the scene sampler")
-    ap.add_argument("--vision", default="env", choices=("env", "perfect"), help="camera report: the env's noisy detection or the truth")
+    ap.add_argument(
+        "--vision",
+        default="env",
+        choices=("env", "perfect"),
+        help="camera report: the env's noisy detection or the truth",
+    )
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability (both directions)")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability (both directions)")
     ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
-    ap.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second (physics stays real)")
-    ap.add_argument("--baud", type=int, default=None, help="line rate to emulate (default: what the host sets on the port)")
+    ap.add_argument(
+        "--time-scale", type=float, default=1.0, help="simulated seconds per wall second (physics stays real)"
+    )
+    ap.add_argument(
+        "--baud", type=int, default=None, help="line rate to emulate (default: what the host sets on the port)"
+    )
     ap.add_argument("--no-line-rate", action="store_true", help="do not pace bytes at the baud rate")
     ap.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
     ap.add_argument("--out", type=Path, default=Path("emulator_run.json"), help="run report written on exit")

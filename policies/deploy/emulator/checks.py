@@ -11,6 +11,7 @@ from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 from policies.deploy.emulator.config import LIMIT_RTOL, POS_ATOL
 
+
 class FrameReader:
     """Splits the byte stream at delimiters and decodes each chunk with protocol.Decoder, so that the
     failed check of every dropped frame is known (bad_value frames have a trusted header)."""
@@ -70,8 +71,6 @@ def limit_violation(seg: Segment, cfg: p.Config) -> str | None:
             j = int(np.flatnonzero(v > lim)[0])
             return f"|{name}| of joint {j + 1} = {v[j]:.6g} above {lim[j] / (1 + LIMIT_RTOL):.6g}"
     return None
-
-
 
 
 def config_refusal(msg: p.Config, hold: np.ndarray, at_rest: bool) -> p.NackReason | None:

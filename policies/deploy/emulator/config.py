@@ -77,7 +77,9 @@ class EmulatorConfig:
         if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
             raise ValueError(f"queue_size = {self.queue_size!r}: expected an integer >= 1")
         if not (isinstance(self.rx_buffer, int) and self.rx_buffer >= 2 * p.MAX_ENCODED):
-            raise ValueError(f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)")
+            raise ValueError(
+                f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)"
+            )
         for name in ("tracking_limit", "limit_margin"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v) & (v > 0)):

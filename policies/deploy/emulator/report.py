@@ -13,6 +13,7 @@ if TYPE_CHECKING:
     from policies.deploy.emulator.mcu import Emulator
 from policies.deploy import protocol as p
 
+
 @dataclass
 class AppliedSegment:
     """One SEGMENT that started on the controller (the applied-segment log)."""

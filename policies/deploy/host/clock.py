@@ -52,7 +52,11 @@ class McuClock:
         with self._lock:
             s = np.array(self._samples) if len(self._samples) >= 3 else None
         if s is None or s[-1, 0] - s[0, 0] < 0.1:
-            return 1.0 if s is None or s[-1, 0] - s[0, 0] <= 0 else float(np.clip((s[-1, 1] - s[0, 1]) / (s[-1, 0] - s[0, 0]), 0.01, 100))
+            return (
+                1.0
+                if s is None or s[-1, 0] - s[0, 0] <= 0
+                else float(np.clip((s[-1, 1] - s[0, 1]) / (s[-1, 0] - s[0, 0]), 0.01, 100))
+            )
         t = s[:, 0] - s[:, 0].mean()
         m = s[:, 1] - s[:, 1].mean()
         return float(np.clip((t @ m) / (t @ t), 0.01, 100.0))

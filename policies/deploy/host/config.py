@@ -57,4 +57,9 @@ class AdapterConfig:
 
     def limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         g = lambda v, d: np.asarray(v if v is not None else d, float)  # noqa: E731
-        return g(self.q_min, P.JOINT_LOWER), g(self.q_max, P.JOINT_UPPER), g(self.v_max, P.V_MAX), g(self.a_max, P.A_MAX)
+        return (
+            g(self.q_min, P.JOINT_LOWER),
+            g(self.q_max, P.JOINT_UPPER),
+            g(self.v_max, P.V_MAX),
+            g(self.a_max, P.A_MAX),
+        )

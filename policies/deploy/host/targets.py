@@ -96,7 +96,11 @@ class PoseTarget:
     """A cut pose given directly (CLI: "x y z ax ay az roll_deg", metres and degrees)."""
 
     def __init__(self, point, approach, roll_deg: float = 0.0, q=None) -> None:
-        d = {"point": list(np.asarray(point, float)), "approach": list(np.asarray(approach, float)), "roll_deg": roll_deg}
+        d = {
+            "point": list(np.asarray(point, float)),
+            "approach": list(np.asarray(approach, float)),
+            "roll_deg": roll_deg,
+        }
         if q is not None:
             d["q"] = list(np.asarray(q, float))
         self.data = d
@@ -110,7 +114,9 @@ class PoseTarget:
         except ValueError:
             raise TargetError(f"--target {text!r}: expected 7 numbers 'x y z ax ay az roll_deg'") from None
         if len(vals) != 7 or not all(math.isfinite(v) for v in vals):
-            raise TargetError(f"--target {text!r}: expected 7 finite numbers 'x y z ax ay az roll_deg', got {len(vals)}")
+            raise TargetError(
+                f"--target {text!r}: expected 7 finite numbers 'x y z ax ay az roll_deg', got {len(vals)}"
+            )
         return cls(vals[:3], vals[3:6], vals[6])
 
     def get(self, q_ref: np.ndarray) -> TargetInfo:

@@ -74,6 +74,7 @@ class TelemetryLog:
             ev = self.path.with_suffix(".events.jsonl")
             ev.write_text("".join(json.dumps(jsonable(e)) + "\n" for e in events))
 
+
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
     """A telemetry CSV log as columns (float arrays)."""
     path = Path(path)

@@ -110,5 +110,3 @@ class RawHost:
         self.beating.set()
         seq = self.send(CONFIG)
         assert isinstance(self.reply(seq), p.Ack)
-
-

@@ -42,7 +42,6 @@ from waiting import wait_for
 SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
 
 
-
 # --- a link without a wire, for the adapter's own logic ---------------------------------------------
 class FakeLink:
     tick = 1e-3
@@ -72,7 +71,9 @@ class FakeLink:
         pass
 
 
-def sample(q, qd=None, tick: int = 0, t: float = 0.0, state=p.McuState.IDLE, last: int = 0, faults: int = 0) -> TelemetrySample:
+def sample(
+    q, qd=None, tick: int = 0, t: float = 0.0, state=p.McuState.IDLE, last: int = 0, faults: int = 0
+) -> TelemetrySample:
     qd = np.zeros(6) if qd is None else qd
     z = np.zeros(6)
     return TelemetrySample(p.Telemetry(tick, last, 0, faults, state, q, qd, z), t)
@@ -100,7 +101,16 @@ def _target_at(q: np.ndarray) -> DictTarget:
     from envs.robot import kinematics as K
 
     g = K.fk_unchecked(q)
-    return DictTarget({"target": {"point": g[:3, 3].tolist(), "approach": g[:3, 2].tolist(), "roll_ref": g[:3, 0].tolist(), "q": q.tolist()}})
+    return DictTarget(
+        {
+            "target": {
+                "point": g[:3, 3].tolist(),
+                "approach": g[:3, 2].tolist(),
+                "roll_ref": g[:3, 0].tolist(),
+                "q": q.tolist(),
+            }
+        }
+    )
 
 
 # --- observation --------------------------------------------------------------------------------------
@@ -152,7 +162,11 @@ _GATE_ADAPTERS: dict[str, Adapter] = {}
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(start=st.lists(st.floats(0, 1), min_size=6, max_size=6), actions=st.lists(ACTIONS, min_size=1, max_size=25), narrow=st.booleans())
+@given(
+    start=st.lists(st.floats(0, 1), min_size=6, max_size=6),
+    actions=st.lists(ACTIONS, min_size=1, max_size=25),
+    narrow=st.booleans(),
+)
 def test_gate_never_lets_a_target_past_a_joint_limit(start, actions, narrow) -> None:
     span = P.JOINT_UPPER - P.JOINT_LOWER
     lo, hi = (P.JOINT_LOWER + 0.1 * span, P.JOINT_UPPER - 0.2 * span) if narrow else (P.JOINT_LOWER, P.JOINT_UPPER)
@@ -160,7 +174,9 @@ def test_gate_never_lets_a_target_past_a_joint_limit(start, actions, narrow) -> 
     link = FakeLink()
     key = str(narrow)
     if key not in _GATE_ADAPTERS:  # one compiled scene model per limit set: the test stays fast
-        _GATE_ADAPTERS[key] = Adapter(link, Scripted([]), _target_at(q), AdapterConfig(q_min=tuple(lo), q_max=tuple(hi)))
+        _GATE_ADAPTERS[key] = Adapter(
+            link, Scripted([]), _target_at(q), AdapterConfig(q_min=tuple(lo), q_max=tuple(hi))
+        )
     ad = _GATE_ADAPTERS[key]
     ad.link, ad.policy, ad.source = link, Scripted(actions), _target_at(q)
     ad.events.clear()
@@ -245,7 +261,9 @@ def test_target_sources(tmp_path: Path, emulator) -> None:
     g_point = em.true_target.point
     approach = em.true_target.approach
     hand = tmp_path / "hand.json"
-    hand.write_text(json.dumps({"target": {"point": g_point.tolist(), "approach": approach.tolist(), "roll_deg": 10.0}}))
+    hand.write_text(
+        json.dumps({"target": {"point": g_point.tolist(), "approach": approach.tolist(), "roll_deg": 10.0}})
+    )
     info = FileTarget(hand).get(em.scene.q_start)
     from envs.robot import kinematics as K
 
@@ -265,7 +283,9 @@ def test_target_sources(tmp_path: Path, emulator) -> None:
     (tmp_path / "broken.json").write_text("{not json")
     with pytest.raises(TargetError):
         FileTarget(tmp_path / "broken.json").get(em.scene.q_start)
-    (tmp_path / "short.json").write_text(json.dumps({"target": {"point": [1, 2], "approach": [1, 0, 0], "roll_deg": 0}}))
+    (tmp_path / "short.json").write_text(
+        json.dumps({"target": {"point": [1, 2], "approach": [1, 0, 0], "roll_deg": 0}})
+    )
     with pytest.raises(TargetError, match="point"):
         FileTarget(tmp_path / "short.json").get(em.scene.q_start)
 
@@ -273,7 +293,12 @@ def test_target_sources(tmp_path: Path, emulator) -> None:
 # --- end to end over a pty ------------------------------------------------------------------------------
 def _run(em: Emulator, policy=None, max_time: float = 10.0, settle_after: float = 0.5, **cfg) -> tuple[dict, Adapter]:
     with Link(em.port) as link:
-        ad = Adapter(link, policy or ScriptedPolicy(), DictTarget(em.twin()), AdapterConfig(max_time=max_time, settle=False, **cfg))
+        ad = Adapter(
+            link,
+            policy or ScriptedPolicy(),
+            DictTarget(em.twin()),
+            AdapterConfig(max_time=max_time, settle=False, **cfg),
+        )
         summary = ad.run(until=lambda: em.reached_at is not None and em.elapsed - em.reached_at > settle_after)
     return summary, ad
 
@@ -318,7 +343,22 @@ def test_cli_run_and_replay(emulator, tmp_path: Path, capsys) -> None:
     em = emulator(scene_seed=2)
     twin = em.write_target(tmp_path / "twin.json")
     log = tmp_path / "run" / "tel.csv"
-    rc, out, err = _cli(["--policy", "scripted", "--port", em.port, "--target-json", str(twin), "--log", str(log), "--max-time", "5", "--no-progress"], capsys)
+    rc, out, err = _cli(
+        [
+            "--policy",
+            "scripted",
+            "--port",
+            em.port,
+            "--target-json",
+            str(twin),
+            "--log",
+            str(log),
+            "--max-time",
+            "5",
+            "--no-progress",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     assert "deploy: scripted" in out
     assert em.at_target(), em.pose_errors()
@@ -345,7 +385,10 @@ def test_cli_bad_input_exits_2_with_one_line(emulator, tmp_path: Path, capsys) -
     assert rc == 2 and "7" in err
     # an unreachable target, found once the link is up: the arm is told to stop
     em = emulator()
-    rc, _, err = _cli(["--policy", "scripted", "--port", em.port, "--target", "-3 0 0.4 -1 0 0 0", "--log", str(tmp_path / "u.csv")], capsys)
+    rc, _, err = _cli(
+        ["--policy", "scripted", "--port", em.port, "--target", "-3 0 0.4 -1 0 0 0", "--log", str(tmp_path / "u.csv")],
+        capsys,
+    )
     assert rc == 2 and "unreachable" in err and len(err.strip().splitlines()) == 1
     assert wait_for(lambda: em.events["stop"] >= 1)
 
@@ -378,7 +421,19 @@ def test_policy_failure_and_vanishing_device_stop_the_arm(emulator, tmp_path: Pa
 
     threading.Timer(1.5, em2.stop).start()
     t0 = time.monotonic()
-    rc = main(["--policy", "scripted", "--port", em2.port, "--target-json", str(em2.write_target(tmp_path / "t.json")), "--log", str(tmp_path / "v.csv"), "--no-progress"])
+    rc = main(
+        [
+            "--policy",
+            "scripted",
+            "--port",
+            em2.port,
+            "--target-json",
+            str(em2.write_target(tmp_path / "t.json")),
+            "--log",
+            str(tmp_path / "v.csv"),
+            "--no-progress",
+        ]
+    )
     assert rc == 2 and time.monotonic() - t0 < 8
 
 
@@ -386,7 +441,24 @@ def test_deploy_check_three_scenes(tmp_path: Path) -> None:
     from eval.deploy_check import main
 
     out = tmp_path / "deploy_check"
-    assert main(["--policy", "scripted", "--scenes", "3", "--noisy", "1", "--out", str(out), "--time-scale", "3", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--policy",
+                "scripted",
+                "--scenes",
+                "3",
+                "--noisy",
+                "1",
+                "--out",
+                str(out),
+                "--time-scale",
+                "3",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     res = json.loads(out.with_suffix(".json").read_text())
     assert res["scenes"] == 3 and len(res["per_scene"]) == 3
     assert res["env"]["episodes"] == res["deployed"]["episodes"] == 3
@@ -508,12 +580,26 @@ def test_robot_host_runs_shipped_policies_without_a_trainer(emulator, tmp_path: 
 
     em = emulator(scene_seed=2)
     twin = em.write_target(tmp_path / "twin.json")
-    run = lambda *argv: subprocess.run([sys.executable, "-c", _NO_TRAINER, *argv], capture_output=True, text=True, timeout=300)  # noqa: E731
+    run = lambda *argv: subprocess.run(
+        [sys.executable, "-c", _NO_TRAINER, *argv], capture_output=True, text=True, timeout=300
+    )  # noqa: E731
     r = run("policies.deploy", "--policy", "ppo_best4", "--port", em.port, "--target-json", str(twin), "--log",
             str(tmp_path / "tel.csv"), "--max-time", "6", "--no-progress")  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert em.reached_at is not None, em.report()["target"]
-    r = run("eval", "--policy", "ppo_best4", "--episodes", "2", "--mix", "clear", "--out", str(tmp_path / "ev"), "--workers", "1")
+    r = run(
+        "eval",
+        "--policy",
+        "ppo_best4",
+        "--episodes",
+        "2",
+        "--mix",
+        "clear",
+        "--out",
+        str(tmp_path / "ev"),
+        "--workers",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "ev" / "results.json").read_text())["episodes"] == 2
     r = run("training", "--config", "training/configs/ppo_best4.yaml")

@@ -29,7 +29,6 @@ PY = sys.executable
 SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
 
 
-
 def segment_from(q0: np.ndarray, q1: np.ndarray, mode: p.StartMode = p.StartMode.IMMEDIATE) -> p.SegmentCmd:
     """A segment from q0 (where the arm will be: the MCU plans from its own setpoint) to q1."""
     return p.SegmentCmd.to(q1, mode)
@@ -47,7 +46,11 @@ def test_telemetry_stream_and_session(emulator, host_factory) -> None:
     assert wait_for(lambda: len(host.telemetry()) >= 6)
     tel = [m for _, m in host.telemetry()]
     assert all(m.fault_bits & p.Fault.NOT_CONFIGURED for m in tel)
-    assert set(np.diff([m.tick for m in tel])) == {20}, ([m.tick for m in tel], host.decoder.stats, em.report()["wire"])  # 20 ms, whole ticks
+    assert set(np.diff([m.tick for m in tel])) == {20}, (
+        [m.tick for m in tel],
+        host.decoder.stats,
+        em.report()["wire"],
+    )  # 20 ms, whole ticks
     m = tel[-1]
     assert m.state == p.McuState.IDLE and m.last_applied_seq == 0 and m.queue_depth == 0
     np.testing.assert_allclose(m.q, em.scene.q_start, atol=2e-3)
@@ -58,7 +61,9 @@ def test_telemetry_stream_and_session(emulator, host_factory) -> None:
     assert wait_for(lambda: any(not (m.fault_bits & p.Fault.NOT_CONFIGURED) for _, m in host.telemetry(t)))
     # the clock runs SCALE times faster than the wall
     a, b = host.telemetry()[0], host.telemetry()[-1]
-    assert (b[1].tick - a[1].tick) * 1e-3 / (b[0] - a[0]) == pytest.approx(SCALE, rel=0.5)  # a loaded machine stalls the reader; a wrong scale is off by 2x or more
+    assert (b[1].tick - a[1].tick) * 1e-3 / (b[0] - a[0]) == pytest.approx(
+        SCALE, rel=0.5
+    )  # a loaded machine stalls the reader; a wrong scale is off by 2x or more
 
 
 def test_segment_refusals(emulator, host_factory) -> None:
@@ -124,7 +129,11 @@ def test_segment_refusals(emulator, host_factory) -> None:
     assert isinstance(r, p.Nack) and r.reason == p.NackReason.QUEUE_FULL
     assert all(host.reply(s, timeout=0.01, since=t) is None for s in chain[:-1])  # accepted silently
     assert wait_for(lambda: host.latest().queue_depth > 0)
-    assert wait_for(lambda: host.latest().last_applied_seq == chain[-2], timeout=10), (chain, list(em.rejections), [a.seq for a in em.applied])
+    assert wait_for(lambda: host.latest().last_applied_seq == chain[-2], timeout=10), (
+        chain,
+        list(em.rejections),
+        [a.seq for a in em.applied],
+    )
     assert [a.seq for a in em.applied][-len(chain) + 1 :] == chain[:-1]
     assert em.error is None and em.running
 
@@ -212,7 +221,9 @@ def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory)
     sent_valid: dict[int, p.SegmentCmd] = {}
     history: list[bytes] = []
     for i in range(400):
-        kind = rng.choice(["valid", "random", "truncated", "corrupt", "duplicate", "reorder", "nan", "limit", "joints", "zero"])
+        kind = rng.choice(
+            ["valid", "random", "truncated", "corrupt", "duplicate", "reorder", "nan", "limit", "joints", "zero"]
+        )
         host.seq = p.seq_next(host.seq)
         seq = host.seq
         cmd = _valid_segments(rng, q, 1)[0]
@@ -238,7 +249,11 @@ def test_fuzzed_stream_never_executes_an_invalid_command(emulator, host_factory)
         elif kind == "limit":
             over = np.array(cmd.q1)
             j = int(rng.integers(0, 6))
-            over[j] = P.JOINT_UPPER[j] + rng.uniform(0.01, 0.3) if rng.random() < 0.5 else P.JOINT_LOWER[j] - rng.uniform(0.01, 0.3)
+            over[j] = (
+                P.JOINT_UPPER[j] + rng.uniform(0.01, 0.3)
+                if rng.random() < 0.5
+                else P.JOINT_LOWER[j] - rng.uniform(0.01, 0.3)
+            )
             frame = p.encode(p.SegmentCmd.to(over), seq)
         elif kind == "joints":
             frame = p.encode(p.SegmentCmd(p.StartMode.IMMEDIATE, [0.0] * 5), seq)

@@ -20,7 +20,6 @@ from waiting import wait_for
 CONFIG = p.Config(v_max=[0.5] * 6, a_max=[0.3] * 6, q_min=[-3.0] * 6, q_max=[3.0] * 6)
 
 
-
 def segment(q1: float) -> np.ndarray:
     """A joint target (the MCU plans the segment to it)."""
     return np.full(6, q1)

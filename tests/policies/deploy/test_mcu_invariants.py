@@ -35,11 +35,21 @@ ops = st.one_of(
     st.tuples(st.just("edge"), st.integers(0, 5), st.booleans()),
     st.tuples(st.just("past"), st.integers(0, 5), st.booleans(), st.floats(1e-6, 0.2)),
     st.tuples(st.just("silence"), st.sampled_from([0.1, 0.2, 0.5, 1.5])),
-    st.tuples(st.just("zero_length"),),
-    st.tuples(st.just("stop"),),
-    st.tuples(st.just("estop"),),
-    st.tuples(st.just("clear"),),
-    st.tuples(st.just("heartbeat"),),
+    st.tuples(
+        st.just("zero_length"),
+    ),
+    st.tuples(
+        st.just("stop"),
+    ),
+    st.tuples(
+        st.just("estop"),
+    ),
+    st.tuples(
+        st.just("clear"),
+    ),
+    st.tuples(
+        st.just("heartbeat"),
+    ),
 )
 step = st.tuples(ops, st.sampled_from([0.0, 0.002, 0.01, 0.05, 0.1, 0.2, 0.6]))
 
@@ -166,7 +176,9 @@ class Driver:
     def finish(self) -> None:
         acked = {(r.ack_seq, r.ack_type) for r in self.replies if isinstance(r, p.Ack)}
         for seq in self.sent_stops:
-            assert any(s == seq and t in (p.MsgType.STOP, p.MsgType.ESTOP) for s, t in acked), f"STOP/ESTOP {seq} unanswered"
+            assert any(s == seq and t in (p.MsgType.STOP, p.MsgType.ESTOP) for s, t in acked), (
+                f"STOP/ESTOP {seq} unanswered"
+            )
         for a in self.em.applied:
             assert limit_violation(a.segment, a.config) is None
 

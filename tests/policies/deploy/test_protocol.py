@@ -151,7 +151,9 @@ def _frame_from_body(body: bytes, crc: int | None = None) -> bytes:
     return cobs.encode(body + struct.pack("<I", crc)) + b"\x00"
 
 
-def _body(mtype: int, payload: bytes, version: int = p.PROTOCOL_VERSION, length: int | None = None, reserved: int = 0) -> bytes:
+def _body(
+    mtype: int, payload: bytes, version: int = p.PROTOCOL_VERSION, length: int | None = None, reserved: int = 0
+) -> bytes:
     length = len(payload) if length is None else length
     return p.HEADER.pack(version, mtype, 1, length, reserved) + payload
 
@@ -320,7 +322,9 @@ def messages(draw: st.DrawFn) -> p.Message:
         return p.HandshakeAck(draw(U16), draw(st.integers(0, 255)), n, draw(POS32), draw(st.integers(0, 2**32 - 1)))
     if cls is p.Config:
         lo, hi = np.sort([draw(arr), draw(arr)], axis=0)
-        return p.Config(draw(st.lists(POS32, min_size=n, max_size=n)), draw(st.lists(POS32, min_size=n, max_size=n)), lo, hi)
+        return p.Config(
+            draw(st.lists(POS32, min_size=n, max_size=n)), draw(st.lists(POS32, min_size=n, max_size=n)), lo, hi
+        )
     if cls is p.SegmentCmd:
         return p.SegmentCmd(draw(st.sampled_from(list(p.StartMode))), draw(arr))
     if cls is p.Heartbeat:

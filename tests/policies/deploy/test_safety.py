@@ -52,7 +52,9 @@ def test_stop_after_config_mid_motion_is_obeyed(emulator, host_factory, how: str
     else:
         r = host.reply(host.send(p.Stop() if how == "stop" else p.EStop()))
         assert isinstance(r, p.Ack)
-    assert wait_for(lambda: at_rest(host) or host.latest().state == p.McuState.ESTOPPED and at_rest_estop(host), timeout=8)
+    assert wait_for(
+        lambda: at_rest(host) or host.latest().state == p.McuState.ESTOPPED and at_rest_estop(host), timeout=8
+    )
     assert em.running and em.error is None
     assert em.report()["faults"]["seen"].get("INTERNAL", 0) == 0
     assert isinstance(r_config, p.Nack) and r_config.reason == p.NackReason.NOT_AT_REST
@@ -133,7 +135,10 @@ def test_config_mid_motion_is_refused_and_the_stop_stays_in_range(emulator, host
     assert isinstance(host.reply(host.send(p.Stop())), p.Ack)
     assert wait_for(lambda: at_rest(host), timeout=8)
     m = host.latest()
-    assert m.q[0] <= P.JOINT_UPPER[0] and not m.fault_bits & (p.Fault.TRACKING | p.Fault.POSITION_LIMIT), (m.q, m.fault_bits)
+    assert m.q[0] <= P.JOINT_UPPER[0] and not m.fault_bits & (p.Fault.TRACKING | p.Fault.POSITION_LIMIT), (
+        m.q,
+        m.fault_bits,
+    )
     for r in (r_slow, r_narrow):
         assert isinstance(r, p.Nack) and r.reason == p.NackReason.NOT_AT_REST
     # at rest, a CONFIG whose range leaves the arm outside it would trap it: refused too
@@ -179,7 +184,11 @@ def test_handshake_heartbeat_period_is_bounded(emulator, host_factory) -> None:
     for period in (1e6, p.MAX_HEARTBEAT_PERIOD * 1.01):
         host.seq += 1
         t = time.monotonic()
-        host.write(raw_frame(p.MsgType.HANDSHAKE, host.seq, struct.pack("<BBHfff", p.PROTOCOL_VERSION, 6, 0, 1e-3, period, 0.02)))
+        host.write(
+            raw_frame(
+                p.MsgType.HANDSHAKE, host.seq, struct.pack("<BBHfff", p.PROTOCOL_VERSION, 6, 0, 1e-3, period, 0.02)
+            )
+        )
         r = host.reply(host.seq, since=t)
         assert isinstance(r, p.Nack) and r.reason == p.NackReason.BAD_VALUE, period
     with pytest.raises(ValueError, match="heartbeat_period"):
@@ -237,8 +246,9 @@ def test_noisy_line_still_picks() -> None:
     """1 % byte corruption, 5 % frame loss, 20 ms latency per frame and direction: three clear scenes."""
     from eval.deploy_check import run_deployed
 
-    results = [run_deployed("scripted", "clear", s, time_scale=2.0, corrupt=0.01, drop=0.05, latency=0.02) for s in (0, 1, 2)]
+    results = [
+        run_deployed("scripted", "clear", s, time_scale=2.0, corrupt=0.01, drop=0.05, latency=0.02) for s in (0, 1, 2)
+    ]
     ok = [r["success"] for r in results]
     assert sum(ok) >= 3, [(r["success"], r["error"], r["rejected"]) for r in results]
     assert all(r["rejected"].get("DISCONTINUOUS", 0) == 0 for r in results)
-
