@@ -48,8 +48,8 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
                  latency: float = 0.0, policy: Any = None) -> dict[str, Any]:  # fmt: skip
     """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts."""
     from envs.config import PickConfig
-    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget
     from policies.deploy.emulator import Emulator, EmulatorConfig
+    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget
     from policies.deploy.link import Link, LinkError
     from policies.registry import make_policy
 

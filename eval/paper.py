@@ -160,21 +160,21 @@ def inertia_reading() -> list[dict]:
         mids[l1] = [0.0, l11 / 2, (l11 + l1) / 2, l1 + l2 / 2, l1 + l2 + l31 / 2, l1 + l2 + l31 + l32 / 2]
     out = []
     for i in range(6):
-        m, I = float(P.LINK_MASS[i]), P.LINK_INERTIA_TABLE2[i]
-        x, z = np.sqrt(I[2, 2] / m), np.sqrt(I[0, 0] / m)
-        ev = np.linalg.eigvalsh(I)
+        m, inertia = float(P.LINK_MASS[i]), P.LINK_INERTIA_TABLE2[i]
+        x, z = np.sqrt(inertia[2, 2] / m), np.sqrt(inertia[0, 0] / m)
+        ev = np.linalg.eigvalsh(inertia)
         out.append(
             {
                 "link": i + 1,
                 "mass": m,
-                "Ixx": float(I[0, 0]),
-                "Iyy": float(I[1, 1]),
-                "Izz": float(I[2, 2]),
-                "Ixz": float(I[0, 2]),
+                "Ixx": float(inertia[0, 0]),
+                "Iyy": float(inertia[1, 1]),
+                "Izz": float(inertia[2, 2]),
+                "Ixz": float(inertia[0, 2]),
                 "x_along_arm": float(x),
                 "z_height": float(z),
                 "Ixz_point_mass": float(m * x * z),
-                "Iyy_minus_Ixx_plus_Izz": float(I[1, 1] - I[0, 0] - I[2, 2]),
+                "Iyy_minus_Ixx_plus_Izz": float(inertia[1, 1] - inertia[0, 0] - inertia[2, 2]),
                 "mid_l1_244": None if i == 0 else float(mids[P.L11 + P.L12][i]),  # the column: no arm length
                 "mid_l1_272": None if i == 0 else float(mids[P.L1][i]),
                 "eigenvalues": ev.tolist(),

@@ -14,8 +14,8 @@ from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike
 from cobs import cobs
+from numpy.typing import ArrayLike
 
 PROTOCOL_VERSION = 2
 HEADER = struct.Struct("<BBHHH")  # version, type, seq, payload length, reserved (0)

@@ -25,7 +25,10 @@ finite = dict(allow_nan=False, allow_infinity=False)
 def problems(draw, moving: bool = True, n=None):
     """(q0, v0, q1, v_max, a_max, tick) with some joints still and some at rest."""
     n = draw(st.integers(1, 7)) if n is None else n
-    vec = lambda lo, hi: np.array(draw(st.lists(st.floats(lo, hi, **finite), min_size=n, max_size=n)))
+
+    def vec(lo, hi):
+        return np.array(draw(st.lists(st.floats(lo, hi, **finite), min_size=n, max_size=n)))
+
     v_max = vec(0.05, 5.0)
     a_max = vec(0.05, 10.0)
     q0 = vec(-3.0, 3.0)
@@ -206,7 +209,9 @@ def test_equal_limits_match_ruckig_phase_sync(n, v, a, data):
 @SETTINGS
 @given(st.integers(1, 7), st.data())
 def test_triangle_peaks_below_v_max(n, data):
-    floats = lambda lo, hi: np.array(data.draw(st.lists(st.floats(lo, hi, **finite), min_size=n, max_size=n)))
+    def floats(lo, hi):
+        return np.array(data.draw(st.lists(st.floats(lo, hi, **finite), min_size=n, max_size=n)))
+
     v_max, a_max = floats(0.05, 5.0), floats(0.05, 10.0)
     # |d_i| < v_i^2 / a_i for every joint: no joint, hence no scaled line, reaches its speed limit.
     d = floats(-0.99, 0.99) * v_max**2 / a_max
@@ -278,7 +283,9 @@ def test_sample_shapes():
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 7), st.integers(1, 12), st.sampled_from([0.0, 1e-3, 0.05]), st.data())
 def test_batch_equals_single(n, m, tick, data):
-    arr = lambda lo, hi, k: np.array(data.draw(st.lists(st.floats(lo, hi, **finite), min_size=k, max_size=k)))
+    def arr(lo, hi, k):
+        return np.array(data.draw(st.lists(st.floats(lo, hi, **finite), min_size=k, max_size=k)))
+
     v_max, a_max = arr(0.05, 5.0, n), arr(0.05, 10.0, n)
     q0 = arr(-3.0, 3.0, m * n).reshape(m, n)
     q1 = arr(-3.0, 3.0, m * n).reshape(m, n)

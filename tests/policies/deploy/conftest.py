@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from policies.deploy.emulator import Emulator, EmulatorConfig
+
 from rawhost import RawHost
 
 #: Emulator seconds per wall second in these tests.

@@ -12,6 +12,7 @@ import serial
 from cobs import cobs
 
 from policies.deploy import protocol as p
+
 from waiting import wait_for
 
 CONFIG = p.Config.from_params()

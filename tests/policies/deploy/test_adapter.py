@@ -20,6 +20,7 @@ from envs.config import PickConfig, VisionConfig
 from envs.picking import DragonFruitPickEnv
 from envs.robot import params as P
 from policies.deploy import protocol as p
+from policies.deploy.emulator import Emulator, EmulatorConfig
 from policies.deploy.host import (
     Adapter,
     AdapterConfig,
@@ -34,9 +35,9 @@ from policies.deploy.host import (
     read_log,
     replay,
 )
-from policies.deploy.emulator import Emulator, EmulatorConfig
 from policies.deploy.link import Link, TelemetrySample
 from policies.scripted import ScriptedPolicy
+
 from waiting import wait_for
 
 SCALE = 2.0  # the emulator fixture's time scale (conftest.py)
@@ -580,9 +581,10 @@ def test_robot_host_runs_shipped_policies_without_a_trainer(emulator, tmp_path: 
 
     em = emulator(scene_seed=2)
     twin = em.write_target(tmp_path / "twin.json")
-    run = lambda *argv: subprocess.run(
-        [sys.executable, "-c", _NO_TRAINER, *argv], capture_output=True, text=True, timeout=300
-    )  # noqa: E731
+
+    def run(*argv):
+        return subprocess.run([sys.executable, "-c", _NO_TRAINER, *argv], capture_output=True, text=True, timeout=300)
+
     r = run("policies.deploy", "--policy", "ppo_best4", "--port", em.port, "--target-json", str(twin), "--log",
             str(tmp_path / "tel.csv"), "--max-time", "6", "--no-progress")  # fmt: skip
     assert r.returncode == 0, r.stderr

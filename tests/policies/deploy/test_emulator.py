@@ -21,6 +21,7 @@ from envs.robot import params as P
 from policies.deploy import protocol as p
 from policies.deploy.emulator import limit_violation
 from policies.deploy.link import Link
+
 from rawhost import AWAY, CONFIG, RawHost, raw_frame, segment_payload
 from waiting import wait_for
 

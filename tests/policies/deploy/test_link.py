@@ -15,6 +15,7 @@ import pytest
 
 from policies.deploy import protocol as p
 from policies.deploy.link import Link, LinkError, TelemetrySample
+
 from waiting import wait_for
 
 CONFIG = p.Config(v_max=[0.5] * 6, a_max=[0.3] * 6, q_min=[-3.0] * 6, q_max=[3.0] * 6)

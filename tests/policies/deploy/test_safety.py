@@ -14,6 +14,7 @@ from envs.robot import params as P
 from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 from policies.deploy.emulator import limit_violation
+
 from rawhost import AWAY, CONFIG, raw_frame
 from waiting import wait_for
 
