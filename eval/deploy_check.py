@@ -126,8 +126,18 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     }
 
 
-def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scale: float = 2.0, corrupt: float = 0.0,
-          drop: float = 0.0, latency: float = 0.0, progress: bool = True, retries: int = 2) -> dict[str, Any]:  # fmt: skip
+def check(
+    spec: str,
+    scenes: int,
+    seed: int = 0,
+    mix: str = "default",
+    time_scale: float = 2.0,
+    corrupt: float = 0.0,
+    drop: float = 0.0,
+    latency: float = 0.0,
+    progress: bool = True,
+    retries: int = 2,
+) -> dict[str, Any]:
     """Run both sides on `scenes` scenes; the results structure that main() writes."""
     from eval.episodes import EpisodeRunner
     from policies.registry import make_policy, policy_label
@@ -212,8 +222,14 @@ def markdown(res: dict[str, Any]) -> str:
     if res.get("noisy"):
         n = res["noisy"]
         f = n["faults"]
-        lines += ["", f"## On a noisy line: {100 * f['corrupt']:g} % of bytes corrupted, {100 * f['drop']:g} % of frames lost, "
-                  f"{1000 * f['latency']:g} ms more latency per frame and direction", "", *_section(n)]  # fmt: skip
+        lines += [
+            "",
+            f"## On a noisy line: {100 * f['corrupt']:g} % of bytes corrupted, "
+            f"{100 * f['drop']:g} % of frames lost, "
+            f"{1000 * f['latency']:g} ms more latency per frame and direction",
+            "",
+            *_section(n),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -227,8 +243,9 @@ def _section(res: dict[str, Any]) -> list[str]:
         f"| environment | {_pct(res['env'])} |",
         f"| deployed (emulator + adapter) | {_pct(res['deployed'])} |",
         "",
-        f"Agreement scene by scene: {100 * res['agreement']:.1f} %. Succeeded only in the env: {res['only_env'] or 'none'}; "
-        f"only deployed: {res['only_deployed'] or 'none'}. Segments sent {res['segments_sent']}, refused {res['nacks']}.",
+        f"Agreement scene by scene: {100 * res['agreement']:.1f} %. "
+        f"Succeeded only in the env: {res['only_env'] or 'none'}; only deployed: {res['only_deployed'] or 'none'}. "
+        f"Segments sent {res['segments_sent']}, refused {res['nacks']}.",
     ]
     if res["time_to_success_diff_s"]:
         d = res["time_to_success_diff_s"]
@@ -242,17 +259,20 @@ def _section(res: dict[str, Any]) -> list[str]:
     else:
         lines.append(
             f"Runs rerun because the host stalled (watchdog trip, link STOP or a segment gap over 3 control periods; "
-            f"this machine's load, not the stack): {res['reruns']}; still disturbed after the reruns: {res['disturbed'] or 'none'}."
+            f"this machine's load, not the stack): {res['reruns']}; "
+            f"still disturbed after the reruns: {res['disturbed'] or 'none'}."
         )
     if res["errors"]:
         lines.append(f"Runs that ended with an error: {res['errors']}")
-    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs | watchdog trips | link stops |",
+    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs "
+                  "| watchdog trips | link stops |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for r in res["per_scene"]:
         f = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
         d = r["deployed"]
         lines.append(
-            f"| {r['index']} | {r['seed']} | {r['bucket']} | {'yes' if r['env_success'] else 'no'} | {f(r['env_time_s'])} | "
+            f"| {r['index']} | {r['seed']} | {r['bucket']} | {'yes' if r['env_success'] else 'no'} | "
+            f"{f(r['env_time_s'])} | "
             f"{'yes' if r['deployed_success'] else 'no'} | {f(r['deployed_time_s'])} | {sum(d['rejected'].values())} | "
             f"{d['watchdog_trips']} | {d['link_stops']} |"
         )
@@ -285,8 +305,18 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
-        res = check(args.policy, args.scenes, args.seed, args.mix, args.time_scale, args.corrupt, args.drop, args.latency,
-                    progress=not args.no_progress, retries=args.retries)  # fmt: skip
+        res = check(
+            args.policy,
+            args.scenes,
+            args.seed,
+            args.mix,
+            args.time_scale,
+            args.corrupt,
+            args.drop,
+            args.latency,
+            progress=not args.no_progress,
+            retries=args.retries,
+        )
         if args.noisy:
             res["noisy"] = check(
                 args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress

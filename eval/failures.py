@@ -130,14 +130,16 @@ def failures_markdown(a: dict) -> str:
     L += [f"| {v} | {n} |" for v, n in a["verdicts"].items()]
     L += [
         "",
-        "| episode | bucket | failure | unseen branch hit | path time | oracle camera | draws that succeed | shortest drawn path | verdict |",
+        "| episode | bucket | failure | unseen branch hit | path time | oracle camera | draws that succeed "
+        "| shortest drawn path | verdict |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for e in a["episodes_detail"]:
         o = e["oracle_camera"]
         oracle = "success" if o["success"] else o["failure"]
         L.append(
-            f"| {e['index']} | {e['bucket']} | {e['failure']} | {'yes' if e['contact_unseen'] else 'no'} | {_s(e['path_time'])}"
+            f"| {e['index']} | {e['bucket']} | {e['failure']} | {'yes' if e['contact_unseen'] else 'no'} "
+            f"| {_s(e['path_time'])}"
             f" | {oracle} | {e['draw_successes']}/{a['draws']} | {_s(e['draw_path_time_min'])} | {e['verdict']} |"
         )
     return "\n".join(L) + "\n"

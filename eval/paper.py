@@ -578,7 +578,9 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     L += [
         "Planned: `LowerController.command` (synchronized trapezoid, v = 30 deg/s, a = 16 deg/s^2, fitted), "
         f"run for the segment plus {PLANNED_SETTLE} s. Unplanned: `LowerController.step_to` (the servo target "
-        f"runs to the goal at the motors' own speed limit, 40 deg/s assumed, with no acceleration limit), run {STEP_RUN} s; its stage time is when every joint stays within 1 deg of the target. "
+        "runs to the goal at the motors' own speed limit, 40 deg/s assumed, with no acceleration limit), "
+        f"run {STEP_RUN} s; "
+        "its stage time is when every joint stays within 1 deg of the target. "
         "Mean |power| = mean |tau qd| over the stage time; peak |torque| over the whole run. Torque is what "
         "the motor gives: position servo plus gravity feed-forward.",
         "",
@@ -653,8 +655,10 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
         "- The unplanned runs. The paper's unplanned moves took 2.0 / 1.6 / 3.0 s, 25-40 deg/s on average: "
         "the HCA motors' own position mode limits speed. Our step mode does the same (target rate-limited at "
         f"an assumed {np.degrees(P.MOTOR_SPEED[3]):.0f} deg/s, no acceleration limit), so the arm starts with a "
-        f"velocity jump; it settles in {min(u.duration for u in exp.unplanned):.2f}-{max(u.duration for u in exp.unplanned):.2f} s "
-        f"with J4 peaks of {min(u.j4_peak_torque for u in exp.unplanned):.1f}-{max(u.j4_peak_torque for u in exp.unplanned):.1f} N m. "
+        f"velocity jump; it settles in {min(u.duration for u in exp.unplanned):.2f}-"
+        f"{max(u.duration for u in exp.unplanned):.2f} s "
+        f"with J4 peaks of {min(u.j4_peak_torque for u in exp.unplanned):.1f}-"
+        f"{max(u.j4_peak_torque for u in exp.unplanned):.1f} N m. "
         "Servo gains, torque limits and armature are assumed too (the paper gives none), so the peaks agree "
         "in size and ordering (planned below unplanned in every stage) rather than digit for digit.",
         "- Mean powers. We integrate mechanical |tau qd|, which vanishes when a joint holds still; the HCA "
@@ -813,7 +817,8 @@ def summary(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) -> str:
     for s, (name, _, _, _) in enumerate(STAGES):
         p, u = exp.planned[s], exp.unplanned[s]
         L.append(
-            f"  {name}: T {p.duration:.2f} ({P.PAPER_STAGE_TIME_PLANNED[s]}) / {u.duration:.2f} ({P.PAPER_STAGE_TIME_UNPLANNED[s]})"
+            f"  {name}: T {p.duration:.2f} ({P.PAPER_STAGE_TIME_PLANNED[s]}) / {u.duration:.2f}"
+            f" ({P.PAPER_STAGE_TIME_UNPLANNED[s]})"
             f"   J4 {p.j4_peak_torque:.2f} ({P.PAPER_J4_PEAK_TORQUE_PLANNED[s]}) / {u.j4_peak_torque:.2f}"
             f" ({P.PAPER_J4_PEAK_TORQUE_UNPLANNED[s]})"
         )

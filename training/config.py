@@ -118,7 +118,8 @@ class TrainConfig:
         _num("residual_scale", self.residual_scale, 0.01, 2.0)
         if self.residual_corners not in CORNER_RULES:
             raise ValueError(
-                f"training config field 'residual_corners' = {self.residual_corners!r}, expected one of {sorted(CORNER_RULES)}"
+                f"training config field 'residual_corners' = {self.residual_corners!r}, "
+                f"expected one of {sorted(CORNER_RULES)}"
             )
         _num("residual_shield", self.residual_shield, 0.0, 0.1)
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)

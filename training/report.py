@@ -63,7 +63,8 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
     composition = (
         f"scale {cfg['residual_scale']}, corners {corners}, shield "
         + (f"{shield * 1000:.0f} mm" if shield else "off")
-        + f", lookahead {'on' if cfg.get('residual_lookahead') else 'off'}, goal zone {cfg.get('residual_goal_zone', 0.0)}"
+        + f", lookahead {'on' if cfg.get('residual_lookahead') else 'off'}"
+        f", goal zone {cfg.get('residual_goal_zone', 0.0)}"
         + f", penalty {cfg.get('residual_penalty', 0.0)}, planner attempts {cfg.get('residual_plans', 1)}"
     )
     L = [
@@ -83,12 +84,16 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         f"| seed | {summary['seed']} |",
         f"| envs | {cfg['n_envs']} x {cfg['vec_env']} |",
         f"| network | {cfg['ppo']['net_arch']} tanh, log_std_init {cfg['ppo']['log_std_init']} |",
-        f"| PPO | n_steps {cfg['ppo']['n_steps']}, batch {cfg['ppo']['batch_size']}, epochs {cfg['ppo']['n_epochs']}, lr {cfg['ppo']['learning_rate']}, gamma {cfg['ppo']['gamma']} |",
+        f"| PPO | n_steps {cfg['ppo']['n_steps']}, batch {cfg['ppo']['batch_size']}, epochs {cfg['ppo']['n_epochs']}, "
+        f"lr {cfg['ppo']['learning_rate']}, gamma {cfg['ppo']['gamma']} |",
         f"| residual | {composition} |",
-        f"| shaping | {'progress along the planner path' if cfg.get('path_shaping') else 'straight-line progress'}; env overrides {json.dumps(cfg.get('env', {}))} |",
-        f"| curriculum | obstructed share {cfg['curriculum']['start']} -> {cfg['curriculum']['end']} in steps of {cfg['curriculum']['step']} at {cfg['curriculum']['threshold']:.0%} success |",
+        f"| shaping | {'progress along the planner path' if cfg.get('path_shaping') else 'straight-line progress'}; "
+        f"env overrides {json.dumps(cfg.get('env', {}))} |",
+        f"| curriculum | obstructed share {cfg['curriculum']['start']} -> {cfg['curriculum']['end']} "
+        f"in steps of {cfg['curriculum']['step']} at {cfg['curriculum']['threshold']:.0%} success |",
         "",
-        f"Config: `{source}`. Reproduce: `python -m training --config {source} --out {run}`, then `python -m training.report --run {run}`.",
+        f"Config: `{source}`. Reproduce: `python -m training --config {source} --out {run}`, "
+        f"then `python -m training.report --run {run}`.",
         "",
         "## Learning curve",
         "",

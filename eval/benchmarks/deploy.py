@@ -189,22 +189,29 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     res["policy"] = policy_time(args.policy, args.steps)
 
     fb = res["frame_bytes"]
-    print(f"deploy link (frames on the wire: SEGMENT {fb['segment']} B, TELEMETRY {fb['telemetry']} B, HEARTBEAT {fb['heartbeat']} B; "
-          f"{BITS_PER_BYTE} bits/byte)")  # fmt: skip
     print(
-        f"  {'baud':>7s} {'wire':9s} {'seg applied/s':>14s} {'limit':>7s} {'ratio':>6s}   {'telemetry/s':>11s} {'limit':>7s} {'ratio':>6s}"
+        f"deploy link (frames on the wire: SEGMENT {fb['segment']} B, TELEMETRY {fb['telemetry']} B, "
+        f"HEARTBEAT {fb['heartbeat']} B; {BITS_PER_BYTE} bits/byte)"
+    )
+    print(
+        f"  {'baud':>7s} {'wire':9s} {'seg applied/s':>14s} {'limit':>7s} {'ratio':>6s}   "
+        f"{'telemetry/s':>11s} {'limit':>7s} {'ratio':>6s}"
     )
     for r in res["links"]:
         print(
-            f"  {r['baud']:7d} {'paced' if r['line_rate'] else 'raw pty':9s} {r['segments_applied_per_s']:14.0f} {r['segment_limit_per_s']:7.0f} "
-            f"{r['segment_ratio']:6.2f}   {r['telemetry_per_s']:11.0f} {r['telemetry_limit_per_s']:7.0f} {r['telemetry_ratio']:6.2f}"
+            f"  {r['baud']:7d} {'paced' if r['line_rate'] else 'raw pty':9s} "
+            f"{r['segments_applied_per_s']:14.0f} {r['segment_limit_per_s']:7.0f} {r['segment_ratio']:6.2f}   "
+            f"{r['telemetry_per_s']:11.0f} {r['telemetry_limit_per_s']:7.0f} {r['telemetry_ratio']:6.2f}"
         )
     for baud, load in res["nominal_load"].items():
-        print(f"  nominal streams at {baud} baud (50 Hz segments + 20 Hz heartbeat / 50 Hz telemetry): "
-              f"host->MCU {100 * load['host_to_mcu']:.0f} %, MCU->host {100 * load['mcu_to_host']:.0f} % of the line")  # fmt: skip
+        print(
+            f"  nominal streams at {baud} baud (50 Hz segments + 20 Hz heartbeat / 50 Hz telemetry): "
+            f"host->MCU {100 * load['host_to_mcu']:.0f} %, MCU->host {100 * load['mcu_to_host']:.0f} % of the line"
+        )
     pt = res["policy"]
     print(
-        f"policy {pt['policy']}: act {pt['act_us_mean']:.1f} us/step (p95 {pt['act_us_p95']:.1f}), observation {pt['observation_us_mean']:.0f} us, "
+        f"policy {pt['policy']}: act {pt['act_us_mean']:.1f} us/step (p95 {pt['act_us_p95']:.1f}), "
+        f"observation {pt['observation_us_mean']:.0f} us, "
         f"reset {pt['reset_ms_mean']:.1f} ms; step / control period {pt['step_ratio_to_period']:.4f}"
     )
     if args.json:

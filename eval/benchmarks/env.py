@@ -79,13 +79,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print("environment (best of 3, same run)")
         for name in ("ours", "reacher"):
             print(
-                f"  {name:8s} {r[f'{name}_steps_per_s']:8.0f} env steps/s   mj_step {r[f'{name}_mj_step_us']:6.1f} us x "
+                f"  {name:8s} {r[f'{name}_steps_per_s']:8.0f} env steps/s   "
+                f"mj_step {r[f'{name}_mj_step_us']:6.1f} us x "
                 f"{r[f'{name}_substeps']:.0f} substeps   env/physics ratio {r[f'{name}_ratio']:.2f}"
             )
         print(f"  ratio ours / Reacher-v5: {r['ratio_ours_over_reacher']:.2f}")
         print(
             f"  reset: {r['ours_reset_ms']:.2f} ms at the default mix ({r['ours_resets_per_s']:.0f}/s); "
-            f"none {r['ours_reset_ms_none']:.2f}, partial {r['ours_reset_ms_partial']:.2f}, heavy {r['ours_reset_ms_heavy']:.2f} ms"
+            f"none {r['ours_reset_ms_none']:.2f}, partial {r['ours_reset_ms_partial']:.2f}, "
+            f"heavy {r['ours_reset_ms_heavy']:.2f} ms"
         )
     return r
 

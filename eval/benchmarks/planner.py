@@ -48,8 +48,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         res[f"plan_s_{k}"] = float(np.mean(plan_s[k]))
         res[f"path_s_{k}"] = float(np.mean(path_s[k]))
         print(
-            f"  {k} attempt(s): planning {res[f'plan_s_{k}'] * 1e3:7.1f} ms (x{res[f'plan_s_{k}'] / res['plan_s_1']:.2f}), "
-            f"path time {res[f'path_s_{k}']:5.2f} s (x{res[f'path_s_{k}'] / res['path_s_1']:.2f}), planned {len(path_s[k])}/{args.scenes}"
+            f"  {k} attempt(s): planning {res[f'plan_s_{k}'] * 1e3:7.1f} ms "
+            f"(x{res[f'plan_s_{k}'] / res['plan_s_1']:.2f}), "
+            f"path time {res[f'path_s_{k}']:5.2f} s (x{res[f'path_s_{k}'] / res['path_s_1']:.2f}), "
+            f"planned {len(path_s[k])}/{args.scenes}"
         )
     if args.json:
         args.json.write_text(json.dumps(res, indent=2) + "\n")

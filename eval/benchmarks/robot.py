@@ -101,7 +101,8 @@ def format_table(rows: list[dict]) -> str:
     lines = [f"{'what':<38} {'ours':>12} {'unit':<10} {'reference':<14} {'ref calls/s':>12} {'ratio':>8}"]
     for r in rows:
         lines.append(
-            f"{r['name']:<38} {r['ours']:>12,.0f} {r['unit']:<10} {r['reference']:<14} {r['reference_rate']:>12,.0f} {r['ratio']:>8.4f}"
+            f"{r['name']:<38} {r['ours']:>12,.0f} {r['unit']:<10} "
+            f"{r['reference']:<14} {r['reference_rate']:>12,.0f} {r['ratio']:>8.4f}"
         )
     return "\n".join(lines)
 

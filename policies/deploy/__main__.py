@@ -83,14 +83,17 @@ def _summary_md(s: dict) -> str:
     lines = [
         f"# Deployment run: {s['policy']}",
         "",
-        f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, {s['wall_s']:.2f} s wall",
+        f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, "
+        f"{s['wall_s']:.2f} s wall",
         f"- segments sent: {s['counters'].get('segments_sent', 0)}, NACKed: {s['counters'].get('nacks', 0)}, "
-        f"unconfirmed: {s['counters'].get('segments_unconfirmed', 0)}, clamps: {s['counters'].get('clamps', 0)}, stops: {s['counters'].get('stops', 0)}",
+        f"unconfirmed: {s['counters'].get('segments_unconfirmed', 0)}, clamps: {s['counters'].get('clamps', 0)}, "
+        f"stops: {s['counters'].get('stops', 0)}",
         f"- policy time per step: {s['policy_time_ms']['mean']:.3f} ms mean, {s['policy_time_ms']['p95']:.3f} ms p95",
     ]
     if err:
         lines.append(
-            f"- final TCP vs the camera's target: {err['position'] * 1000:.1f} mm, axis {err['axis'] * 57.2958:.1f} deg, "
+            f"- final TCP vs the camera's target: {err['position'] * 1000:.1f} mm, "
+            f"axis {err['axis'] * 57.2958:.1f} deg, "
             f"roll {err['roll'] * 57.2958:.1f} deg ({'within' if s['estimated_reached'] else 'outside'} the tolerances)"
         )
     lines.append(f"- telemetry log: `{s['log']}`")
@@ -151,8 +154,9 @@ def _run(argv: list[str]) -> int:
     base.with_suffix(".summary.md").write_text(_summary_md(summary))
     err = summary["estimated_errors"] or {}
     print(
-        f"deploy: {summary['policy']} {summary['steps']} steps, {summary['counters'].get('segments_sent', 0)} segments, "
-        f"{summary['counters'].get('nacks', 0)} NACKs; TCP {err.get('position', float('nan')) * 1000:.1f} mm from the camera's "
+        f"deploy: {summary['policy']} {summary['steps']} steps, "
+        f"{summary['counters'].get('segments_sent', 0)} segments, {summary['counters'].get('nacks', 0)} NACKs; "
+        f"TCP {err.get('position', float('nan')) * 1000:.1f} mm from the camera's "
         f"target; log {args.log}"
     )
     return 0

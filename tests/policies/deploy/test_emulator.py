@@ -324,7 +324,8 @@ def test_line_rate_follows_the_port_baud(emulator) -> None:
 def test_cli_serves_until_sigterm_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "run.json"
     proc = subprocess.Popen(
-        [PY, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--time-scale", "2", "--out", str(out)],
+        [PY, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--time-scale", "2",
+         "--out", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:

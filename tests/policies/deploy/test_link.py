@@ -30,7 +30,8 @@ class FakeMcu(threading.Thread):
     """A tiny STM32 stand-in on the pty master: answers like docs/protocol.md, sends telemetry."""
 
     def __init__(self, fd: int, *, drop_handshakes: int = 0, n_joints: int = 6,
-                 config_reply: p.NackReason | None = None, period: float = 0.02, busy_configs: int = 0) -> None:  # fmt: skip
+                 config_reply: p.NackReason | None = None, period: float = 0.02,
+                 busy_configs: int = 0) -> None:  # fmt: skip
         super().__init__(daemon=True)
         self.fd, self.drop_handshakes, self.n_joints = fd, drop_handshakes, n_joints
         self.config_reply, self.period = config_reply, period

@@ -228,7 +228,7 @@ def test_flood_is_dropped_oldest_first_and_stop_is_served(emulator, host_factory
     assert peak["rx_backlog_peak_bytes"] <= em.cfg.rx_buffer
 
 
-# --- 6. seq 0 names no host frame ----------------------------------------------------------------------------------------
+# --- 6. seq 0 names no host frame -------------------------------------------------------------------------------------
 def test_segment_with_seq_zero_is_refused(emulator, host_factory) -> None:
     em = emulator()
     host = host_factory(em.port)
@@ -242,7 +242,7 @@ def test_segment_with_seq_zero_is_refused(emulator, host_factory) -> None:
     assert not em.applied and host.latest().state == p.McuState.IDLE
 
 
-# --- 7. a noisy line still picks --------------------------------------------------------------------------------------------
+# --- 7. a noisy line still picks --------------------------------------------------------------------------------------
 def test_noisy_line_still_picks() -> None:
     """1 % byte corruption, 5 % frame loss, 20 ms latency per frame and direction: three clear scenes."""
     from eval.deploy_check import run_deployed
