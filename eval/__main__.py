@@ -50,6 +50,7 @@ _seed = _int_at_least("seed", 0)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `python -m eval` command line; the module docstring is its description and epilog."""
     from envs.scene.sampler import MIXES
 
     p = _Parser(
@@ -85,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m eval`: evaluate one policy or compare several on the same seeds and write the
+    reports; 0 when done (bad arguments exit with 2)."""
     from envs.scene.sampler import MIXES
     from policies.registry import PolicyUnavailableError, make_policy
 

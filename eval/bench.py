@@ -1,6 +1,8 @@
 """`make bench`: every benchmark, each printing ratios against a reference measured in the same run.
 
-.venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner]
+Run as::
+
+    .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner]
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ BENCHES = ("robot", "trapezoid", "env", "deploy", "vecenv", "planner")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the chosen benchmarks one after another (`--quick`: their short variants); 0 when all ran."""
     ap = argparse.ArgumentParser(prog="python -m eval.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions where a benchmark supports it")
     ap.add_argument("--only", help="comma-separated subset of " + ",".join(BENCHES))

@@ -218,6 +218,7 @@ def _pct(r: dict) -> str:
 
 
 def markdown(res: dict[str, Any]) -> str:
+    """The Markdown report of check()'s results: the fault-free section, then the noisy line's if it ran."""
     lines = [f"# Deployment check: {res['label']}", "", *_section(res)]
     if res.get("noisy"):
         n = res["noisy"]
@@ -280,6 +281,9 @@ def _section(res: dict[str, Any]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m eval.deploy_check`: check() fault-free (and again on a noisy line with
+    --noisy), the JSON and Markdown reports at --out; 2 on bad arguments or a check that cannot
+    run (unknown policy, emulator failure)."""
     ap = argparse.ArgumentParser(prog="python -m eval.deploy_check", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, help="scripted | rrt_connect | zoo name | path/to/policy.npz")
     ap.add_argument("--scenes", type=int, default=50)

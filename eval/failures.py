@@ -117,6 +117,7 @@ def _s(t: float | None) -> str:
 
 
 def failures_markdown(a: dict) -> str:
+    """The Markdown report of analyze(): the verdict counts and one row per failed episode."""
     L = [
         f"# Why {a['policy']} failed",
         "",
@@ -146,6 +147,8 @@ def failures_markdown(a: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m eval.failures DIR`: replay the failures of DIR/results.json, write failures.json and
+    failures.md beside it; 2 if the results file is missing or not python -m eval's."""
     p = argparse.ArgumentParser(prog="python -m eval.failures", description=__doc__.split("\n\n")[0])
     p.add_argument("dir", type=Path, help="an evaluation directory holding results.json (python -m eval --out)")
     p.add_argument("--draws", type=int, default=8, help="other planner seeds per failed episode (default 8)")

@@ -117,6 +117,8 @@ class WorkspaceReport:
     points: np.ndarray = field(repr=False)
 
     def to_json(self) -> dict:
+        """The report for JSON in mm: the Monte Carlo bounds, the analytic reach, the paper's, and z
+        above the ground (the points left out)."""
         mm = lambda b: {k: [v[0] / MM, v[1] / MM] for k, v in b.items()}  # noqa: E731
         return {
             "n": self.n,
@@ -202,6 +204,7 @@ class StageRun:
     trace: dict[str, np.ndarray] = field(repr=False)
 
     def to_json(self) -> dict:
+        """The stage's numbers for JSON, units in the keys (the trace left out)."""
         return {
             "stage": self.stage,
             "mode": self.mode,
@@ -295,6 +298,7 @@ class StageExperiment:
         return sum(r.energy for r in runs) / sum(r.duration for r in runs)
 
     def to_json(self) -> dict:
+        """Both modes' stage numbers, the cycle's mean power per mode and the p3 model check, for JSON."""
         idc = self.id_p3
         return {
             "stages": [{"stage": s[0], "move": s[1]} for s in STAGES],
@@ -840,6 +844,7 @@ def summary(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`make paper`: the reproductions of the paper's tables and figures as JSON, Markdown and plots in --out."""
     ap = argparse.ArgumentParser(prog="python -m eval.paper", description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("docs/reports"), help="output folder (default docs/reports)")
     ap.add_argument(

@@ -20,7 +20,9 @@ class RobotView(Protocol):
     q: np.ndarray
     qd: np.ndarray
 
-    def seen_layout(self) -> Layout: ...
+    def seen_layout(self) -> Layout:
+        """The fruit and branches as the camera sees them, what a planner may avoid (not the true scene)."""
+        ...
 
 
 @runtime_checkable
@@ -31,9 +33,13 @@ class Policy(Protocol):
 
     name: str
 
-    def reset(self, view: RobotView) -> None: ...
+    def reset(self, view: RobotView) -> None:
+        """Start an episode from the robot's view after a new detection."""
+        ...
 
-    def act(self, obs: np.ndarray) -> np.ndarray: ...
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The action for an observation: joint-target steps in [-1, 1]^6, the environment's action space."""
+        ...
 
     def stats(self) -> dict[str, Any]:
         """Per-episode facts for the report (planning time, why it gave up, ...)."""

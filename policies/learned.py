@@ -48,6 +48,8 @@ class MLP:
         self.clip_obs, self.act_fn = clip_obs, ACTIVATIONS[activation]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The raw network output for one observation (normalized and clipped first); not clipped to
+        the action range."""
         x = np.clip((np.asarray(obs, np.float64) - self.mean) / self.std, -self.clip_obs, self.clip_obs)
         for i, (W, b) in enumerate(self.layers):
             x = W @ x + b
@@ -132,15 +134,19 @@ class LearnedPolicy:
             self.composer.planner.set_episode_seed(seed)
 
     def reset(self, view: RobotView) -> None:
+        """Plan the residual's path for the new detection (a direct policy keeps no state)."""
         if self.composer is not None:
             self.composer.reset(view)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """The network's output clipped to [-1, 1] (direct), or its correction composed with the
+        planner's step (residual)."""
         if self.composer is None:
             return np.clip(self.mlp(obs), -1.0, 1.0)
         return self.composer.compose(self.mlp(self.composer.augment(obs)))
 
     def stats(self) -> dict[str, Any]:
+        """The planner's per-episode facts for a residual policy; {} for a direct one."""
         return self.composer.stats() if self.composer is not None else {}
 
 

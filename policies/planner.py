@@ -161,6 +161,8 @@ class RRTConnectPolicy:
 
     # -- policy -----------------------------------------------------------------------------------
     def reset(self, view: RobotView) -> None:
+        """IK to the camera's target, then a path to the reachable solution the trapezoid reaches
+        soonest: with the margin, else without it; no path if both fail."""
         self.view = view
         t0 = time.perf_counter()
         self._checks = 0
@@ -244,6 +246,7 @@ class RRTConnectPolicy:
         return self.path[min(self._i + 1, len(self.path) - 1)] if self.path else None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """Step toward the current waypoint, on to the next once its corner is passed; zeros without a path."""
         v = self.view
         if not self.path:
             return np.zeros(6)
@@ -255,4 +258,6 @@ class RRTConnectPolicy:
         return toward(wp, v.q_cmd, v.step_size)
 
     def stats(self) -> dict[str, Any]:
+        """This episode's planning facts: unreachable, planned, planning and path time [s],
+        collision checks, waypoints."""
         return dict(self._stats)

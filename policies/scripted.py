@@ -23,6 +23,7 @@ class ScriptedPolicy:
         self.view: RobotView | None = None
 
     def reset(self, view: RobotView) -> None:
+        """IK on the detection; the goal is the solution the trapezoid reaches soonest (none if unreachable)."""
         self.view = view
         cam = view.camera_target
         res = K.solve_ik(cam.point, approach=cam.approach, roll=roll_for(cam))
@@ -34,9 +35,11 @@ class ScriptedPolicy:
             self.goal = res.solutions[int(np.argmin(t))]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """Step toward the joint goal (zeros when the target is out of reach)."""
         if self.goal is None:
             return np.zeros(6)
         return toward(self.goal, self.view.q_cmd, self.view.step_size)
 
     def stats(self) -> dict[str, Any]:
+        """Whether the camera's target was out of reach."""
         return {"unreachable": self.unreachable}

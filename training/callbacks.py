@@ -75,6 +75,8 @@ class BucketEvalCallback(BaseCallback):
         self.last = self.num_timesteps // self.every
 
     def evaluate(self) -> dict:
+        """One evaluation on the fixed seeds: success per bucket and overall, logged and appended to
+        the CSV; the row."""
         if self.env is None:
             self.env = self.make_eval_env()
         vecnorm = self.model.get_vec_normalize_env()
@@ -128,6 +130,7 @@ class CheckpointCallback(BaseCallback):
         self.last = -1
 
     def save(self) -> None:
+        """Write checkpoints/latest.zip and the VecNormalize statistics beside it (resuming needs both)."""
         self.dir.mkdir(parents=True, exist_ok=True)
         self.model.save(self.dir / "latest.zip")
         vec = self.model.get_vec_normalize_env()

@@ -24,6 +24,9 @@ def _num(name: str, v: Any, lo: float, hi: float, integer: bool = False) -> None
 
 @dataclass
 class PPOConfig:
+    """stable-baselines3 PPO settings under their names there; net_arch: hidden widths of the policy
+    and value networks."""
+
     n_steps: int = 1024
     batch_size: int = 256
     n_epochs: int = 5
@@ -36,6 +39,7 @@ class PPOConfig:
     net_arch: list[int] = field(default_factory=lambda: [256, 256])
 
     def validate(self) -> None:
+        """ValueError naming the first setting outside its range."""
         _num("ppo.n_steps", self.n_steps, 8, 1 << 16, True)
         _num("ppo.batch_size", self.batch_size, 8, 1 << 16, True)
         _num("ppo.n_epochs", self.n_epochs, 1, 100, True)
@@ -68,6 +72,7 @@ class CurriculumConfig:
     window: int = 100  # episodes
 
     def validate(self) -> None:
+        """ValueError for a share outside [0, 1], start above end, or a window outside [1, 100000] episodes."""
         for n in ("start", "end", "step", "threshold"):
             _num(f"curriculum.{n}", getattr(self, n), 0.0, 1.0)
         if self.start > self.end:
@@ -77,6 +82,9 @@ class CurriculumConfig:
 
 @dataclass
 class TrainConfig:
+    """One training run, the fields of a YAML file in training/configs/: steps, seed, vector env, the
+    residual's composition, curriculum, evaluation."""
+
     total_steps: int = 600_000
     seed: int = 0
     n_envs: int = 2
@@ -108,6 +116,7 @@ class TrainConfig:
     env: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> "TrainConfig":
+        """Check every field (ValueError naming the first bad one and what it expects); returns self."""
         _num("total_steps", self.total_steps, 1, 1e9, True)
         _num("seed", self.seed, 0, 2**31 - 1, True)
         _num("n_envs", self.n_envs, 1, 64, True)
@@ -146,6 +155,7 @@ class TrainConfig:
         return self
 
     def residual_spec(self) -> ResidualSpec:
+        """The residual composition the residual_* fields describe."""
         return ResidualSpec.with_corners(
             self.residual_corners,
             self.residual_scale,
@@ -156,16 +166,19 @@ class TrainConfig:
         )
 
     def env_config(self) -> PickConfig:
+        """The environment's config: the defaults with the `env` overrides (validated)."""
         return PickConfig.from_dict(self.env)
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
+        """A validated config from a parsed YAML mapping; ValueError for an unknown field or a bad value."""
         return dataclass_from_dict(
             cls, raw, {"ppo": PPOConfig, "curriculum": CurriculumConfig}, "training config"
         ).validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "TrainConfig":
+        """Read and validate a YAML config; ValueError if the file is missing, not YAML or not a valid config."""
         path = Path(path)
         if not path.exists():
             raise ValueError(f"training config file {path} does not exist")

@@ -22,11 +22,13 @@ from envs.scene.occlusion import BUCKETS  # noqa: E402
 
 
 def read_curve(path: Path) -> list[dict[str, float]]:
+    """The learning curve CSV (written by BucketEvalCallback) as rows of floats."""
     with open(path) as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def plot_curve(rows: list[dict[str, float]], path: Path, title: str) -> None:
+    """Success per bucket against environment steps and against wall time, side by side, saved to `path`."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     for ax, x, label in ((axes[0], "steps", "environment steps"), (axes[1], "wall_s", "wall time [min]")):
         xs = [r[x] / (60 if x == "wall_s" else 1) for r in rows]
@@ -54,6 +56,8 @@ def _eval_rows(eval_dirs: list[Path]) -> list[str]:
 
 
 def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Path], note: str = "") -> str:
+    """The model card in Markdown: how the run was set up and reproduced, its learning curve and the
+    evaluations in `eval_dirs`."""
     cfg = summary["config"]
     last = curve[-1] if curve else {}
     source = summary.get("config_file") or "training/configs/ppo.yaml"
@@ -118,6 +122,8 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m training.report`: ship a finished run into the zoo (policy file, curve, model card);
+    2 if the run's files cannot be read."""
     ap = argparse.ArgumentParser(prog="python -m training.report", description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="training run directory")
     ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))

@@ -98,6 +98,7 @@ def _stop_signals_interrupt():
 
 
 def machine() -> str:
+    """CPU, core count and torch version, for the run summary (the wall times depend on them)."""
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
 
 
@@ -178,6 +179,8 @@ def _cfg_dict(cfg: TrainConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m training`: train from a YAML config; 2 on a bad config or nothing to --resume, 130
+    when interrupted (after a checkpoint)."""
     ap = argparse.ArgumentParser(prog="python -m training", description=__doc__.splitlines()[0])
     ap.add_argument("--config", required=True, help="YAML training config (see training/configs/ppo.yaml)")
     ap.add_argument("--out", help="run directory (default runs/<name>)")

@@ -42,6 +42,8 @@ class ResidualWrapper(gym.Wrapper):
         return path_to_go(np.array(path), self.env.unwrapped.q) if self.path_shaping and len(path) > 1 else None
 
     def reset(self, **kwargs):
+        """Reset the env and plan the follower's path (a seeded episode plans the same one); the
+        observation gets the planner's features."""
         obs, info = self.env.reset(**kwargs)
         if kwargs.get("seed") is not None:  # a seeded episode (evaluation) plans the same path every time
             self.composer.planner.set_episode_seed(kwargs["seed"])
@@ -50,6 +52,8 @@ class ResidualWrapper(gym.Wrapper):
         return self.composer.augment(obs), info
 
     def step(self, action):
+        """Apply the correction over the follower's action; with path_shaping, progress is measured
+        along the planned path; minus the penalty."""
         residual = np.clip(np.asarray(action, float), -1.0, 1.0)
         obs, reward, terminated, truncated, info = self.env.step(self.composer.compose(residual))
         info = {**info, "planned": self.composer.stats().get("planned", False)}

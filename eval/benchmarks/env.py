@@ -40,6 +40,8 @@ def _mj_step_time(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> flo
 
 
 def measure(steps: int = 2000) -> dict[str, float]:
+    """Env steps/s of DragonFruitPick-v0 and of Reacher-v5, each beside its own raw mj_step time so
+    the env overhead is a ratio on the same machine; and reset times per occlusion bucket [ms]."""
     ours = DragonFruitPickEnv()
     reacher = gym.make("Reacher-v5")
     out: dict[str, float] = {}
@@ -68,6 +70,7 @@ def measure(steps: int = 2000) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
+    """Print measure()'s numbers (as JSON with --json) and return them."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--json", action="store_true")

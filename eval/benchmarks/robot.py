@@ -98,6 +98,7 @@ def _timed(fn: Callable[[], object]) -> float:
 
 
 def format_table(rows: list[dict]) -> str:
+    """The rows as a fixed-width table: our rate and unit beside the reference, its calls/s and the ratio."""
     lines = [f"{'what':<38} {'ours':>12} {'unit':<10} {'reference':<14} {'ref calls/s':>12} {'ratio':>8}"]
     for r in rows:
         lines.append(
@@ -108,6 +109,7 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
+    """Run the robot benchmarks, print the table (and write the rows to --json); returns the rows."""
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -24,6 +24,8 @@ def _fn(rank: int):
 
 
 def measure(steps: int = 4096, n_envs: int = 2) -> dict[str, float]:
+    """PPO throughput [env steps/s] with DummyVecEnv and with SubprocVecEnv after a 1024-step warm-up,
+    and their ratio (the basis of training's vec_env default)."""
     torch.set_num_threads(1)
     out = {}
     for name, cls in (("dummy", DummyVecEnv), ("subproc", SubprocVecEnv)):
@@ -48,6 +50,7 @@ def measure(steps: int = 4096, n_envs: int = 2) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
+    """Print measure()'s steps/s for both vector envs and return them."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=4096)
     ap.add_argument("--envs", type=int, default=2)

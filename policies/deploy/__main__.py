@@ -163,6 +163,8 @@ def _run(argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m policies.deploy`: run a policy over the serial link (`replay LOG`: replay a
+    telemetry log); the subcommand's exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "replay":
         return _replay(argv[1:])

@@ -90,6 +90,7 @@ def target_from_dict(d: dict, what: str = "target") -> Target:
 
 
 def layout_to_dict(lay: Layout) -> dict[str, Any]:
+    """A layout as the target file's JSON object (world frame, metres); layout_from_dict reads it back."""
     f = lay.fruit
     return {
         "frame": "world",
@@ -117,6 +118,8 @@ def layout_to_dict(lay: Layout) -> dict[str, Any]:
 
 
 def layout_from_dict(d: dict, what: str = "layout") -> Layout:
+    """The Layout of a target file's layout object; TargetError naming the field (under `what`) that
+    is missing or malformed."""
     if not isinstance(d, dict):
         raise TargetError(f"{what} must be a JSON object")
     try:

@@ -123,6 +123,7 @@ class Link:
 
     @property
     def latest(self) -> TelemetrySample | None:
+        """The newest telemetry sample (None before the first)."""
         return self._latest
 
     def telemetry_age(self) -> float:

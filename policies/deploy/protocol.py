@@ -58,6 +58,8 @@ def crc32_mpeg2(data: bytes) -> int:
 
 
 class MsgType(IntEnum):
+    """The message type byte of the frame header (docs/protocol.md)."""
+
     HANDSHAKE = 0x01
     HANDSHAKE_ACK = 0x02
     CONFIG = 0x03
@@ -72,11 +74,15 @@ class MsgType(IntEnum):
 
 
 class StartMode(IntEnum):
+    """When a SEGMENT starts: at once, replacing the motion, or after the queue."""
+
     IMMEDIATE = 0  # replace the running motion (and drop the queue) now
     QUEUED = 1  # start when the running motion and the queue ahead of it have finished
 
 
 class McuState(IntEnum):
+    """The controller's state in TELEMETRY."""
+
     IDLE = 0  # no handshake yet, or holding position
     MOVING = 1
     STOPPING = 2  # controlled deceleration after STOP or watchdog
@@ -85,6 +91,8 @@ class McuState(IntEnum):
 
 
 class Fault(IntFlag):
+    """The bits of TELEMETRY's fault word."""
+
     ESTOP = 1 << 0
     WATCHDOG = 1 << 1
     POSITION_LIMIT = 1 << 2
@@ -108,6 +116,8 @@ def fault_names(f: int) -> list[str]:
 
 
 class NackReason(IntEnum):
+    """Why the controller refused a frame: the NACK's reason code."""
+
     BAD_VERSION = 1
     BAD_JOINT_COUNT = 2
     NOT_READY = 3  # SEGMENT/CONFIG before HANDSHAKE, or SEGMENT before CONFIG
@@ -416,6 +426,7 @@ class Telemetry(Message):
 
     @property
     def faults(self) -> Fault:
+        """The fault word's known bits as flags (bits beyond Fault are dropped)."""
         return Fault(self.fault_bits & ((1 << len(Fault)) - 1))
 
     @property
@@ -537,9 +548,11 @@ class Decoder:
 
     @property
     def errors(self) -> int:
+        """Frames and byte runs dropped so far, for any reason (every counter but `frames`)."""
         return sum(v for k, v in self.stats.items() if k != "frames")
 
     def feed(self, data: bytes) -> list[Frame]:
+        """Take any bytes; the valid frames they complete, in order (a partial frame waits for the next call)."""
         out: list[Frame] = []
         self._buf += data
         while (i := self._buf.find(0)) >= 0:
@@ -592,6 +605,7 @@ class NewestWins:
         self.last: int | None = None
 
     def accept(self, seq: int) -> bool:
+        """True, and remembered, if seq is newer than the newest accepted; False for a stale or repeated one."""
         if self.last is not None and not seq_newer(seq, self.last):
             return False
         self.last = seq

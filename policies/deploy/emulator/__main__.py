@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m policies.deploy.emulator`: the controller on a new pty until the host is done; 2 on
+    bad options, 1 if the firmware stopped with an error."""
     args = _parser().parse_args(argv)
     try:
         cfg = EmulatorConfig(

@@ -22,6 +22,7 @@ class FrameReader:
 
     @property
     def stats(self) -> dict[str, int]:
+        """The decoder's counters: good frames, and the dropped ones by the check they failed."""
         return self.decoder.stats
 
     def feed(self, data: bytes) -> list[p.Frame | tuple[int, int]]:

@@ -54,6 +54,7 @@ class EmulatorConfig:
     firmware: int = FIRMWARE
 
     def validate(self) -> "EmulatorConfig":
+        """Check every option (ValueError naming the first bad one); returns self, so that it chains."""
         if not isinstance(self.scene_seed, int) or self.scene_seed < 0:
             raise ValueError(f"scene_seed = {self.scene_seed!r}: expected an integer >= 0")
         if self.mix not in MIXES:

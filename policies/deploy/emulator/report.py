@@ -26,6 +26,7 @@ class AppliedSegment:
     config: p.Config
 
     def record(self) -> dict[str, Any]:
+        """The segment's row in the applied-segment log: seq, start time [s], mode, duration [s] and its end points."""
         return {
             "seq": self.seq,
             "t": self.t,

@@ -41,6 +41,8 @@ class Wire:
         self.stats = Counter()
 
     def baud(self) -> int | None:
+        """The line's baud rate: the configured one, else what the host set on the pty (the last one
+        read if it cannot be read now); None if unknown."""
         if self.cfg.baud:
             return self.cfg.baud
         b = termios_baud(self.slave)
@@ -139,6 +141,8 @@ class Wire:
         self._tx_pending = rest
 
     def next_due(self) -> float:
+        """Wall time of the next delivery or write (0 with bytes pending, inf when nothing is queued):
+        how long the loop may sleep."""
         times = [self.tx[0][0]] if self.tx else []
         if self.rx:
             times.append(self._rx_end() + self.cfg.latency)

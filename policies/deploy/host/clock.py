@@ -41,6 +41,7 @@ class McuClock:
 
     @property
     def ticks(self) -> int:
+        """Controller ticks of the newest TELEMETRY, unwrapped across the 32-bit counter's wrap."""
         return self._ticks
 
     def span(self) -> float:
@@ -49,6 +50,8 @@ class McuClock:
             return self._samples[-1][0] - self._samples[0][0] if len(self._samples) >= 2 else 0.0
 
     def rate(self) -> float:
+        """Controller seconds per host second: least squares once the samples span 0.1 s, the end
+        points' slope before, 1 with too few; within [0.01, 100]."""
         with self._lock:
             s = np.array(self._samples) if len(self._samples) >= 3 else None
         if s is None or s[-1, 0] - s[0, 0] < 0.1:

@@ -35,6 +35,8 @@ class AdapterConfig:
     progress: bool = False
 
     def validate(self) -> AdapterConfig:
+        """Check the options against the hardware (ValueError naming the bad one); returns self
+        with `pick` validated."""
         self.pick = self.pick.validate()
         if self.max_time is not None and not (math.isfinite(self.max_time) and self.max_time > 0):
             raise ValueError(f"max_time = {self.max_time!r}: expected seconds > 0")
@@ -56,6 +58,7 @@ class AdapterConfig:
         return self
 
     def limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The deployment's (q_min, q_max, v_max, a_max), the hardware's where not set."""
         g = lambda v, d: np.asarray(v if v is not None else d, float)  # noqa: E731
         return (
             g(self.q_min, P.JOINT_LOWER),

@@ -19,6 +19,7 @@ class SentTargets:
         self.unconfirmed = 0
 
     def record(self, seq: int, q1: np.ndarray) -> None:
+        """Remember the target of a segment sent as `seq` (only the newest `keep` are kept)."""
         self.sent[seq] = np.array(q1, float)
         while len(self.sent) > self.keep:
             self.sent.popitem(last=False)

@@ -41,7 +41,9 @@ class TargetInfo:
 class TargetSource(Protocol):
     """Where the camera's report comes from; `q_ref` picks the IK solution when the report has no joints."""
 
-    def get(self, q_ref: np.ndarray) -> TargetInfo: ...
+    def get(self, q_ref: np.ndarray) -> TargetInfo:
+        """The camera's current report; TargetError if there is none or it makes no sense."""
+        ...
 
 
 def target_info(d: dict, q_ref: np.ndarray, source: str) -> TargetInfo:
