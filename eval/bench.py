@@ -1,5 +1,7 @@
 """`make bench`: every benchmark, each printing ratios against a reference measured in the same run.
 
+Run as::
+
     .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner]
 """
 
@@ -12,6 +14,7 @@ BENCHES = ("robot", "trapezoid", "env", "deploy", "vecenv", "planner")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the chosen benchmarks one after another (`--quick`: their short variants); 0 when all ran."""
     ap = argparse.ArgumentParser(prog="python -m eval.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions where a benchmark supports it")
     ap.add_argument("--only", help="comma-separated subset of " + ",".join(BENCHES))
@@ -22,7 +25,13 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown benchmark {name!r}, expected one of {BENCHES}")
         print(f"\n== {name} ==", flush=True)
         mod = importlib.import_module(f"eval.benchmarks.{name}")
-        quick = {"robot": ["--quick"], "trapezoid": ["--quick"], "env": ["--steps", "500"], "vecenv": ["--steps", "2048"], "planner": ["--scenes", "10"]}
+        quick = {
+            "robot": ["--quick"],
+            "trapezoid": ["--quick"],
+            "env": ["--steps", "500"],
+            "vecenv": ["--steps", "2048"],
+            "planner": ["--scenes", "10"],
+        }
         mod.main(quick.get(name, []) if args.quick else [])
     return 0
 

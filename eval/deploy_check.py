@@ -48,14 +48,24 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
                  latency: float = 0.0, policy: Any = None) -> dict[str, Any]:  # fmt: skip
     """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts."""
     from envs.config import PickConfig
-    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget
     from policies.deploy.emulator import Emulator, EmulatorConfig
+    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget
     from policies.deploy.link import Link, LinkError
     from policies.registry import make_policy
 
     pick = PickConfig(mix=mix).validate()
     limit = pick.max_steps * pick.control_dt
-    em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency, fault_seed=seed))
+    em = Emulator(
+        EmulatorConfig(
+            scene_seed=seed,
+            mix=mix,
+            time_scale=time_scale,
+            corrupt=corrupt,
+            drop=drop,
+            latency=latency,
+            fault_seed=seed,
+        )
+    )
     error = None
     summary: dict[str, Any] = {}
     old_switch = sys.getswitchinterval()
@@ -116,8 +126,18 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     }
 
 
-def check(spec: str, scenes: int, seed: int = 0, mix: str = "default", time_scale: float = 2.0, corrupt: float = 0.0,
-          drop: float = 0.0, latency: float = 0.0, progress: bool = True, retries: int = 2) -> dict[str, Any]:  # fmt: skip
+def check(
+    spec: str,
+    scenes: int,
+    seed: int = 0,
+    mix: str = "default",
+    time_scale: float = 2.0,
+    corrupt: float = 0.0,
+    drop: float = 0.0,
+    latency: float = 0.0,
+    progress: bool = True,
+    retries: int = 2,
+) -> dict[str, Any]:
     """Run both sides on `scenes` scenes; the results structure that main() writes."""
     from eval.episodes import EpisodeRunner
     from policies.registry import make_policy, policy_label
@@ -198,12 +218,19 @@ def _pct(r: dict) -> str:
 
 
 def markdown(res: dict[str, Any]) -> str:
+    """The Markdown report of check()'s results: the fault-free section, then the noisy line's if it ran."""
     lines = [f"# Deployment check: {res['label']}", "", *_section(res)]
     if res.get("noisy"):
         n = res["noisy"]
         f = n["faults"]
-        lines += ["", f"## On a noisy line: {100 * f['corrupt']:g} % of bytes corrupted, {100 * f['drop']:g} % of frames lost, "
-                  f"{1000 * f['latency']:g} ms more latency per frame and direction", "", *_section(n)]  # fmt: skip
+        lines += [
+            "",
+            f"## On a noisy line: {100 * f['corrupt']:g} % of bytes corrupted, "
+            f"{100 * f['drop']:g} % of frames lost, "
+            f"{1000 * f['latency']:g} ms more latency per frame and direction",
+            "",
+            *_section(n),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -217,8 +244,9 @@ def _section(res: dict[str, Any]) -> list[str]:
         f"| environment | {_pct(res['env'])} |",
         f"| deployed (emulator + adapter) | {_pct(res['deployed'])} |",
         "",
-        f"Agreement scene by scene: {100 * res['agreement']:.1f} %. Succeeded only in the env: {res['only_env'] or 'none'}; "
-        f"only deployed: {res['only_deployed'] or 'none'}. Segments sent {res['segments_sent']}, refused {res['nacks']}.",
+        f"Agreement scene by scene: {100 * res['agreement']:.1f} %. "
+        f"Succeeded only in the env: {res['only_env'] or 'none'}; only deployed: {res['only_deployed'] or 'none'}. "
+        f"Segments sent {res['segments_sent']}, refused {res['nacks']}.",
     ]
     if res["time_to_success_diff_s"]:
         d = res["time_to_success_diff_s"]
@@ -232,17 +260,20 @@ def _section(res: dict[str, Any]) -> list[str]:
     else:
         lines.append(
             f"Runs rerun because the host stalled (watchdog trip, link STOP or a segment gap over 3 control periods; "
-            f"this machine's load, not the stack): {res['reruns']}; still disturbed after the reruns: {res['disturbed'] or 'none'}."
+            f"this machine's load, not the stack): {res['reruns']}; "
+            f"still disturbed after the reruns: {res['disturbed'] or 'none'}."
         )
     if res["errors"]:
         lines.append(f"Runs that ended with an error: {res['errors']}")
-    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs | watchdog trips | link stops |",
+    lines += ["", "| scene | seed | bucket | env | env time [s] | deployed | deployed time [s] | NACKs "
+                  "| watchdog trips | link stops |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for r in res["per_scene"]:
         f = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
         d = r["deployed"]
         lines.append(
-            f"| {r['index']} | {r['seed']} | {r['bucket']} | {'yes' if r['env_success'] else 'no'} | {f(r['env_time_s'])} | "
+            f"| {r['index']} | {r['seed']} | {r['bucket']} | {'yes' if r['env_success'] else 'no'} | "
+            f"{f(r['env_time_s'])} | "
             f"{'yes' if r['deployed_success'] else 'no'} | {f(r['deployed_time_s'])} | {sum(d['rejected'].values())} | "
             f"{d['watchdog_trips']} | {d['link_stops']} |"
         )
@@ -250,6 +281,9 @@ def _section(res: dict[str, Any]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m eval.deploy_check`: check() fault-free (and again on a noisy line with
+    --noisy), the JSON and Markdown reports at --out; 2 on bad arguments or a check that cannot
+    run (unknown policy, emulator failure)."""
     ap = argparse.ArgumentParser(prog="python -m eval.deploy_check", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, help="scripted | rrt_connect | zoo name | path/to/policy.npz")
     ap.add_argument("--scenes", type=int, default=50)
@@ -259,19 +293,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability on the pty")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability on the pty")
     ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
-    ap.add_argument("--noisy", type=int, default=0, metavar="N", help=f"also run the first N scenes on a noisy line {NOISY}")
-    ap.add_argument("--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)")
+    ap.add_argument(
+        "--noisy", type=int, default=0, metavar="N", help=f"also run the first N scenes on a noisy line {NOISY}"
+    )
+    ap.add_argument(
+        "--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)"
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output prefix (default {DEFAULT_OUT})")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.scenes < 1 or not 0 <= args.noisy <= args.scenes:
-        print(f"error: need --scenes >= 1 and 0 <= --noisy <= --scenes, got {args.scenes} and {args.noisy}", file=sys.stderr)
+        print(
+            f"error: need --scenes >= 1 and 0 <= --noisy <= --scenes, got {args.scenes} and {args.noisy}",
+            file=sys.stderr,
+        )
         return 2
     try:
-        res = check(args.policy, args.scenes, args.seed, args.mix, args.time_scale, args.corrupt, args.drop, args.latency,
-                    progress=not args.no_progress, retries=args.retries)  # fmt: skip
+        res = check(
+            args.policy,
+            args.scenes,
+            args.seed,
+            args.mix,
+            args.time_scale,
+            args.corrupt,
+            args.drop,
+            args.latency,
+            progress=not args.no_progress,
+            retries=args.retries,
+        )
         if args.noisy:
-            res["noisy"] = check(args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress)
+            res["noisy"] = check(
+                args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress
+            )
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2

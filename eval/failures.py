@@ -117,6 +117,7 @@ def _s(t: float | None) -> str:
 
 
 def failures_markdown(a: dict) -> str:
+    """The Markdown report of analyze(): the verdict counts and one row per failed episode."""
     L = [
         f"# Why {a['policy']} failed",
         "",
@@ -130,20 +131,24 @@ def failures_markdown(a: dict) -> str:
     L += [f"| {v} | {n} |" for v, n in a["verdicts"].items()]
     L += [
         "",
-        "| episode | bucket | failure | unseen branch hit | path time | oracle camera | draws that succeed | shortest drawn path | verdict |",
+        "| episode | bucket | failure | unseen branch hit | path time | oracle camera | draws that succeed "
+        "| shortest drawn path | verdict |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for e in a["episodes_detail"]:
         o = e["oracle_camera"]
         oracle = "success" if o["success"] else o["failure"]
         L.append(
-            f"| {e['index']} | {e['bucket']} | {e['failure']} | {'yes' if e['contact_unseen'] else 'no'} | {_s(e['path_time'])}"
+            f"| {e['index']} | {e['bucket']} | {e['failure']} | {'yes' if e['contact_unseen'] else 'no'} "
+            f"| {_s(e['path_time'])}"
             f" | {oracle} | {e['draw_successes']}/{a['draws']} | {_s(e['draw_path_time_min'])} | {e['verdict']} |"
         )
     return "\n".join(L) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m eval.failures DIR`: replay the failures of DIR/results.json, write failures.json and
+    failures.md beside it; 2 if the results file is missing or not python -m eval's."""
     p = argparse.ArgumentParser(prog="python -m eval.failures", description=__doc__.split("\n\n")[0])
     p.add_argument("dir", type=Path, help="an evaluation directory holding results.json (python -m eval --out)")
     p.add_argument("--draws", type=int, default=8, help="other planner seeds per failed episode (default 8)")

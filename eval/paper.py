@@ -117,6 +117,8 @@ class WorkspaceReport:
     points: np.ndarray = field(repr=False)
 
     def to_json(self) -> dict:
+        """The report for JSON in mm: the Monte Carlo bounds, the analytic reach, the paper's, and z
+        above the ground (the points left out)."""
         mm = lambda b: {k: [v[0] / MM, v[1] / MM] for k, v in b.items()}  # noqa: E731
         return {
             "n": self.n,
@@ -124,7 +126,10 @@ class WorkspaceReport:
             "bounds_mm": mm(self.bounds),
             "analytic_mm": mm(self.analytic),
             "paper_mm": {k: list(v) for k, v in P.PAPER_WORKSPACE_MM.items()},
-            "z_above_ground_mm": [(self.bounds["z"][0] + P.BASE_HEIGHT) / MM, (self.bounds["z"][1] + P.BASE_HEIGHT) / MM],
+            "z_above_ground_mm": [
+                (self.bounds["z"][0] + P.BASE_HEIGHT) / MM,
+                (self.bounds["z"][1] + P.BASE_HEIGHT) / MM,
+            ],
         }
 
 
@@ -157,21 +162,21 @@ def inertia_reading() -> list[dict]:
         mids[l1] = [0.0, l11 / 2, (l11 + l1) / 2, l1 + l2 / 2, l1 + l2 + l31 / 2, l1 + l2 + l31 + l32 / 2]
     out = []
     for i in range(6):
-        m, I = float(P.LINK_MASS[i]), P.LINK_INERTIA_TABLE2[i]
-        x, z = np.sqrt(I[2, 2] / m), np.sqrt(I[0, 0] / m)
-        ev = np.linalg.eigvalsh(I)
+        m, inertia = float(P.LINK_MASS[i]), P.LINK_INERTIA_TABLE2[i]
+        x, z = np.sqrt(inertia[2, 2] / m), np.sqrt(inertia[0, 0] / m)
+        ev = np.linalg.eigvalsh(inertia)
         out.append(
             {
                 "link": i + 1,
                 "mass": m,
-                "Ixx": float(I[0, 0]),
-                "Iyy": float(I[1, 1]),
-                "Izz": float(I[2, 2]),
-                "Ixz": float(I[0, 2]),
+                "Ixx": float(inertia[0, 0]),
+                "Iyy": float(inertia[1, 1]),
+                "Izz": float(inertia[2, 2]),
+                "Ixz": float(inertia[0, 2]),
                 "x_along_arm": float(x),
                 "z_height": float(z),
                 "Ixz_point_mass": float(m * x * z),
-                "Iyy_minus_Ixx_plus_Izz": float(I[1, 1] - I[0, 0] - I[2, 2]),
+                "Iyy_minus_Ixx_plus_Izz": float(inertia[1, 1] - inertia[0, 0] - inertia[2, 2]),
                 "mid_l1_244": None if i == 0 else float(mids[P.L11 + P.L12][i]),  # the column: no arm length
                 "mid_l1_272": None if i == 0 else float(mids[P.L1][i]),
                 "eigenvalues": ev.tolist(),
@@ -199,6 +204,7 @@ class StageRun:
     trace: dict[str, np.ndarray] = field(repr=False)
 
     def to_json(self) -> dict:
+        """The stage's numbers for JSON, units in the keys (the trace left out)."""
         return {
             "stage": self.stage,
             "mode": self.mode,
@@ -220,9 +226,7 @@ def settle_time(t: np.ndarray, q: np.ndarray, q_target: np.ndarray, tol: np.ndar
     return 0.0 if len(out) == 0 else float(t[out[-1] + 1])
 
 
-def run_stage(
-    model: mujoco.MjModel, q0: np.ndarray, q1: np.ndarray, planned: bool, name: str = ""
-) -> StageRun:
+def run_stage(model: mujoco.MjModel, q0: np.ndarray, q1: np.ndarray, planned: bool, name: str = "") -> StageRun:
     """Run one stage from rest at q0 to q1, planned (trapezoid segment) or unplanned (servo step)."""
     data = mujoco.MjData(model)
     c = LowerController(model, data)
@@ -238,7 +242,9 @@ def run_stage(
     ts = settle_time(r["t"], r["q"], q1)
     duration = seg.duration if planned else ts
     if not np.isfinite(duration):
-        raise RuntimeError(f"{name} {'planned' if planned else 'unplanned'}: the arm did not settle within {STEP_RUN} s")
+        raise RuntimeError(
+            f"{name} {'planned' if planned else 'unplanned'}: the arm did not settle within {STEP_RUN} s"
+        )
     moving = r["t"] <= duration + 1e-9
     dt = model.opt.timestep
     ap = np.abs(r["power"][moving])
@@ -292,6 +298,7 @@ class StageExperiment:
         return sum(r.energy for r in runs) / sum(r.duration for r in runs)
 
     def to_json(self) -> dict:
+        """Both modes' stage numbers, the cycle's mean power per mode and the p3 model check, for JSON."""
         idc = self.id_p3
         return {
             "stages": [{"stage": s[0], "move": s[1]} for s in STAGES],
@@ -299,7 +306,8 @@ class StageExperiment:
             "unplanned": [r.to_json() for r in self.unplanned],
             "cycle_mean_power_W": {m: self.cycle_mean_power(m).tolist() for m in ("planned", "unplanned")},
             "id_check_p3": {
-                k: np.asarray(idc[k]).tolist() for k in ("max_abs_error", "signed_error_at_max", "time_of_max", "rms_error")
+                k: np.asarray(idc[k]).tolist()
+                for k in ("max_abs_error", "signed_error_at_max", "time_of_max", "rms_error")
             },
             "paper": {
                 "j4_peak_torque_planned_Nm": list(P.PAPER_J4_PEAK_TORQUE_PLANNED),
@@ -379,7 +387,9 @@ def plot_fig9(exp: StageExperiment, path: Path) -> Path:
     return path
 
 
-def plot_cut_frame(path: Path, position_tol: float = 0.015, axis_tol: float = 15 * DEG, roll_tol: float = 20 * DEG) -> Path:
+def plot_cut_frame(
+    path: Path, position_tol: float = 0.015, axis_tol: float = 15 * DEG, roll_tol: float = 20 * DEG
+) -> Path:
     """The cut frame: fruit axis, cut point, tool approach axis, the roll reference and the tolerances
     (defaults as envs.config.PickConfig), in a side view and a view along the approach axis."""
     from matplotlib.patches import Circle, Ellipse, FancyArrowPatch, Wedge
@@ -418,7 +428,13 @@ def plot_cut_frame(path: Path, position_tol: float = 0.015, axis_tol: float = 15
     ax2.add_patch(Circle((0, 0), 1.0, fill=False, color="0.6"))
     for k in range(4):  # claws at 45 + k 90 deg from tool x (model.py)
         ang = np.pi / 4 + k * np.pi / 2
-        ax2.plot([0.35 * np.cos(ang), np.cos(ang)], [0.35 * np.sin(ang), np.sin(ang)], color="0.35", lw=5, solid_capstyle="round")
+        ax2.plot(
+            [0.35 * np.cos(ang), np.cos(ang)],
+            [0.35 * np.sin(ang), np.sin(ang)],
+            color="0.35",
+            lw=5,
+            solid_capstyle="round",
+        )
     ax2.text(0.72, 0.9, "claws", fontsize=8, color="0.35")
     for k in range(4):  # roll tolerance around each of the four equivalent directions
         c = np.degrees(k * np.pi / 2)
@@ -429,8 +445,13 @@ def plot_cut_frame(path: Path, position_tol: float = 0.015, axis_tol: float = 15
     ax2.text(0.06, -0.18, "tool z (approach) into the page", fontsize=8, color="tab:blue")
     ax2.plot([-1.45, 1.45], [0.0, 0.0], color="#5c8a3a", lw=7, alpha=0.45)
     ax2.text(-1.45, -0.22, "parent branch direction\n(roll reference, mod 90 deg)", fontsize=8, color="#3d6125")
-    ax2.text(-1.45, 1.25, f"roll tolerance +-{roll_tol / DEG:.0f} deg\n(orange), about any of the\nfour claw gaps",
-             fontsize=8, color="tab:orange")
+    ax2.text(
+        -1.45,
+        1.25,
+        f"roll tolerance +-{roll_tol / DEG:.0f} deg\n(orange), about any of the\nfour claw gaps",
+        fontsize=8,
+        color="tab:orange",
+    )
     ax2.set_xlim(-1.6, 1.6)
     ax2.set_ylim(-1.5, 1.6)
     ax2.set_aspect("equal")
@@ -473,29 +494,45 @@ def _table(header, rows) -> list[str]:
 def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) -> str:
     """paper.md from the computed results."""
     L: list[str] = ["# Paper reproductions (Lou et al., Agriculture 2024, 14, 2095)", ""]
-    L += ["Generated by `python -m eval.paper`; the derivations are in `docs/model.md`. Base frame, "
-          "z = 0 at the base (0.58 m above ground, Sec. 6.1).", ""]
+    L += [
+        "Generated by `python -m eval.paper`; the derivations are in `docs/model.md`. Base frame, "
+        "z = 0 at the base (0.58 m above ground, Sec. 6.1).",
+        "",
+    ]
 
     # Table 3
     L += ["## Table 3: forward kinematics of the key poses", ""]
     rows = []
     for r in res["table3"]:
         q = r["q"]
-        rows.append([r["pose"], f"[{q[0]:.0f}, {q[1]:.0f} mm, {q[2]:.0f}, {q[3]:.0f}, {q[4]:.0f}, {q[5]:.0f}]",
-                     ", ".join(_f(v) for v in r["paper_mm"]), ", ".join(_f(v) for v in r["model_mm"]),
-                     ", ".join(_f(v) for v in r["residual_mm"]), _f(r["error_mm"], 2)])
-    L += _table(["pose", "joints [deg]", "paper x, y, z [mm]", "model x, y, z [mm]", "model - paper [mm]", "|error| [mm]"], rows)
+        rows.append(
+            [
+                r["pose"],
+                f"[{q[0]:.0f}, {q[1]:.0f} mm, {q[2]:.0f}, {q[3]:.0f}, {q[4]:.0f}, {q[5]:.0f}]",
+                ", ".join(_f(v) for v in r["paper_mm"]),
+                ", ".join(_f(v) for v in r["model_mm"]),
+                ", ".join(_f(v) for v in r["residual_mm"]),
+                _f(r["error_mm"], 2),
+            ]
+        )
+    L += _table(
+        ["pose", "joints [deg]", "paper x, y, z [mm]", "model x, y, z [mm]", "model - paper [mm]", "|error| [mm]"], rows
+    )
     fit = res["picking_fit"]
-    L += ["", "- Pre-picking and placement fix l1 = 272 mm, l3 = 500 mm and d1 = 0 (docs/model.md). The placement z "
-          f"comes out {res['table3'][2]['model_mm'][2]:.1f} mm where Table 3 prints +13.7 mm: same magnitude, opposite "
-          "sign, a sign typo (`P_PLACE` keeps the print, `P_PLACE_SIGN_FIXED` the correction).",
-          f"- The picking row misses by {res['table3'][1]['error_mm']:.1f} mm. Its x is met (the arm's reach along x "
-          f"is right), but its point lies {fit['plane_height_needed_mm']:.1f} mm from the J3 axis line in the arm plane "
-          f"(rolled {fit['plane_roll_needed_deg']:.1f} deg, matching J3 = 35 deg) where l2 sin(J4) gives "
-          f"{fit['plane_height_model_mm']:.1f} mm; l2 = {fit['l2_needed_mm']:.0f} mm would be needed, which breaks the "
-          f"pre-picking row (z = dd + l2). With J5 = {fit['best_j5_deg']:.2f} deg instead of the printed "
-          f"{fit['printed_j5_deg']:.0f} deg (the others as printed) the model meets the picking row to "
-          f"{fit['best_error_mm']:.1f} mm: the printed J5 is most likely off by 5 deg.", ""]
+    L += [
+        "",
+        "- Pre-picking and placement fix l1 = 272 mm, l3 = 500 mm and d1 = 0 (docs/model.md). The placement z "
+        f"comes out {res['table3'][2]['model_mm'][2]:.1f} mm where Table 3 prints +13.7 mm: same magnitude, opposite "
+        "sign, a sign typo (`P_PLACE` keeps the print, `P_PLACE_SIGN_FIXED` the correction).",
+        f"- The picking row misses by {res['table3'][1]['error_mm']:.1f} mm. Its x is met (the arm's reach along x "
+        f"is right), but its point lies {fit['plane_height_needed_mm']:.1f} mm from the J3 axis line in the arm plane "
+        f"(rolled {fit['plane_roll_needed_deg']:.1f} deg, matching J3 = 35 deg) where l2 sin(J4) gives "
+        f"{fit['plane_height_model_mm']:.1f} mm; l2 = {fit['l2_needed_mm']:.0f} mm would be needed, which breaks the "
+        f"pre-picking row (z = dd + l2). With J5 = {fit['best_j5_deg']:.2f} deg instead of the printed "
+        f"{fit['printed_j5_deg']:.0f} deg (the others as printed) the model meets the picking row to "
+        f"{fit['best_error_mm']:.1f} mm: the printed J5 is most likely off by 5 deg.",
+        "",
+    ]
 
     # workspace
     L += ["## Workspace (Eq. 20 Monte Carlo, Sec. 6.1)", ""]
@@ -513,40 +550,77 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     tall = P.JOINT_UPPER[1] - P.JOINT_LOWER[1] + 2 * arm
     pz = P.PAPER_WORKSPACE_MM["z"]
     ptall = pz[1] - pz[0]
-    L += ["", f"z = 0 is the base frame, {P.BASE_HEIGHT / MM:.0f} mm above the ground (Sec. 6.1): the model's tool reaches "
-          f"{zg[0]:.0f} .. {zg[1]:.0f} mm above ground (the paper: 0 .. 2180 mm; points below the ground are kinematic "
-          f"only). The analytic reach is l1 + l2 + l3 = {reach / MM:.0f} mm from the J1 axis and the lift range "
-          f"{P.JOINT_LOWER[1] / MM:.0f} .. {P.JOINT_UPPER[1] / MM:.0f} mm plus or minus l2 + l3 = {arm / MM:.0f} mm. "
-          f"The paper's x/y extent of +-1100 mm is {reach / MM - 1100:.0f} mm short of the model's (and "
-          f"{reach_244 / MM - 1100:.0f} mm short even with l1 = 244 mm), and its z range ({ptall:.0f} mm tall) is "
-          f"{tall / MM - ptall:.0f} mm shorter than the lift stroke plus twice l2 + l3 ({tall / MM:.0f} mm) yet "
-          f"reaches {pz[1] - a['z'][1] / MM:.0f} mm higher than the model's {a['z'][1] / MM:.0f} mm: no single d1 "
-          "makes both of its z ends follow from Table 1.", "", "![workspace](workspace.png)", ""]
+    L += [
+        "",
+        f"z = 0 is the base frame, {P.BASE_HEIGHT / MM:.0f} mm above the ground (Sec. 6.1): the model's tool reaches "
+        f"{zg[0]:.0f} .. {zg[1]:.0f} mm above ground (the paper: 0 .. 2180 mm; points below the ground are kinematic "
+        f"only). The analytic reach is l1 + l2 + l3 = {reach / MM:.0f} mm from the J1 axis and the lift range "
+        f"{P.JOINT_LOWER[1] / MM:.0f} .. {P.JOINT_UPPER[1] / MM:.0f} mm plus or minus l2 + l3 = {arm / MM:.0f} mm. "
+        f"The paper's x/y extent of +-1100 mm is {reach / MM - 1100:.0f} mm short of the model's (and "
+        f"{reach_244 / MM - 1100:.0f} mm short even with l1 = 244 mm), and its z range ({ptall:.0f} mm tall) is "
+        f"{tall / MM - ptall:.0f} mm shorter than the lift stroke plus twice l2 + l3 ({tall / MM:.0f} mm) yet "
+        f"reaches {pz[1] - a['z'][1] / MM:.0f} mm higher than the model's {a['z'][1] / MM:.0f} mm: no single d1 "
+        "makes both of its z ends follow from Table 1.",
+        "",
+        "![workspace](workspace.png)",
+        "",
+    ]
 
     # statics
     L += ["## Static gravity torques at the Table 3 poses", ""]
     rows = [[g["pose"], *(_f(v, 2) for v in g["tau"])] for g in res["gravity"]]
     L += _table(["pose", "J1 [N m]", "J2 [N]", "J3 [N m]", "J4 [N m]", "J5 [N m]", "J6 [N m]"], rows)
-    L += ["", "J2 carries links 2-6 (8.5 kg, 83.4 N) in every pose. J4 holds the most in the placement pose "
-          "(upper arm nearly horizontal), J3 only where the arm plane is rolled (picking).", ""]
+    L += [
+        "",
+        "J2 carries links 2-6 (8.5 kg, 83.4 N) in every pose. J4 holds the most in the placement pose "
+        "(upper arm nearly horizontal), J3 only where the arm plane is rolled (picking).",
+        "",
+    ]
 
     # stages
     L += ["## Trajectory planning vs none (Sec. 6.2-6.4), simulated", ""]
-    L += ["Planned: `LowerController.command` (synchronized trapezoid, v = 30 deg/s, a = 16 deg/s^2, fitted), "
-          f"run for the segment plus {PLANNED_SETTLE} s. Unplanned: `LowerController.step_to` (the servo target "
-          f"runs to the goal at the motors' own speed limit, 40 deg/s assumed, with no acceleration limit), run {STEP_RUN} s; its stage time is when every joint stays within 1 deg of the target. "
-          "Mean |power| = mean |tau qd| over the stage time; peak |torque| over the whole run. Torque is what "
-          "the motor gives: position servo plus gravity feed-forward.", ""]
+    L += [
+        "Planned: `LowerController.command` (synchronized trapezoid, v = 30 deg/s, a = 16 deg/s^2, fitted), "
+        f"run for the segment plus {PLANNED_SETTLE} s. Unplanned: `LowerController.step_to` (the servo target "
+        "runs to the goal at the motors' own speed limit, 40 deg/s assumed, with no acceleration limit), "
+        f"run {STEP_RUN} s; "
+        "its stage time is when every joint stays within 1 deg of the target. "
+        "Mean |power| = mean |tau qd| over the stage time; peak |torque| over the whole run. Torque is what "
+        "the motor gives: position servo plus gravity feed-forward.",
+        "",
+    ]
     rows = []
     for s, (name, move, _, _) in enumerate(STAGES):
         p, u = exp.planned[s], exp.unplanned[s]
         pu = P.PAPER_J4_PEAK_TORQUE_UNPLANNED[s]
         pu_txt = f"{pu:.2f}" + (f" ({P.PAPER_J4_P1_UNPLANNED_SEC63:.2f} in Sec. 6.3)" if s == 0 else "")
-        rows.append([f"{name}: {move}", _f(p.duration, 2), _f(P.PAPER_STAGE_TIME_PLANNED[s], 1), _f(u.duration, 2),
-                     _f(P.PAPER_STAGE_TIME_UNPLANNED[s], 1), _f(p.j4_peak_torque, 2), _f(P.PAPER_J4_PEAK_TORQUE_PLANNED[s], 2),
-                     _f(u.j4_peak_torque, 2), pu_txt])
-    L += _table(["stage", "T planned [s]", "paper", "T unplanned [s]", "paper", "J4 peak planned [N m]", "paper",
-                 "J4 peak unplanned [N m]", "paper"], rows)
+        rows.append(
+            [
+                f"{name}: {move}",
+                _f(p.duration, 2),
+                _f(P.PAPER_STAGE_TIME_PLANNED[s], 1),
+                _f(u.duration, 2),
+                _f(P.PAPER_STAGE_TIME_UNPLANNED[s], 1),
+                _f(p.j4_peak_torque, 2),
+                _f(P.PAPER_J4_PEAK_TORQUE_PLANNED[s], 2),
+                _f(u.j4_peak_torque, 2),
+                pu_txt,
+            ]
+        )
+    L += _table(
+        [
+            "stage",
+            "T planned [s]",
+            "paper",
+            "T unplanned [s]",
+            "paper",
+            "J4 peak planned [N m]",
+            "paper",
+            "J4 peak unplanned [N m]",
+            "paper",
+        ],
+        rows,
+    )
     L += ["", "Mean |power| of J3-J6 per stage [W] (energy [J] in brackets):", ""]
     rows = []
     for s, (name, _, _, _) in enumerate(STAGES):
@@ -556,72 +630,130 @@ def render_markdown(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) 
     rows.append(["one pick (p1+p2+p3)", "planned", *(_f(cp[j], 2) for j in range(2, 6))])
     rows.append(["one pick (p1+p2+p3)", "unplanned", *(_f(cu[j], 2) for j in range(2, 6))])
     rows.append(["paper, one pick", "planned", _f(P.PAPER_J3_MEAN_POWER[0], 1), "-", "-", _f(P.PAPER_J6_MEAN_POWER, 1)])
-    rows.append(["paper, one pick", "unplanned", _f(P.PAPER_J3_MEAN_POWER[1], 1), _f(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED[0], 1),
-                 _f(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED[1], 1), _f(P.PAPER_J6_MEAN_POWER, 1)])
+    rows.append(
+        [
+            "paper, one pick",
+            "unplanned",
+            _f(P.PAPER_J3_MEAN_POWER[1], 1),
+            _f(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED[0], 1),
+            _f(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED[1], 1),
+            _f(P.PAPER_J6_MEAN_POWER, 1),
+        ]
+    )
     L += _table(["stage", "mode", "J3", "J4", "J5", "J6"], rows)
     red = 1 - cp[2] / cu[2]
     paper_sum = P.PAPER_J3_MEAN_POWER[1] + sum(P.PAPER_J4_J5_MEAN_POWER_UNPLANNED) + P.PAPER_J6_MEAN_POWER
     share_u = cu[3] / cu[ARM].sum()
     ep, eu = (sum(r.energy for r in runs) for runs in (exp.planned, exp.unplanned))
     dt_max = max(abs(r.duration - t) for r, t in zip(exp.planned, P.PAPER_STAGE_TIME_PLANNED))
-    L += ["", f"What agrees: in every stage the planned J4 peak torque is below the unplanned one, and over one "
-          f"pick the planned J3 mean power is below the unplanned ({cp[2]:.2f} W vs {cu[2]:.2f} W, "
-          f"{100 * red:.0f} % less; the paper: 4.3 vs 11.4 W, 62.28 %). The planned stage times follow from the "
-          f"fitted limits (within {dt_max:.2f} s of 3.3 / 4.0 / 4.3 s) and the planned J4 peaks are of the paper's size, "
-          "because in both they are mostly the gravity load of the arm.",
-          "",
-          "What does not, and why:",
-          "",
-          "- The unplanned runs. The paper's unplanned moves took 2.0 / 1.6 / 3.0 s, 25-40 deg/s on average: "
-          "the HCA motors' own position mode limits speed. Our step mode does the same (target rate-limited at "
-          f"an assumed {np.degrees(P.MOTOR_SPEED[3]):.0f} deg/s, no acceleration limit), so the arm starts with a "
-          f"velocity jump; it settles in {min(u.duration for u in exp.unplanned):.2f}-{max(u.duration for u in exp.unplanned):.2f} s "
-          f"with J4 peaks of {min(u.j4_peak_torque for u in exp.unplanned):.1f}-{max(u.j4_peak_torque for u in exp.unplanned):.1f} N m. "
-          "Servo gains, torque limits and armature are assumed too (the paper gives none), so the peaks agree "
-          "in size and ordering (planned below unplanned in every stage) rather than digit for digit.",
-          "- Mean powers. We integrate mechanical |tau qd|, which vanishes when a joint holds still; the HCA "
-          "feedback is most likely electrical input power, which pays copper losses for every holding torque "
-          "(J4 and J5 against gravity the whole time) and friction. Hence the paper's J4 41.4 W and J6 2.5 W "
-          "'in both modes' where our mechanical J6 power is near zero. Our unplanned means are higher mostly "
-          "because about the same work is done in less time "
-          f"(J4 over one pick: {eu[3]:.1f} J unplanned vs {ep[3]:.1f} J planned).",
-          "- The real arm has friction, backlash and structural resonance (Sec. 6.3 blames resonance for the "
-          "unplanned torque spikes); the model is rigid and frictionless.",
-          f"- The paper's own sums: 4.3 -> 11.4 W is indeed 62.28 %, but with the unplanned means of Sec. 6.2 J4 "
-          f"is 41.4 / {paper_sum:.1f} W = {100 * 41.4 / paper_sum:.0f} % of J3-J6, not 'more than 65 %' (our "
-          f"unplanned share: {100 * share_u:.0f} %). The p1 unplanned J4 peak is printed as 12.51 N m in Sec. 6.3 and "
-          "12.31 N m in Sec. 7 and the abstract.",
-          "", "![Figure 8](fig8_j4.png)", ""]
+    L += [
+        "",
+        f"What agrees: in every stage the planned J4 peak torque is below the unplanned one, and over one "
+        f"pick the planned J3 mean power is below the unplanned ({cp[2]:.2f} W vs {cu[2]:.2f} W, "
+        f"{100 * red:.0f} % less; the paper: 4.3 vs 11.4 W, 62.28 %). The planned stage times follow from the "
+        f"fitted limits (within {dt_max:.2f} s of 3.3 / 4.0 / 4.3 s) and the planned J4 peaks are of the paper's size, "
+        "because in both they are mostly the gravity load of the arm.",
+        "",
+        "What does not, and why:",
+        "",
+        "- The unplanned runs. The paper's unplanned moves took 2.0 / 1.6 / 3.0 s, 25-40 deg/s on average: "
+        "the HCA motors' own position mode limits speed. Our step mode does the same (target rate-limited at "
+        f"an assumed {np.degrees(P.MOTOR_SPEED[3]):.0f} deg/s, no acceleration limit), so the arm starts with a "
+        f"velocity jump; it settles in {min(u.duration for u in exp.unplanned):.2f}-"
+        f"{max(u.duration for u in exp.unplanned):.2f} s "
+        f"with J4 peaks of {min(u.j4_peak_torque for u in exp.unplanned):.1f}-"
+        f"{max(u.j4_peak_torque for u in exp.unplanned):.1f} N m. "
+        "Servo gains, torque limits and armature are assumed too (the paper gives none), so the peaks agree "
+        "in size and ordering (planned below unplanned in every stage) rather than digit for digit.",
+        "- Mean powers. We integrate mechanical |tau qd|, which vanishes when a joint holds still; the HCA "
+        "feedback is most likely electrical input power, which pays copper losses for every holding torque "
+        "(J4 and J5 against gravity the whole time) and friction. Hence the paper's J4 41.4 W and J6 2.5 W "
+        "'in both modes' where our mechanical J6 power is near zero. Our unplanned means are higher mostly "
+        "because about the same work is done in less time "
+        f"(J4 over one pick: {eu[3]:.1f} J unplanned vs {ep[3]:.1f} J planned).",
+        "- The real arm has friction, backlash and structural resonance (Sec. 6.3 blames resonance for the "
+        "unplanned torque spikes); the model is rigid and frictionless.",
+        f"- The paper's own sums: 4.3 -> 11.4 W is indeed 62.28 %, but with the unplanned means of Sec. 6.2 J4 "
+        f"is 41.4 / {paper_sum:.1f} W = {100 * 41.4 / paper_sum:.0f} % of J3-J6, not 'more than 65 %' (our "
+        f"unplanned share: {100 * share_u:.0f} %). The p1 unplanned J4 peak is printed as 12.51 N m in Sec. 6.3 and "
+        "12.31 N m in Sec. 7 and the abstract.",
+        "",
+        "![Figure 8](fig8_j4.png)",
+        "",
+    ]
 
     # ID check
     idc = exp.id_p3
     L += ["## Dynamics model vs simulated servo torque along the planned p3 (Sec. 6.4)", ""]
     rows = []
     for k, j in enumerate(range(2, 6)):
-        rows.append([P.JOINT_NAMES[j].upper(), f"{idc['signed_error_at_max'][j]:+.3f} at {idc['time_of_max'][j]:.2f} s",
-                     _f(idc["rms_error"][j], 3), f"{P.PAPER_ID_ERROR[k]:+.2f} at {P.PAPER_ID_ERROR_TIME[k]:.2f} s"])
+        rows.append(
+            [
+                P.JOINT_NAMES[j].upper(),
+                f"{idc['signed_error_at_max'][j]:+.3f} at {idc['time_of_max'][j]:.2f} s",
+                _f(idc["rms_error"][j], 3),
+                f"{P.PAPER_ID_ERROR[k]:+.2f} at {P.PAPER_ID_ERROR_TIME[k]:.2f} s",
+            ]
+        )
     L += _table(["joint", "ours: max error sim - model [N m]", "ours: rms [N m]", "paper: max error"], rows)
-    L += ["", "The model is `dynamics.inverse_dynamics` along the planned segment (q, qd, qdd of the trapezoid): "
-          "the paper's MATLAB simulation. The simulated torque is the servo's (MuJoCo, same inertias): the paper's "
-          "platform. Our errors are the servo's tracking transients at the trapezoid's acceleration steps; the "
-          "paper's -2.76 N m (J4 at 0.36 s) also contains friction and vibration, which the simulation lacks.",
-          "", "![Figure 9](fig9_p3.png)", ""]
+    L += [
+        "",
+        "The model is `dynamics.inverse_dynamics` along the planned segment (q, qd, qdd of the trapezoid): "
+        "the paper's MATLAB simulation. The simulated torque is the servo's (MuJoCo, same inertias): the paper's "
+        "platform. Our errors are the servo's tracking transients at the trapezoid's acceleration steps; the "
+        "paper's -2.76 N m (J4 at 0.36 s) also contains friction and vibration, which the simulation lacks.",
+        "",
+        "![Figure 9](fig9_p3.png)",
+        "",
+    ]
 
     # Table 2
     L += ["## Table 2 read as point masses about the CAD origin", ""]
     rows = []
     for r in res["inertia"]:
-        rows.append([r["link"], _f(r["mass"], 1), _f(r["Ixx"], 3), _f(r["Iyy"], 3), _f(r["Izz"], 3), _f(r["Ixz"], 3),
-                     _f(r["Iyy_minus_Ixx_plus_Izz"], 3), _f(r["x_along_arm"], 3), _f(r["z_height"], 3),
-                     _f(r["Ixz_point_mass"], 3), "-" if r["mid_l1_244"] is None else _f(r["mid_l1_244"], 3),
-                     f"{r['eigenvalues'][0]:.4f}", f"{r['triangle_margin']:+.4f}"])
-    L += _table(["link", "m [kg]", "Ixx", "Iyy", "Izz", "Ixz", "Iyy - (Ixx + Izz)", "sqrt(Izz/m) [m]",
-                 "sqrt(Ixx/m) [m]", "m x z", "mid-length, l1 = 244 mm [m]", "least eigenvalue",
-                 "triangle margin"], rows)
+        rows.append(
+            [
+                r["link"],
+                _f(r["mass"], 1),
+                _f(r["Ixx"], 3),
+                _f(r["Iyy"], 3),
+                _f(r["Izz"], 3),
+                _f(r["Ixz"], 3),
+                _f(r["Iyy_minus_Ixx_plus_Izz"], 3),
+                _f(r["x_along_arm"], 3),
+                _f(r["z_height"], 3),
+                _f(r["Ixz_point_mass"], 3),
+                "-" if r["mid_l1_244"] is None else _f(r["mid_l1_244"], 3),
+                f"{r['eigenvalues'][0]:.4f}",
+                f"{r['triangle_margin']:+.4f}",
+            ]
+        )
+    L += _table(
+        [
+            "link",
+            "m [kg]",
+            "Ixx",
+            "Iyy",
+            "Izz",
+            "Ixz",
+            "Iyy - (Ixx + Izz)",
+            "sqrt(Izz/m) [m]",
+            "sqrt(Ixx/m) [m]",
+            "m x z",
+            "mid-length, l1 = 244 mm [m]",
+            "least eigenvalue",
+            "triangle margin",
+        ],
+        rows,
+    )
     bad = [str(r["link"]) for r in res["inertia"] if r["triangle_margin"] < 0]
-    L += ["", "Inertias in kg m^2; triangle margin = l1 + l2 - l3 of the sorted principal moments (>= 0 for a "
-          f"rigid body). As printed, the tensors of links {', '.join(bad)} break the triangle inequality: "
-          "a point mass sits exactly on it and rounding pushes it over. See docs/model.md for the reading.", ""]
+    L += [
+        "",
+        "Inertias in kg m^2; triangle margin = l1 + l2 - l3 of the sorted principal moments (>= 0 for a "
+        f"rigid body). As printed, the tensors of links {', '.join(bad)} break the triangle inequality: "
+        "a point mass sits exactly on it and rounding pushes it over. See docs/model.md for the reading.",
+        "",
+    ]
     return "\n".join(L)
 
 
@@ -669,12 +801,17 @@ def summary(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) -> str:
     """Short plain-text summary for the terminal."""
     L = ["Table 3 (model - paper, mm):"]
     for r in res["table3"]:
-        L.append(f"  {r['pose']:<26} " + " ".join(f"{v:+8.1f}" for v in r["residual_mm"]) + f"   |e| = {r['error_mm']:.2f}")
+        L.append(
+            f"  {r['pose']:<26} " + " ".join(f"{v:+8.1f}" for v in r["residual_mm"]) + f"   |e| = {r['error_mm']:.2f}"
+        )
     fit = res["picking_fit"]
     L.append(f"  picking with J5 = {fit['best_j5_deg']:.2f} deg: |e| = {fit['best_error_mm']:.2f} mm")
     L.append("Workspace [mm] (paper x +-1100, y +-1100, z -700..1600):")
     for w in ws:
-        L.append(f"  N = {w.n:>9,}: " + "  ".join(f"{a} {w.bounds[a][0] / MM:6.0f}..{w.bounds[a][1] / MM:5.0f}" for a in "xyz"))
+        L.append(
+            f"  N = {w.n:>9,}: "
+            + "  ".join(f"{a} {w.bounds[a][0] / MM:6.0f}..{w.bounds[a][1] / MM:5.0f}" for a in "xyz")
+        )
     a = ws[0].analytic
     L.append("  analytic:     " + "  ".join(f"{k} {a[k][0] / MM:6.0f}..{a[k][1] / MM:5.0f}" for k in "xyz"))
     L.append("Gravity torque [N m; J2 N]:")
@@ -684,25 +821,39 @@ def summary(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) -> str:
     for s, (name, _, _, _) in enumerate(STAGES):
         p, u = exp.planned[s], exp.unplanned[s]
         L.append(
-            f"  {name}: T {p.duration:.2f} ({P.PAPER_STAGE_TIME_PLANNED[s]}) / {u.duration:.2f} ({P.PAPER_STAGE_TIME_UNPLANNED[s]})"
+            f"  {name}: T {p.duration:.2f} ({P.PAPER_STAGE_TIME_PLANNED[s]}) / {u.duration:.2f}"
+            f" ({P.PAPER_STAGE_TIME_UNPLANNED[s]})"
             f"   J4 {p.j4_peak_torque:.2f} ({P.PAPER_J4_PEAK_TORQUE_PLANNED[s]}) / {u.j4_peak_torque:.2f}"
             f" ({P.PAPER_J4_PEAK_TORQUE_UNPLANNED[s]})"
         )
     cp, cu = exp.cycle_mean_power("planned"), exp.cycle_mean_power("unplanned")
-    L.append("  one pick, mean |power| J3..J6 [W]: planned " + " ".join(f"{v:.2f}" for v in cp[ARM])
-             + " | unplanned " + " ".join(f"{v:.2f}" for v in cu[ARM]) + "  (paper J3: 4.3 / 11.4)")
+    L.append(
+        "  one pick, mean |power| J3..J6 [W]: planned "
+        + " ".join(f"{v:.2f}" for v in cp[ARM])
+        + " | unplanned "
+        + " ".join(f"{v:.2f}" for v in cu[ARM])
+        + "  (paper J3: 4.3 / 11.4)"
+    )
     e = exp.id_p3
-    L.append("  p3 model vs sim, max |error| J3..J6 [N m]: " + " ".join(f"{v:.3f}" for v in e["max_abs_error"][ARM])
-             + "  (paper up to 2.76)")
+    L.append(
+        "  p3 model vs sim, max |error| J3..J6 [N m]: "
+        + " ".join(f"{v:.3f}" for v in e["max_abs_error"][ARM])
+        + "  (paper up to 2.76)"
+    )
     return "\n".join(L)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`make paper`: the reproductions of the paper's tables and figures as JSON, Markdown and plots in --out."""
     ap = argparse.ArgumentParser(prog="python -m eval.paper", description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("docs/reports"), help="output folder (default docs/reports)")
-    ap.add_argument("--samples", type=int, default=1_000_000, help="workspace samples besides the paper's 10^4 (default 10^6)")
+    ap.add_argument(
+        "--samples", type=int, default=1_000_000, help="workspace samples besides the paper's 10^4 (default 10^6)"
+    )
     ap.add_argument("--seed", type=int, default=0, help="workspace random seed")
-    ap.add_argument("--cut-frame", type=Path, default=None, help="also draw the cut-frame figure here (docs/cut_frame.png)")
+    ap.add_argument(
+        "--cut-frame", type=Path, default=None, help="also draw the cut-frame figure here (docs/cut_frame.png)"
+    )
     args = ap.parse_args(argv)
     if args.samples < 1:
         ap.error(f"--samples must be >= 1, got {args.samples}")

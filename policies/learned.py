@@ -20,10 +20,16 @@ class PolicyFileError(ValueError):
     """A policy file that is missing pieces, has the wrong shapes, or is not a policy file at all."""
 
 
-def save_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], obs_mean, obs_var, meta: dict[str, Any]) -> Path:
+def save_policy(
+    path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], obs_mean, obs_var, meta: dict[str, Any]
+) -> Path:
     """Write weights [(W (out, in), b (out,)), ...], the normalization and a JSON header to `path`."""
     meta = {"format": FORMAT, **meta}
-    arrays = {"meta": np.array(json.dumps(meta)), "obs_mean": np.asarray(obs_mean, np.float64), "obs_var": np.asarray(obs_var, np.float64)}
+    arrays = {
+        "meta": np.array(json.dumps(meta)),
+        "obs_mean": np.asarray(obs_mean, np.float64),
+        "obs_var": np.asarray(obs_var, np.float64),
+    }
     for i, (W, b) in enumerate(layers):
         arrays[f"W{i}"] = np.asarray(W, np.float32)
         arrays[f"b{i}"] = np.asarray(b, np.float32)
@@ -42,6 +48,8 @@ class MLP:
         self.clip_obs, self.act_fn = clip_obs, ACTIVATIONS[activation]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The raw network output for one observation (normalized and clipped first); not clipped to
+        the action range."""
         x = np.clip((np.asarray(obs, np.float64) - self.mean) / self.std, -self.clip_obs, self.clip_obs)
         for i, (W, b) in enumerate(self.layers):
             x = W @ x + b
@@ -82,9 +90,20 @@ def _read(path: Path) -> tuple[dict[str, Any], MLP]:
             raise PolicyFileError(f"{path}: layer shapes do not chain ({W.shape} -> {W2.shape})")
     if layers[-1][0].shape[0] != 6:
         raise PolicyFileError(f"{path}: output size {layers[-1][0].shape[0]}, expected 6 joint actions")
-    if not all(np.all(np.isfinite(a)) for W, b in layers for a in (W, b)) or not np.all(np.isfinite(mean)) or np.any(var < 0):
+    if (
+        not all(np.all(np.isfinite(a)) for W, b in layers for a in (W, b))
+        or not np.all(np.isfinite(mean))
+        or np.any(var < 0)
+    ):
         raise PolicyFileError(f"{path}: non-finite weights or normalization")
-    mlp = MLP(layers, mean, var, float(meta.get("clip_obs", 10.0)), float(meta.get("epsilon", 1e-8)), meta.get("activation", "tanh"))
+    mlp = MLP(
+        layers,
+        mean,
+        var,
+        float(meta.get("clip_obs", 10.0)),
+        float(meta.get("epsilon", 1e-8)),
+        meta.get("activation", "tanh"),
+    )
     return meta, mlp
 
 
@@ -115,15 +134,19 @@ class LearnedPolicy:
             self.composer.planner.set_episode_seed(seed)
 
     def reset(self, view: RobotView) -> None:
+        """Plan the residual's path for the new detection (a direct policy keeps no state)."""
         if self.composer is not None:
             self.composer.reset(view)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """The network's output clipped to [-1, 1] (direct), or its correction composed with the
+        planner's step (residual)."""
         if self.composer is None:
             return np.clip(self.mlp(obs), -1.0, 1.0)
         return self.composer.compose(self.mlp(self.composer.augment(obs)))
 
     def stats(self) -> dict[str, Any]:
+        """The planner's per-episode facts for a residual policy; {} for a direct one."""
         return self.composer.stats() if self.composer is not None else {}
 
 

@@ -161,6 +161,8 @@ class RRTConnectPolicy:
 
     # -- policy -----------------------------------------------------------------------------------
     def reset(self, view: RobotView) -> None:
+        """IK to the camera's target, then a path to the reachable solution the trapezoid reaches
+        soonest: with the margin, else without it; no path if both fail."""
         self.view = view
         t0 = time.perf_counter()
         self._checks = 0
@@ -195,7 +197,10 @@ class RRTConnectPolicy:
     def _best_plan(self, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray] | None:
         """The fastest of `plans` paths. The first run stops at max_checks counted from the episode's
         start (the baseline's rule); each further run gets max_checks of its own."""
-        paths = [self._plan(start, goal, self.max_checks if k == 0 else self._checks + self.max_checks) for k in range(self.plans)]
+        paths = [
+            self._plan(start, goal, self.max_checks if k == 0 else self._checks + self.max_checks)
+            for k in range(self.plans)
+        ]
         paths = [p for p in paths if p is not None]
         return min(paths, key=path_time) if paths else None
 
@@ -219,7 +224,9 @@ class RRTConnectPolicy:
         if not ss.solve(stop) or not ss.haveExactSolutionPath():
             return None
         budget = self._checks + SIMPLIFY_CHECKS
-        ss.simplifySolution(ob.PlannerTerminationCondition(lambda: self._checks > budget or time.perf_counter() > deadline))
+        ss.simplifySolution(
+            ob.PlannerTerminationCondition(lambda: self._checks > budget or time.perf_counter() > deadline)
+        )
         p = ss.getSolutionPath()
         return [np.array([p.getState(i)[j] for j in range(6)]) for i in range(p.getStateCount())]
 
@@ -239,6 +246,7 @@ class RRTConnectPolicy:
         return self.path[min(self._i + 1, len(self.path) - 1)] if self.path else None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """Step toward the current waypoint, on to the next once its corner is passed; zeros without a path."""
         v = self.view
         if not self.path:
             return np.zeros(6)
@@ -250,5 +258,6 @@ class RRTConnectPolicy:
         return toward(wp, v.q_cmd, v.step_size)
 
     def stats(self) -> dict[str, Any]:
+        """This episode's planning facts: unreachable, planned, planning and path time [s],
+        collision checks, waypoints."""
         return dict(self._stats)
-

@@ -24,6 +24,9 @@ def _num(name: str, v: Any, lo: float, hi: float, integer: bool = False) -> None
 
 @dataclass
 class PPOConfig:
+    """stable-baselines3 PPO settings under their names there; net_arch: hidden widths of the policy
+    and value networks."""
+
     n_steps: int = 1024
     batch_size: int = 256
     n_epochs: int = 5
@@ -36,6 +39,7 @@ class PPOConfig:
     net_arch: list[int] = field(default_factory=lambda: [256, 256])
 
     def validate(self) -> None:
+        """ValueError naming the first setting outside its range."""
         _num("ppo.n_steps", self.n_steps, 8, 1 << 16, True)
         _num("ppo.batch_size", self.batch_size, 8, 1 << 16, True)
         _num("ppo.n_epochs", self.n_epochs, 1, 100, True)
@@ -45,8 +49,14 @@ class PPOConfig:
         _num("ppo.clip_range", self.clip_range, 0.01, 1.0)
         _num("ppo.ent_coef", self.ent_coef, 0.0, 1.0)
         _num("ppo.log_std_init", self.log_std_init, -5.0, 2.0)
-        if not (isinstance(self.net_arch, list) and self.net_arch and all(isinstance(h, int) and 1 <= h <= 4096 for h in self.net_arch)):
-            raise ValueError(f"training config field 'ppo.net_arch' = {self.net_arch!r}, expected a list of layer sizes in [1, 4096]")
+        if not (
+            isinstance(self.net_arch, list)
+            and self.net_arch
+            and all(isinstance(h, int) and 1 <= h <= 4096 for h in self.net_arch)
+        ):
+            raise ValueError(
+                f"training config field 'ppo.net_arch' = {self.net_arch!r}, expected a list of layer sizes in [1, 4096]"
+            )
 
 
 @dataclass
@@ -62,6 +72,7 @@ class CurriculumConfig:
     window: int = 100  # episodes
 
     def validate(self) -> None:
+        """ValueError for a share outside [0, 1], start above end, or a window outside [1, 100000] episodes."""
         for n in ("start", "end", "step", "threshold"):
             _num(f"curriculum.{n}", getattr(self, n), 0.0, 1.0)
         if self.start > self.end:
@@ -71,6 +82,9 @@ class CurriculumConfig:
 
 @dataclass
 class TrainConfig:
+    """One training run, the fields of a YAML file in training/configs/: steps, seed, vector env, the
+    residual's composition, curriculum, evaluation."""
+
     total_steps: int = 600_000
     seed: int = 0
     n_envs: int = 2
@@ -102,6 +116,7 @@ class TrainConfig:
     env: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> "TrainConfig":
+        """Check every field (ValueError naming the first bad one and what it expects); returns self."""
         _num("total_steps", self.total_steps, 1, 1e9, True)
         _num("seed", self.seed, 0, 2**31 - 1, True)
         _num("n_envs", self.n_envs, 1, 64, True)
@@ -111,13 +126,18 @@ class TrainConfig:
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)
         if self.residual_corners not in CORNER_RULES:
-            raise ValueError(f"training config field 'residual_corners' = {self.residual_corners!r}, expected one of {sorted(CORNER_RULES)}")
+            raise ValueError(
+                f"training config field 'residual_corners' = {self.residual_corners!r}, "
+                f"expected one of {sorted(CORNER_RULES)}"
+            )
         _num("residual_shield", self.residual_shield, 0.0, 0.1)
         _num("residual_penalty", self.residual_penalty, 0.0, 10.0)
         _num("residual_goal_zone", self.residual_goal_zone, 0.0, 1.0)
         _num("residual_plans", self.residual_plans, 1, MAX_PLANS, True)
         if not isinstance(self.residual_lookahead, bool):
-            raise ValueError(f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false")
+            raise ValueError(
+                f"training config field 'residual_lookahead' = {self.residual_lookahead!r}, expected true or false"
+            )
         self.residual_spec()  # the composition's own checks (an integer count of plans)
         if not isinstance(self.path_shaping, bool):
             raise ValueError(f"training config field 'path_shaping' = {self.path_shaping!r}, expected true or false")
@@ -135,19 +155,30 @@ class TrainConfig:
         return self
 
     def residual_spec(self) -> ResidualSpec:
+        """The residual composition the residual_* fields describe."""
         return ResidualSpec.with_corners(
-            self.residual_corners, self.residual_scale, self.residual_shield, self.residual_lookahead, self.residual_goal_zone, self.residual_plans
+            self.residual_corners,
+            self.residual_scale,
+            self.residual_shield,
+            self.residual_lookahead,
+            self.residual_goal_zone,
+            self.residual_plans,
         )
 
     def env_config(self) -> PickConfig:
+        """The environment's config: the defaults with the `env` overrides (validated)."""
         return PickConfig.from_dict(self.env)
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
-        return dataclass_from_dict(cls, raw, {"ppo": PPOConfig, "curriculum": CurriculumConfig}, "training config").validate()
+        """A validated config from a parsed YAML mapping; ValueError for an unknown field or a bad value."""
+        return dataclass_from_dict(
+            cls, raw, {"ppo": PPOConfig, "curriculum": CurriculumConfig}, "training config"
+        ).validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "TrainConfig":
+        """Read and validate a YAML config; ValueError if the file is missing, not YAML or not a valid config."""
         path = Path(path)
         if not path.exists():
             raise ValueError(f"training config file {path} does not exist")

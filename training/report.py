@@ -22,11 +22,13 @@ from envs.scene.occlusion import BUCKETS  # noqa: E402
 
 
 def read_curve(path: Path) -> list[dict[str, float]]:
+    """The learning curve CSV (written by BucketEvalCallback) as rows of floats."""
     with open(path) as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def plot_curve(rows: list[dict[str, float]], path: Path, title: str) -> None:
+    """Success per bucket against environment steps and against wall time, side by side, saved to `path`."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     for ax, x, label in ((axes[0], "steps", "environment steps"), (axes[1], "wall_s", "wall time [min]")):
         xs = [r[x] / (60 if x == "wall_s" else 1) for r in rows]
@@ -54,6 +56,8 @@ def _eval_rows(eval_dirs: list[Path]) -> list[str]:
 
 
 def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Path], note: str = "") -> str:
+    """The model card in Markdown: how the run was set up and reproduced, its learning curve and the
+    evaluations in `eval_dirs`."""
     cfg = summary["config"]
     last = curve[-1] if curve else {}
     source = summary.get("config_file") or "training/configs/ppo.yaml"
@@ -63,7 +67,8 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
     composition = (
         f"scale {cfg['residual_scale']}, corners {corners}, shield "
         + (f"{shield * 1000:.0f} mm" if shield else "off")
-        + f", lookahead {'on' if cfg.get('residual_lookahead') else 'off'}, goal zone {cfg.get('residual_goal_zone', 0.0)}"
+        + f", lookahead {'on' if cfg.get('residual_lookahead') else 'off'}"
+        f", goal zone {cfg.get('residual_goal_zone', 0.0)}"
         + f", penalty {cfg.get('residual_penalty', 0.0)}, planner attempts {cfg.get('residual_plans', 1)}"
     )
     L = [
@@ -83,12 +88,16 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         f"| seed | {summary['seed']} |",
         f"| envs | {cfg['n_envs']} x {cfg['vec_env']} |",
         f"| network | {cfg['ppo']['net_arch']} tanh, log_std_init {cfg['ppo']['log_std_init']} |",
-        f"| PPO | n_steps {cfg['ppo']['n_steps']}, batch {cfg['ppo']['batch_size']}, epochs {cfg['ppo']['n_epochs']}, lr {cfg['ppo']['learning_rate']}, gamma {cfg['ppo']['gamma']} |",
+        f"| PPO | n_steps {cfg['ppo']['n_steps']}, batch {cfg['ppo']['batch_size']}, epochs {cfg['ppo']['n_epochs']}, "
+        f"lr {cfg['ppo']['learning_rate']}, gamma {cfg['ppo']['gamma']} |",
         f"| residual | {composition} |",
-        f"| shaping | {'progress along the planner path' if cfg.get('path_shaping') else 'straight-line progress'}; env overrides {json.dumps(cfg.get('env', {}))} |",
-        f"| curriculum | obstructed share {cfg['curriculum']['start']} -> {cfg['curriculum']['end']} in steps of {cfg['curriculum']['step']} at {cfg['curriculum']['threshold']:.0%} success |",
+        f"| shaping | {'progress along the planner path' if cfg.get('path_shaping') else 'straight-line progress'}; "
+        f"env overrides {json.dumps(cfg.get('env', {}))} |",
+        f"| curriculum | obstructed share {cfg['curriculum']['start']} -> {cfg['curriculum']['end']} "
+        f"in steps of {cfg['curriculum']['step']} at {cfg['curriculum']['threshold']:.0%} success |",
         "",
-        f"Config: `{source}`. Reproduce: `python -m training --config {source} --out {run}`, then `python -m training.report --run {run}`.",
+        f"Config: `{source}`. Reproduce: `python -m training --config {source} --out {run}`, "
+        f"then `python -m training.report --run {run}`.",
         "",
         "## Learning curve",
         "",
@@ -113,6 +122,8 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m training.report`: ship a finished run into the zoo (policy file, curve, model card);
+    2 if the run's files cannot be read."""
     ap = argparse.ArgumentParser(prog="python -m training.report", description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="training run directory")
     ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))

@@ -30,7 +30,9 @@ class ResidualWrapper(gym.Wrapper):
     the planner's path (same weight), so the shaping no longer pulls the correction toward branches.
     `penalty` adds a reward term -penalty * |correction|^2 per step."""
 
-    def __init__(self, env: gym.Env, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0):
+    def __init__(
+        self, env: gym.Env, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0
+    ):
         super().__init__(env)
         self.composer = ResidualComposer(spec, seed=seed)
         self.path_shaping, self.penalty = path_shaping, float(penalty)
@@ -41,6 +43,8 @@ class ResidualWrapper(gym.Wrapper):
         return path_to_go(np.array(path), self.env.unwrapped.q) if self.path_shaping and len(path) > 1 else None
 
     def reset(self, **kwargs):
+        """Reset the env and plan the follower's path (a seeded episode plans the same one); the
+        observation gets the planner's features."""
         obs, info = self.env.reset(**kwargs)
         if kwargs.get("seed") is not None:  # a seeded episode (evaluation) plans the same path every time
             self.composer.planner.set_episode_seed(kwargs["seed"])
@@ -49,6 +53,8 @@ class ResidualWrapper(gym.Wrapper):
         return self.composer.augment(obs), info
 
     def step(self, action):
+        """Apply the correction over the follower's action; with path_shaping, progress is measured
+        along the planned path; minus the penalty."""
         residual = np.clip(np.asarray(action, float), -1.0, 1.0)
         obs, reward, terminated, truncated, info = self.env.step(self.composer.compose(residual))
         info = {**info, "planned": self.composer.stats().get("planned", False)}
@@ -65,7 +71,14 @@ class ResidualWrapper(gym.Wrapper):
         return self.composer.augment(obs), reward, terminated, truncated, info
 
 
-def make_env(env_config, spec: ResidualSpec | None, seed: int, monitor: bool = True, path_shaping: bool = False, penalty: float = 0.0) -> gym.Env:
+def make_env(
+    env_config,
+    spec: ResidualSpec | None,
+    seed: int,
+    monitor: bool = True,
+    path_shaping: bool = False,
+    penalty: float = 0.0,
+) -> gym.Env:
     """One training environment, seeded (a residual one when `spec` is given); Monitor records
     success and bucket per episode."""
     env: gym.Env = DragonFruitPickEnv(env_config)

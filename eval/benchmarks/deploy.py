@@ -40,7 +40,11 @@ def _frame_sizes() -> dict[str, int]:
     z = [0.0] * 6
     seg = p.SegmentCmd.to(z)
     tel = p.Telemetry(0, 0, 0, 0, p.McuState.IDLE, z, z, z)
-    return {"segment": len(p.encode(seg, 1)), "telemetry": len(p.encode(tel, 1)), "heartbeat": len(p.encode(p.Heartbeat(), 1))}
+    return {
+        "segment": len(p.encode(seg, 1)),
+        "telemetry": len(p.encode(tel, 1)),
+        "heartbeat": len(p.encode(p.Heartbeat(), 1)),
+    }
 
 
 def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
@@ -62,7 +66,9 @@ def link_rates(baud: int, line_rate: bool, seconds: float) -> dict[str, Any]:
     sys.setswitchinterval(0.0005)
     em = Emulator(EmulatorConfig(scene_seed=0, mix="clear", time_scale=TIME_SCALE, line_rate=line_rate)).start()
     try:
-        with Link(em.port, baudrate=baud, telemetry_period=0.001, stale_after=2.0, ack_timeout=0.5, on_telemetry=on_tel) as link:
+        with Link(
+            em.port, baudrate=baud, telemetry_period=0.001, stale_after=2.0, ack_timeout=0.5, on_telemetry=on_tel
+        ) as link:
             link.handshake()
             link.configure()
             s = link.wait_telemetry(timeout=2.0)
@@ -168,6 +174,8 @@ def policy_time(spec: str, steps: int) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Segment and telemetry rates over the link per baud (paced and raw pty), the nominal line load
+    and the policy's time per step; printed, and returned as the results dict."""
     ap = argparse.ArgumentParser(prog="python -m eval.benchmarks.deploy", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default="scripted", help="policy spec for the inference timing (policies.registry)")
     ap.add_argument("--seconds", type=float, default=2.0, help="measuring window per link run")
@@ -183,25 +191,36 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     res["policy"] = policy_time(args.policy, args.steps)
 
     fb = res["frame_bytes"]
-    print(f"deploy link (frames on the wire: SEGMENT {fb['segment']} B, TELEMETRY {fb['telemetry']} B, HEARTBEAT {fb['heartbeat']} B; "
-          f"{BITS_PER_BYTE} bits/byte)")  # fmt: skip
-    print(f"  {'baud':>7s} {'wire':9s} {'seg applied/s':>14s} {'limit':>7s} {'ratio':>6s}   {'telemetry/s':>11s} {'limit':>7s} {'ratio':>6s}")
+    print(
+        f"deploy link (frames on the wire: SEGMENT {fb['segment']} B, TELEMETRY {fb['telemetry']} B, "
+        f"HEARTBEAT {fb['heartbeat']} B; {BITS_PER_BYTE} bits/byte)"
+    )
+    print(
+        f"  {'baud':>7s} {'wire':9s} {'seg applied/s':>14s} {'limit':>7s} {'ratio':>6s}   "
+        f"{'telemetry/s':>11s} {'limit':>7s} {'ratio':>6s}"
+    )
     for r in res["links"]:
         print(
-            f"  {r['baud']:7d} {'paced' if r['line_rate'] else 'raw pty':9s} {r['segments_applied_per_s']:14.0f} {r['segment_limit_per_s']:7.0f} "
-            f"{r['segment_ratio']:6.2f}   {r['telemetry_per_s']:11.0f} {r['telemetry_limit_per_s']:7.0f} {r['telemetry_ratio']:6.2f}"
+            f"  {r['baud']:7d} {'paced' if r['line_rate'] else 'raw pty':9s} "
+            f"{r['segments_applied_per_s']:14.0f} {r['segment_limit_per_s']:7.0f} {r['segment_ratio']:6.2f}   "
+            f"{r['telemetry_per_s']:11.0f} {r['telemetry_limit_per_s']:7.0f} {r['telemetry_ratio']:6.2f}"
         )
     for baud, load in res["nominal_load"].items():
-        print(f"  nominal streams at {baud} baud (50 Hz segments + 20 Hz heartbeat / 50 Hz telemetry): "
-              f"host->MCU {100 * load['host_to_mcu']:.0f} %, MCU->host {100 * load['mcu_to_host']:.0f} % of the line")  # fmt: skip
+        print(
+            f"  nominal streams at {baud} baud (50 Hz segments + 20 Hz heartbeat / 50 Hz telemetry): "
+            f"host->MCU {100 * load['host_to_mcu']:.0f} %, MCU->host {100 * load['mcu_to_host']:.0f} % of the line"
+        )
     pt = res["policy"]
     print(
-        f"policy {pt['policy']}: act {pt['act_us_mean']:.1f} us/step (p95 {pt['act_us_p95']:.1f}), observation {pt['observation_us_mean']:.0f} us, "
+        f"policy {pt['policy']}: act {pt['act_us_mean']:.1f} us/step (p95 {pt['act_us_p95']:.1f}), "
+        f"observation {pt['observation_us_mean']:.0f} us, "
         f"reset {pt['reset_ms_mean']:.1f} ms; step / control period {pt['step_ratio_to_period']:.4f}"
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=1, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x))
+        args.json.write_text(
+            json.dumps(res, indent=1, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x)
+        )
     return res
 
 

@@ -40,6 +40,8 @@ def _mj_step_time(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> flo
 
 
 def measure(steps: int = 2000) -> dict[str, float]:
+    """Env steps/s of DragonFruitPick-v0 and of Reacher-v5, each beside its own raw mj_step time so
+    the env overhead is a ratio on the same machine; and reset times per occlusion bucket [ms]."""
     ours = DragonFruitPickEnv()
     reacher = gym.make("Reacher-v5")
     out: dict[str, float] = {}
@@ -68,6 +70,7 @@ def measure(steps: int = 2000) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
+    """Print measure()'s numbers (as JSON with --json) and return them."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--json", action="store_true")
@@ -79,13 +82,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print("environment (best of 3, same run)")
         for name in ("ours", "reacher"):
             print(
-                f"  {name:8s} {r[f'{name}_steps_per_s']:8.0f} env steps/s   mj_step {r[f'{name}_mj_step_us']:6.1f} us x "
+                f"  {name:8s} {r[f'{name}_steps_per_s']:8.0f} env steps/s   "
+                f"mj_step {r[f'{name}_mj_step_us']:6.1f} us x "
                 f"{r[f'{name}_substeps']:.0f} substeps   env/physics ratio {r[f'{name}_ratio']:.2f}"
             )
         print(f"  ratio ours / Reacher-v5: {r['ratio_ours_over_reacher']:.2f}")
         print(
             f"  reset: {r['ours_reset_ms']:.2f} ms at the default mix ({r['ours_resets_per_s']:.0f}/s); "
-            f"none {r['ours_reset_ms_none']:.2f}, partial {r['ours_reset_ms_partial']:.2f}, heavy {r['ours_reset_ms_heavy']:.2f} ms"
+            f"none {r['ours_reset_ms_none']:.2f}, partial {r['ours_reset_ms_partial']:.2f}, "
+            f"heavy {r['ours_reset_ms_heavy']:.2f} ms"
         )
     return r
 

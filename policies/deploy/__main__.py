@@ -48,10 +48,17 @@ def _run_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", required=True, help="pyserial URL: /dev/ttyUSB0, a pty path, socket://host:port")
     tgt = ap.add_mutually_exclusive_group(required=True)
     tgt.add_argument("--target-json", type=Path, help="target file (the emulator's --target-out, or by hand)")
-    tgt.add_argument("--target", help='cut pose "x y z ax ay az roll_deg": base frame, m; approach axis; roll in degrees')
+    tgt.add_argument(
+        "--target", help='cut pose "x y z ax ay az roll_deg": base frame, m; approach axis; roll in degrees'
+    )
     ap.add_argument("--baud", type=int, default=p.DEFAULT_BAUDRATE, help=f"baud rate (default {p.DEFAULT_BAUDRATE})")
     ap.add_argument("--log", type=Path, default=DEFAULT_LOG, help=f"telemetry CSV (default {DEFAULT_LOG})")
-    ap.add_argument("--max-time", type=float, default=None, help="seconds of control on the controller's clock (default: one episode)")
+    ap.add_argument(
+        "--max-time",
+        type=float,
+        default=None,
+        help="seconds of control on the controller's clock (default: one episode)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -76,14 +83,17 @@ def _summary_md(s: dict) -> str:
     lines = [
         f"# Deployment run: {s['policy']}",
         "",
-        f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, {s['wall_s']:.2f} s wall",
+        f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, "
+        f"{s['wall_s']:.2f} s wall",
         f"- segments sent: {s['counters'].get('segments_sent', 0)}, NACKed: {s['counters'].get('nacks', 0)}, "
-        f"unconfirmed: {s['counters'].get('segments_unconfirmed', 0)}, clamps: {s['counters'].get('clamps', 0)}, stops: {s['counters'].get('stops', 0)}",
+        f"unconfirmed: {s['counters'].get('segments_unconfirmed', 0)}, clamps: {s['counters'].get('clamps', 0)}, "
+        f"stops: {s['counters'].get('stops', 0)}",
         f"- policy time per step: {s['policy_time_ms']['mean']:.3f} ms mean, {s['policy_time_ms']['p95']:.3f} ms p95",
     ]
     if err:
         lines.append(
-            f"- final TCP vs the camera's target: {err['position'] * 1000:.1f} mm, axis {err['axis'] * 57.2958:.1f} deg, "
+            f"- final TCP vs the camera's target: {err['position'] * 1000:.1f} mm, "
+            f"axis {err['axis'] * 57.2958:.1f} deg, "
             f"roll {err['roll'] * 57.2958:.1f} deg ({'within' if s['estimated_reached'] else 'outside'} the tolerances)"
         )
     lines.append(f"- telemetry log: `{s['log']}`")
@@ -115,7 +125,9 @@ def _run(argv: list[str]) -> int:
                 raise TargetError(f"target file not found: {args.target_json}")
         else:
             source = PoseTarget.parse(args.target)
-        config = AdapterConfig(pick=PickConfig(), max_time=args.max_time, log_path=args.log, progress=not args.no_progress).validate()
+        config = AdapterConfig(
+            pick=PickConfig(), max_time=args.max_time, log_path=args.log, progress=not args.no_progress
+        ).validate()
     except (TargetError, ValueError) as e:
         return _fail(_one_line(e))
     try:
@@ -142,14 +154,17 @@ def _run(argv: list[str]) -> int:
     base.with_suffix(".summary.md").write_text(_summary_md(summary))
     err = summary["estimated_errors"] or {}
     print(
-        f"deploy: {summary['policy']} {summary['steps']} steps, {summary['counters'].get('segments_sent', 0)} segments, "
-        f"{summary['counters'].get('nacks', 0)} NACKs; TCP {err.get('position', float('nan')) * 1000:.1f} mm from the camera's "
+        f"deploy: {summary['policy']} {summary['steps']} steps, "
+        f"{summary['counters'].get('segments_sent', 0)} segments, {summary['counters'].get('nacks', 0)} NACKs; "
+        f"TCP {err.get('position', float('nan')) * 1000:.1f} mm from the camera's "
         f"target; log {args.log}"
     )
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m policies.deploy`: run a policy over the serial link (`replay LOG`: replay a
+    telemetry log); the subcommand's exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "replay":
         return _replay(argv[1:])

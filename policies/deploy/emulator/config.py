@@ -54,6 +54,7 @@ class EmulatorConfig:
     firmware: int = FIRMWARE
 
     def validate(self) -> "EmulatorConfig":
+        """Check every option (ValueError naming the first bad one); returns self, so that it chains."""
         if not isinstance(self.scene_seed, int) or self.scene_seed < 0:
             raise ValueError(f"scene_seed = {self.scene_seed!r}: expected an integer >= 0")
         if self.mix not in MIXES:
@@ -77,7 +78,9 @@ class EmulatorConfig:
         if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
             raise ValueError(f"queue_size = {self.queue_size!r}: expected an integer >= 1")
         if not (isinstance(self.rx_buffer, int) and self.rx_buffer >= 2 * p.MAX_ENCODED):
-            raise ValueError(f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)")
+            raise ValueError(
+                f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)"
+            )
         for name in ("tracking_limit", "limit_margin"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v) & (v > 0)):

@@ -14,6 +14,7 @@ if TYPE_CHECKING:
     from policies.deploy.emulator.mcu import Emulator
 from policies.deploy import protocol as p
 
+
 @dataclass
 class AppliedSegment:
     """One SEGMENT that started on the controller (the applied-segment log)."""
@@ -26,6 +27,7 @@ class AppliedSegment:
     config: p.Config
 
     def record(self) -> dict[str, Any]:
+        """The segment's row in the applied-segment log: seq, start time [s], mode, duration [s] and its end points."""
         return {
             "seq": self.seq,
             "t": self.t,

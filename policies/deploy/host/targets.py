@@ -41,7 +41,9 @@ class TargetInfo:
 class TargetSource(Protocol):
     """Where the camera's report comes from; `q_ref` picks the IK solution when the report has no joints."""
 
-    def get(self, q_ref: np.ndarray) -> TargetInfo: ...
+    def get(self, q_ref: np.ndarray) -> TargetInfo:
+        """The camera's current report; TargetError if there is none or it makes no sense."""
+        ...
 
 
 def target_info(d: dict, q_ref: np.ndarray, source: str) -> TargetInfo:
@@ -96,7 +98,11 @@ class PoseTarget:
     """A cut pose given directly (CLI: "x y z ax ay az roll_deg", metres and degrees)."""
 
     def __init__(self, point, approach, roll_deg: float = 0.0, q=None) -> None:
-        d = {"point": list(np.asarray(point, float)), "approach": list(np.asarray(approach, float)), "roll_deg": roll_deg}
+        d = {
+            "point": list(np.asarray(point, float)),
+            "approach": list(np.asarray(approach, float)),
+            "roll_deg": roll_deg,
+        }
         if q is not None:
             d["q"] = list(np.asarray(q, float))
         self.data = d
@@ -110,7 +116,9 @@ class PoseTarget:
         except ValueError:
             raise TargetError(f"--target {text!r}: expected 7 numbers 'x y z ax ay az roll_deg'") from None
         if len(vals) != 7 or not all(math.isfinite(v) for v in vals):
-            raise TargetError(f"--target {text!r}: expected 7 finite numbers 'x y z ax ay az roll_deg', got {len(vals)}")
+            raise TargetError(
+                f"--target {text!r}: expected 7 finite numbers 'x y z ax ay az roll_deg', got {len(vals)}"
+            )
         return cls(vals[:3], vals[3:6], vals[6])
 
     def get(self, q_ref: np.ndarray) -> TargetInfo:

@@ -12,6 +12,7 @@ import serial
 from cobs import cobs
 
 from policies.deploy import protocol as p
+
 from waiting import wait_for
 
 CONFIG = p.Config.from_params()
@@ -110,5 +111,3 @@ class RawHost:
         self.beating.set()
         seq = self.send(CONFIG)
         assert isinstance(self.reply(seq), p.Ack)
-
-

@@ -15,10 +15,10 @@ import pytest
 
 from policies.deploy import protocol as p
 from policies.deploy.link import Link, LinkError, TelemetrySample
+
 from waiting import wait_for
 
 CONFIG = p.Config(v_max=[0.5] * 6, a_max=[0.3] * 6, q_min=[-3.0] * 6, q_max=[3.0] * 6)
-
 
 
 def segment(q1: float) -> np.ndarray:
@@ -30,7 +30,8 @@ class FakeMcu(threading.Thread):
     """A tiny STM32 stand-in on the pty master: answers like docs/protocol.md, sends telemetry."""
 
     def __init__(self, fd: int, *, drop_handshakes: int = 0, n_joints: int = 6,
-                 config_reply: p.NackReason | None = None, period: float = 0.02, busy_configs: int = 0) -> None:  # fmt: skip
+                 config_reply: p.NackReason | None = None, period: float = 0.02,
+                 busy_configs: int = 0) -> None:  # fmt: skip
         super().__init__(daemon=True)
         self.fd, self.drop_handshakes, self.n_joints = fd, drop_handshakes, n_joints
         self.config_reply, self.period = config_reply, period
