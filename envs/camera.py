@@ -56,7 +56,9 @@ class Camera:
         """New episode: draw the bias (and whether the stem is hidden), then the first report."""
         v = self.config
         self._truth = truth
-        self._bias = np.concatenate([rng.normal(0, v.position_noise, 3), rng.normal(0, v.axis_noise, 2), rng.normal(0, v.roll_noise, 1)])
+        self._bias = np.concatenate(
+            [rng.normal(0, v.position_noise, 3), rng.normal(0, v.axis_noise, 2), rng.normal(0, v.roll_noise, 1)]
+        )
         self.stem_hidden = bool(rng.random() < v.stem_hidden)
         if self.stem_hidden:  # the camera guesses the stem direction
             self._bias[5] += rng.uniform(-np.pi / 4, np.pi / 4)
@@ -84,7 +86,9 @@ class Camera:
         v = self.config
         err = self._bias.copy()
         if v.jitter > 0:
-            err += rng.normal(0, 1, 6) * np.array([v.position_noise] * 3 + [v.axis_noise] * 2 + [v.roll_noise]) * v.jitter
+            err += (
+                rng.normal(0, 1, 6) * np.array([v.position_noise] * 3 + [v.axis_noise] * 2 + [v.roll_noise]) * v.jitter
+            )
         t = self._truth
         R = self._frame
         # axis error as small rotations about the tool x and y axes, roll about the tool axis

@@ -66,6 +66,7 @@ class VisionConfig:
     dropout_max: float = 0.95  # cap of the per-step dropout probability
 
     def validate(self) -> None:
+        """Raise ValueError naming the first field outside its range."""
         check_number("vision.position_noise", self.position_noise, 0, 0.1)
         check_number("vision.axis_noise", self.axis_noise, 0, 0.5)
         check_number("vision.roll_noise", self.roll_noise, 0, 0.8)
@@ -100,6 +101,7 @@ class RewardConfig:
     potential_joint: float = 0.5  # per unit of weighted joint distance to the true IK goal
 
     def validate(self) -> None:
+        """Raise ValueError naming the first weight outside its range."""
         check_number("reward.progress", self.progress, 0, 1e3)
         for name in ("potential_position", "potential_axis", "potential_roll", "potential_joint"):
             check_number(f"reward.{name}", getattr(self, name), 0, 1e3)
@@ -129,12 +131,20 @@ class PickConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)  # reward weights (RewardConfig)
 
     def validate(self) -> "PickConfig":
+        """Check every field (and the nested vision and reward configs); returns self, ValueError naming the bad one."""
         check_number("physics_dt", self.physics_dt, 1e-4, 0.01)
         check_number("control_dt", self.control_dt, self.physics_dt, 1.0)
         ratio = self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"config field 'control_dt' = {self.control_dt} must be a whole multiple of physics_dt = {self.physics_dt}")
-        if not isinstance(self.max_steps, int) or isinstance(self.max_steps, bool) or not 1 <= self.max_steps <= 100_000:
+            raise ValueError(
+                f"config field 'control_dt' = {self.control_dt} must be a whole multiple of "
+                f"physics_dt = {self.physics_dt}"
+            )
+        if (
+            not isinstance(self.max_steps, int)
+            or isinstance(self.max_steps, bool)
+            or not 1 <= self.max_steps <= 100_000
+        ):
             raise ValueError(f"config field 'max_steps' = {self.max_steps!r}, expected an integer in [1, 100000]")
         step = np.asarray(self.action_step, dtype=float) if np.ndim(self.action_step) == 1 else None
         if step is None or step.shape != (6,) or not np.all(np.isfinite(step)) or np.any(step <= 0) or np.any(step > 1):
@@ -158,6 +168,7 @@ class PickConfig:
 
     @property
     def mix_weights(self) -> dict[str, float]:
+        """The occlusion mix as bucket -> weight (a named MIXES entry or the weights given)."""
         return dict(MIXES[self.mix]) if isinstance(self.mix, str) else dict(self.mix)
 
     @classmethod
@@ -167,6 +178,7 @@ class PickConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "PickConfig":
+        """Load and validate a YAML file of PickConfig fields; ValueError for bad YAML or a bad field."""
         try:
             raw = yaml.safe_load(Path(path).read_text())
         except yaml.YAMLError as e:

@@ -30,10 +30,28 @@ OBS_LAYOUT: tuple[tuple[str, int, str, str, str], ...] = (
     ("goal_error", 6, "the camera's IK joint goal minus q", "rad (J2: m)", "-"),
     ("point_error", 3, "the camera's cut point minus the TCP position (x, y, z, base frame)", "m", "-"),
     ("axis_error", 3, "the camera's approach axis minus the tool axis (x, y, z)", "unit vector", "-"),
-    ("roll", 2, "sin, cos of 4x the signed roll error to the camera's stem direction", "-", "4x: the claws' 90 deg symmetry"),
-    ("camera", 2, "camera flags: this step's frame had a detection (1/0), age of the report", "-, steps", f"age: min(age, {MAX_AGE}) / {MAX_AGE}"),
+    (
+        "roll",
+        2,
+        "sin, cos of 4x the signed roll error to the camera's stem direction",
+        "-",
+        "4x: the claws' 90 deg symmetry",
+    ),
+    (
+        "camera",
+        2,
+        "camera flags: this step's frame had a detection (1/0), age of the report",
+        "-, steps",
+        f"age: min(age, {MAX_AGE}) / {MAX_AGE}",
+    ),
     *(
-        (f"clearance_{g}", 4, f"{g}: distance to the nearest seen branch, unit direction to it (x, y, z)", "m, -", f"distance / {CLEARANCE_MAX} m, capped at 1")
+        (
+            f"clearance_{g}",
+            4,
+            f"{g}: distance to the nearest seen branch, unit direction to it (x, y, z)",
+            "m, -",
+            f"distance / {CLEARANCE_MAX} m, capped at 1",
+        )
         for g in CLEARANCE_GEOMS
     ),
     ("time_left", 1, "1 - steps / max_steps", "-", "-"),

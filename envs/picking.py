@@ -243,7 +243,12 @@ class DragonFruitPickEnv(gym.Env):
         self.render_mode = render_mode
         self.world = world = World(self.config)
         self.model, self.data, self.handles = world.model, world.data, world.handles
-        self.sampler, self.controller, self.camera, self.contacts = world.sampler, world.controller, world.camera, world.contacts
+        self.sampler, self.controller, self.camera, self.contacts = (
+            world.sampler,
+            world.controller,
+            world.camera,
+            world.contacts,
+        )
         self.n_sub = int(round(self.config.control_dt / self.config.physics_dt))
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
         self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (OBS_DIM,), np.float32)
@@ -299,7 +304,9 @@ class DragonFruitPickEnv(gym.Env):
         self.camera.step(self.np_random, self._episode.scene.occlusion.view)
 
         cfg = self.config
-        success = is_success(pose_errors(self._tcp(), self.true_target), cfg, contact=self._contact, hard_contact=self._hard)
+        success = is_success(
+            pose_errors(self._tcp(), self.true_target), cfg, contact=self._contact, hard_contact=self._hard
+        )
         phi = self._phi()
         w = cfg.reward
         terms = {
@@ -344,7 +351,9 @@ class DragonFruitPickEnv(gym.Env):
     energy = _EpisodeState("_energy", "Motor work since reset (J).")
     peak_torque = _EpisodeState("_peak_torque", "Largest absolute torque per joint since reset (N m).")
     contact_steps = _EpisodeState("_contact_steps", "Control steps with any arm contact since reset.")
-    contact_unseen = _EpisodeState("_contact_unseen", "The arm touched a branch the camera did not detect, since reset.")
+    contact_unseen = _EpisodeState(
+        "_contact_unseen", "The arm touched a branch the camera did not detect, since reset."
+    )
 
     @property
     def stem_hidden(self) -> bool:
@@ -393,7 +402,9 @@ class DragonFruitPickEnv(gym.Env):
         pos, axis, roll = pose_errors(g, t)
         joint = np.linalg.norm((self.controller.q - t.q) * JOINT_WEIGHT)
         w = self.config.reward
-        return -(w.potential_position * pos + w.potential_axis * axis + w.potential_roll * roll + w.potential_joint * joint)
+        return -(
+            w.potential_position * pos + w.potential_axis * axis + w.potential_roll * roll + w.potential_joint * joint
+        )
 
     def _check_contacts(self) -> bool:
         """After a physics step with contacts: note arm contacts of this step (envs.task.ArmContacts)."""
@@ -409,7 +420,9 @@ class DragonFruitPickEnv(gym.Env):
         c, cam = self.controller, self.camera
         mujoco.mj_kinematics(self.model, self.data)  # geom poses at the current q (mj_step leaves them one step old)
         time_left = 1.0 - self._steps / self.config.max_steps
-        return self.observer.build(c.q, c.qd, self._q_cmd, cam.report, cam.valid, cam.age, self._episode.visible, time_left, g=self._tcp())
+        return self.observer.build(
+            c.q, c.qd, self._q_cmd, cam.report, cam.valid, cam.age, self._episode.visible, time_left, g=self._tcp()
+        )
 
     def privileged_observation(self) -> np.ndarray:
         """State a real robot cannot know, for an asymmetric critic: true target and all branches."""

@@ -31,7 +31,14 @@ DOC_PATH = ROOT / "docs" / "env.md"
 ENV_SOURCE = Path(__file__).resolve().parent / "picking.py"
 SUMMARY = f"{ENV_ID}: reach the fruit's V-cut pose past randomized occluding branches."
 #: The joints in the paper's order (DESIGN.md, The robot).
-JOINTS = ("base yaw (z)", "lift (prismatic, z)", "roll of the arm", "shoulder pitch", "elbow pitch", "cutter roll (tool axis)")
+JOINTS = (
+    "base yaw (z)",
+    "lift (prismatic, z)",
+    "roll of the arm",
+    "shoulder pitch",
+    "elbow pitch",
+    "cutter roll (tool axis)",
+)
 #: (version, what changed)
 VERSIONS = (("v0", "first version: the observation of OBS_LAYOUT, the rewards and the success test above."),)
 _FIELD = re.compile(r"^    (\w+): [^=]+?=\s*(.+?)(?:\s+#\s*(.*))?$")
@@ -94,7 +101,8 @@ def reference() -> str:
     L = [SUMMARY, ""]
     L += ["## Action Space", ""]
     L += [
-        f"`Box(-1, 1, ({P.N_JOINTS},), float32)`: a step of the joint target per control period (`control_dt` = {cfg.control_dt} s).",
+        f"`Box(-1, 1, ({P.N_JOINTS},), float32)`: a step of the joint target per control period "
+        f"(`control_dt` = {cfg.control_dt} s).",
         "envs.task.joint_target: q_cmd = clip(q_cmd + clip(a, -1, 1) * action_step,",
         "joint range). Values outside [-1, 1] are clipped; a non-finite value is a ValueError naming the joint.",
         "The lower controller runs to q_cmd with the trapezoid motion law.",
@@ -103,21 +111,45 @@ def reference() -> str:
     rows = []
     for j, (name, what) in enumerate(zip(P.JOINT_NAMES, JOINTS)):
         unit = "m" if P.PRISMATIC[j] else "rad"
-        rows.append((str(j), f"{name.upper()} {what}", "-1", "1", f"{cfg.action_step[j]:g} {unit}", f"{P.JOINT_LOWER[j]:.4g} .. {P.JOINT_UPPER[j]:.4g} {unit}"))
+        rows.append(
+            (
+                str(j),
+                f"{name.upper()} {what}",
+                "-1",
+                "1",
+                f"{cfg.action_step[j]:g} {unit}",
+                f"{P.JOINT_LOWER[j]:.4g} .. {P.JOINT_UPPER[j]:.4g} {unit}",
+            )
+        )
     L += _table(("Num", "Joint target step of", "Min", "Max", "Step at 1 (`action_step`)", "Joint range"), rows) + [""]
-    L += ["## Observation Space", "", f"`Box(-{OBS_BOUND:g}, {OBS_BOUND:g}, ({OBS_DIM},), float32)` (envs.task.OBS_BOUND; values are clipped to it).", ""]
+    L += [
+        "## Observation Space",
+        "",
+        f"`Box(-{OBS_BOUND:g}, {OBS_BOUND:g}, ({OBS_DIM},), float32)` (envs.task.OBS_BOUND; values are clipped to it).",
+        "",
+    ]
     L += ["Only what the real robot knows; envs.observation.OBS_LAYOUT, `obs_slice(name)` gives the indices.", ""]
     rows, i = [], 0
     for name, size, meaning, unit, scaling in OBS_LAYOUT:
         rows.append((f"{i}" if size == 1 else f"{i}-{i + size - 1}", f"`{name}`", meaning, unit, scaling))
         i += size
     L += _table(("Num", "Name", "Observation", "Unit", "Scaling"), rows) + [""]
-    L += ["## Rewards", "", "The reward is the plain sum of the terms (`info['reward_terms']`); weights are `RewardConfig` fields.", ""]
-    L += _table(("Term", "Weight (default)", "Paid"), [(f"`{t}`", f"`reward.{f}` = {getattr(w, f):g}", when) for t, f, when in REWARD_TERMS]) + [""]
+    L += [
+        "## Rewards",
+        "",
+        "The reward is the plain sum of the terms (`info['reward_terms']`); weights are `RewardConfig` fields.",
+        "",
+    ]
+    L += _table(
+        ("Term", "Weight (default)", "Paid"),
+        [(f"`{t}`", f"`reward.{f}` = {getattr(w, f):g}", when) for t, f, when in REWARD_TERMS],
+    ) + [""]
     L += [
         "Progress potential: phi = -(potential_position * position error [m] + potential_axis * axis error [rad]",
-        f"+ potential_roll * roll error [rad] + potential_joint * |(q - q_goal) * JOINT_WEIGHT|), JOINT_WEIGHT = {_num(tuple(JOINT_WEIGHT.tolist()))},",
-        f"defaults {w.potential_position:g} / {w.potential_axis:g} / {w.potential_roll:g} / {w.potential_joint:g}, against the true cut pose and its IK joints.",
+        "+ potential_roll * roll error [rad] + potential_joint * |(q - q_goal) * JOINT_WEIGHT|), JOINT_WEIGHT = "
+        f"{_num(tuple(JOINT_WEIGHT.tolist()))},",
+        f"defaults {w.potential_position:g} / {w.potential_axis:g} / {w.potential_roll:g} / {w.potential_joint:g}, "
+        "against the true cut pose and its IK joints.",
         "",
     ]
     L += ["## Episode End", "", "### Termination", ""]
@@ -133,19 +165,41 @@ def reference() -> str:
     ]
     L += ["## Info", "", "reset() and step() return the same keys.", ""]
     L += _table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in INFO_KEYS]) + [""]
-    L += ["## Arguments", "", "`DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from", "YAML); unknown fields and values out of range are ValueErrors naming the field. Angles in rad, lengths in m, times in s.", ""]
+    L += [
+        "## Arguments",
+        "",
+        "`DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from",
+        "YAML); unknown fields and values out of range are ValueErrors naming the field. "
+        "Angles in rad, lengths in m, times in s.",
+        "",
+    ]
     rows = _config_rows(PickConfig) + _config_rows(VisionConfig, "vision.") + _config_rows(RewardConfig, "reward.")
     L += _table(("Field", "Default", "Meaning"), rows) + [""]
-    L += ["## Reset Options", "", "`reset(seed=..., options={...})`; an unknown key is a ValueError. envs.task.World.reset draws the episode.", ""]
+    L += [
+        "## Reset Options",
+        "",
+        "`reset(seed=..., options={...})`; an unknown key is a ValueError. envs.task.World.reset draws the episode.",
+        "",
+    ]
     L += _table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in RESET_OPTIONS]) + [""]
-    L += ["Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() is a RuntimeError.", ""]
+    L += [
+        "Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() "
+        "is a RuntimeError.",
+        "",
+    ]
     L += ["## Version History", ""] + [f"* {v}: {text}" for v, text in VERSIONS]
     return "\n".join(L)
 
 
 def markdown() -> str:
     """docs/env.md: a title and the reference."""
-    head = [f"# {ENV_ID}", "", "<!-- generated by `python -m envs.reference --write` from the code; tests/envs/test_reference.py checks it -->", ""]
+    head = [
+        f"# {ENV_ID}",
+        "",
+        "<!-- generated by `python -m envs.reference --write` from the code; "
+        "tests/envs/test_reference.py checks it -->",
+        "",
+    ]
     return "\n".join(head) + "\n" + reference().split("\n", 2)[2] + "\n"
 
 
@@ -175,8 +229,12 @@ def main(argv: list[str] | None = None) -> int:
     """CLI: --write rewrites docs/env.md and the docstring, --check compares, --out writes the Markdown there."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, help="write the Markdown reference to this file")
-    ap.add_argument("--write", action="store_true", help=f"rewrite {DOC_PATH.relative_to(ROOT)} and the class docstring")
-    ap.add_argument("--check", action="store_true", help="exit 1 if docs/env.md or the class docstring differ from the code")
+    ap.add_argument(
+        "--write", action="store_true", help=f"rewrite {DOC_PATH.relative_to(ROOT)} and the class docstring"
+    )
+    ap.add_argument(
+        "--check", action="store_true", help="exit 1 if docs/env.md or the class docstring differ from the code"
+    )
     args = ap.parse_args(argv)
     if args.check:
         from envs.picking import DragonFruitPickEnv

@@ -111,7 +111,11 @@ def tolerances(config: PickConfig) -> dict[str, float]:
 
 
 def is_success(
-    errors: PoseErrors | Sequence[float] | Mapping[str, float], config: PickConfig, *, contact: bool, hard_contact: bool = False
+    errors: PoseErrors | Sequence[float] | Mapping[str, float],
+    config: PickConfig,
+    *,
+    contact: bool,
+    hard_contact: bool = False,
 ) -> bool:
     """The success test, checked at the end of each control period: at the cut pose, no arm contact
     during the period (`contact`), and no hard contact before (`hard_contact`: the episode has ended)."""

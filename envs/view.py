@@ -19,12 +19,14 @@ from envs.picking import DragonFruitPickEnv
 
 
 def straight(env: DragonFruitPickEnv) -> np.ndarray:
+    """The scripted pipeline's action: straight toward the camera's IK joints at the largest step."""
     delta = env.camera_target.q - env.q_cmd
     scale = np.max(np.abs(delta) / env.step_size)
     return delta / env.step_size / max(scale, 1.0)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Render one episode to PNG frames and an MP4 under --out; exit status 2 for bad input."""
     ap = argparse.ArgumentParser(prog="python -m envs.view", description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bucket", choices=("none", "partial", "heavy"), help="force an occlusion bucket")
@@ -50,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     env.close()
     print(
         f"seed {args.seed}: occlusion {info['occlusion']:.2f} ({info['occlusion_bucket']}), "
-        f"success {info['is_success']}, collision {info['collision']}, {len(frames) - 1} steps -> {args.out}/scene.png, episode.mp4"
+        f"success {info['is_success']}, collision {info['collision']}, {len(frames) - 1} steps -> "
+        f"{args.out}/scene.png, episode.mp4"
     )
     return 0
 

@@ -47,6 +47,7 @@ class ResidualSpec:
     plans: int = 1
 
     def validate(self) -> "ResidualSpec":
+        """Check every field; returns self, ValueError naming the bad one."""
         check_number("residual_scale", self.scale, 0.0, 2.0, lo_open=True)
         check_number("residual_corner_tol", self.corner_tol, 0.0, 0.5, lo_open=True)
         check_number("residual_corner_speed", self.corner_speed, 0.0, 5.0, lo_open=True)
@@ -60,7 +61,13 @@ class ResidualSpec:
 
     @classmethod
     def with_corners(
-        cls, corners: str, scale: float, shield_margin: float = 0.0, lookahead: bool = False, goal_zone: float = 0.0, plans: int = 1
+        cls,
+        corners: str,
+        scale: float,
+        shield_margin: float = 0.0,
+        lookahead: bool = False,
+        goal_zone: float = 0.0,
+        plans: int = 1,
     ) -> "ResidualSpec":
         """Over a named corner rule (policies.planner.CORNER_RULES); with "strict" and a zero
         correction this is the baseline."""
@@ -71,15 +78,19 @@ class ResidualSpec:
 
     @property
     def obs_dim(self) -> int:
+        """Length of the observation the network sees: the env's plus the planner's hint."""
         return AUG_DIM + 6 * self.lookahead
 
     def to_meta(self) -> dict[str, Any]:
+        """The spec as the policy file's metadata (plain JSON types)."""
         return {"residual_" + k: v for k, v in dataclasses.asdict(self).items()}
 
     @classmethod
     def from_meta(cls, meta: dict[str, Any]) -> "ResidualSpec":
         """From a policy file's header; files from before a field existed get its old default."""
-        return cls(**{f.name: meta["residual_" + f.name] for f in dataclasses.fields(cls) if "residual_" + f.name in meta}).validate()
+        return cls(
+            **{f.name: meta["residual_" + f.name] for f in dataclasses.fields(cls) if "residual_" + f.name in meta}
+        ).validate()
 
 
 class ResidualComposer:
@@ -88,13 +99,18 @@ class ResidualComposer:
     def __init__(self, spec: ResidualSpec, seed: int = 0):
         self.spec = spec.validate()
         self.planner = RRTConnectPolicy(
-            seed=seed, corner_tol=spec.corner_tol, corner_speed=spec.corner_speed, corner_check=spec.corner_check, plans=spec.plans
+            seed=seed,
+            corner_tol=spec.corner_tol,
+            corner_speed=spec.corner_speed,
+            corner_check=spec.corner_check,
+            plans=spec.plans,
         )
         self.view: RobotView | None = None
         self.base = np.zeros(6)
         self.shielded = 0
 
     def reset(self, view: RobotView) -> None:
+        """New episode: plan with the robot's view (the camera's target and seen branches)."""
         self.view = view
         self.planner.reset(view)
         self.shielded = 0
@@ -132,4 +148,5 @@ class ResidualComposer:
         return bool(np.max(np.abs(self.view.q - self.planner.path[-1])) < self.spec.goal_zone)
 
     def stats(self) -> dict:
+        """The planner's per-episode facts and how many steps the shield dropped the correction."""
         return {**self.planner.stats(), "shielded_steps": self.shielded}

@@ -96,10 +96,12 @@ class LowerController:
 
     @property
     def q(self) -> np.ndarray:
+        """Measured joint positions [rad; J2 m] (a copy)."""
         return self.data.qpos[self.qadr].copy()
 
     @property
     def qd(self) -> np.ndarray:
+        """Measured joint velocities [rad/s; J2 m/s] (a copy)."""
         return self.data.qvel[self.dadr].copy()
 
     @property
@@ -109,6 +111,7 @@ class LowerController:
 
     @property
     def idle(self) -> bool:
+        """No segment running and none queued: the setpoint holds."""
         return self.segment is None and not self.queue
 
     # -- commands -------------------------------------------------------------------------------
@@ -141,7 +144,9 @@ class LowerController:
             self.hold = self.step_target.copy()
         self.step_mode = True
 
-    def stop(self, a_max: np.ndarray | None = None, limits: tuple[np.ndarray, np.ndarray] | None = None) -> Segment | None:
+    def stop(
+        self, a_max: np.ndarray | None = None, limits: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> Segment | None:
         """Controlled stop from whatever state the setpoint is in: each joint brakes at `a_max`
         (default the controller's) to rest, harder only where that would leave `limits` (default the
         joint range). Never refuses (trapezoid.brake); returns the braking segment, None at rest."""
@@ -230,6 +235,7 @@ class LowerController:
             self.segment = self.queue.popleft() if self.queue else None
             self.t_seg = 0.0
         return q_set, v_set
+
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
     """A slice for contiguous indices (cheap views), else the index array itself."""

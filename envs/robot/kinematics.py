@@ -183,6 +183,7 @@ class IKResult:
 
     @property
     def reachable(self) -> bool:
+        """At least one joint solution within the joint ranges."""
         return len(self.solutions) > 0
 
     def closest(self, q_ref) -> np.ndarray:
@@ -207,7 +208,13 @@ def _candidates(p: np.ndarray, R: np.ndarray, n_grid: int) -> list[np.ndarray]:
     a = R[:, 2]
     w = p - P.L3 * a
     base = np.arctan2(a[1], a[0])
-    th1 = np.concatenate([np.linspace(-np.pi, np.pi, n_grid), base + np.linspace(-0.05, 0.05, 401), base + np.pi + np.linspace(-0.05, 0.05, 401)])
+    th1 = np.concatenate(
+        [
+            np.linspace(-np.pi, np.pi, n_grid),
+            base + np.linspace(-0.05, 0.05, 401),
+            base + np.pi + np.linspace(-0.05, 0.05, 401),
+        ]
+    )
     th1 = np.unique(_wrap(th1))
 
     def plane(t1):
@@ -278,7 +285,9 @@ def _polish(q: np.ndarray, p: np.ndarray, R: np.ndarray, iters: int = 8) -> tupl
     return q, float(np.linalg.norm(p - g[:3, 3])), float(np.linalg.norm(rotation_error(R, g[:3, :3])))
 
 
-def solve_ik(position, rotation=None, *, approach=None, roll: float = 0.0, n_grid: int = 1441, tol: float = 1e-9) -> IKResult:
+def solve_ik(
+    position, rotation=None, *, approach=None, roll: float = 0.0, n_grid: int = 1441, tol: float = 1e-9
+) -> IKResult:
     """All joint solutions within the Table 1 limits that put the TCP at `position` [m] with tool
     frame `rotation` (or with tool z along `approach` turned by `roll`). Never raises on an
     unreachable target: the result is empty and says why."""

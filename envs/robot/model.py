@@ -148,7 +148,9 @@ def arm_actuators_xml() -> str:
             f'ctrlrange="{P.JOINT_LOWER[i]:.17g} {P.JOINT_UPPER[i]:.17g}"/>'
         )
     for i, name in enumerate(P.JOINT_NAMES):
-        rows.append(f'<velocity name="{name}_v" joint="{name}" kv="{P.SERVO_KV[i]:.17g}" ctrlrange="{-4 * P.V_MAX[i]:.17g} {4 * P.V_MAX[i]:.17g}"/>')
+        rows.append(
+            f'<velocity name="{name}_v" joint="{name}" kv="{P.SERVO_KV[i]:.17g}" ctrlrange="{-4 * P.V_MAX[i]:.17g} {4 * P.V_MAX[i]:.17g}"/>'
+        )
     return "<actuator>\n  " + "\n  ".join(rows) + "\n</actuator>"
 
 

@@ -90,8 +90,16 @@ class Segment:
         if t.ndim:
             t = t[:, None]
         return _sample(
-            self.q0, self.v0, self.q1, self.duration, self.t_acc, self.t_dec, self.a_acc, self.v_cruise,
-            self.a_dec, t,
+            self.q0,
+            self.v0,
+            self.q1,
+            self.duration,
+            self.t_acc,
+            self.t_dec,
+            self.a_acc,
+            self.v_cruise,
+            self.a_dec,
+            t,
         )
 
     def extent(self) -> tuple[np.ndarray, np.ndarray]:
@@ -143,8 +151,15 @@ class BatchSegment:
     def segment(self, i: int) -> Segment:
         """The i-th segment on its own."""
         return Segment(
-            self.q0[i], self.v0[i], self.q1[i], float(self.duration[i]), self.t_acc[i], self.t_dec[i],
-            self.a_acc[i], self.v_cruise[i], self.a_dec[i],
+            self.q0[i],
+            self.v0[i],
+            self.q1[i],
+            float(self.duration[i]),
+            self.t_acc[i],
+            self.t_dec[i],
+            self.a_acc[i],
+            self.v_cruise[i],
+            self.a_dec[i],
         )
 
 
@@ -202,9 +217,7 @@ def _check_range(name: str, q: np.ndarray, limits, n: int) -> None:
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         j = idx[-1]
-        raise ValueError(
-            f"{name}{_where(idx, n)} = {q[idx]} is outside the joint range [{lo[j]}, {hi[j]}]"
-        )
+        raise ValueError(f"{name}{_where(idx, n)} = {q[idx]} is outside the joint range [{lo[j]}, {hi[j]}]")
 
 
 def _check_tick(tick: float) -> float:
@@ -285,7 +298,11 @@ def _line(dist: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, tick: float):
     a_acc = dn / ka[:, None]
     n = dist.shape[1]
     return (
-        T, np.repeat(ta[:, None], n, axis=1), np.repeat(td[:, None], n, axis=1), a_acc, a_acc * ta[:, None],
+        T,
+        np.repeat(ta[:, None], n, axis=1),
+        np.repeat(td[:, None], n, axis=1),
+        a_acc,
+        a_acc * ta[:, None],
         -a_acc,
     )
 

@@ -66,7 +66,9 @@ def analytic_bounds() -> dict[str, tuple[float, float]]:
     }
 
 
-def plot_workspace(points: np.ndarray, path: str | Path, *, max_3d: int = 20_000, max_2d: int = 200_000, seed: int = 0) -> Path:
+def plot_workspace(
+    points: np.ndarray, path: str | Path, *, max_3d: int = 20_000, max_2d: int = 200_000, seed: int = 0
+) -> Path:
     """Write Figure 6 as a PNG: the 3-D cloud and its xoy, xoz, yoz projections (mm, base frame).
 
     The 3-D scatter shows a random subset of `max_3d` points, the projections `max_2d`.

@@ -32,15 +32,19 @@ _LINK_OF_POINT = (2, 3, 4, 5)  # joint index whose transform product places each
 
 @dataclass(frozen=True)
 class Occlusion:
+    """An episode's occlusion: the fractions of the camera's view and of the approach corridor that branches block."""
+
     view: float
     path: float
 
     @property
     def value(self) -> float:
+        """The larger of the two fractions (the episode's one number)."""
         return max(self.view, self.path)
 
     @property
     def bucket(self) -> str:
+        """none / partial / heavy (bucket_of)."""
         return bucket_of(self.view, self.path)
 
 
@@ -99,7 +103,12 @@ def path_fraction(model: mujoco.MjModel, data: mujoco.MjData, q_start: np.ndarra
 
 
 def measure(
-    model: mujoco.MjModel, data: mujoco.MjData, camera: np.ndarray, fruit: Fruit, q_start: np.ndarray, q_goal: np.ndarray
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    camera: np.ndarray,
+    fruit: Fruit,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
 ) -> Occlusion:
     """Occlusion of the current scene (mocap positions must be current: call mj_kinematics first)."""
     return Occlusion(view_fraction(model, data, camera, fruit), path_fraction(model, data, q_start, q_goal))

@@ -34,6 +34,7 @@ class Branch:
     wing0: np.ndarray
 
     def end(self) -> np.ndarray:
+        """The cladode's far end [m, world frame]."""
         return self.start + self.direction * self.length
 
 
@@ -72,6 +73,7 @@ def frame_from_z(z: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
 
 
 def mat2quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), MuJoCo's order, of a rotation matrix."""
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
     return q
@@ -94,7 +96,7 @@ def scene_xml() -> str:
   <geom name="stake_a" type="cylinder" size="0.05 {P.CABLE_HEIGHT / 2 + 0.05}" pos="0 {-STAKE_Y} {P.CABLE_HEIGHT / 2 + 0.05}" {w} group="{GROUP_WORLD}" rgba=".5 .45 .4 1"/>
   <geom name="stake_b" type="cylinder" size="0.05 {P.CABLE_HEIGHT / 2 + 0.05}" pos="0 {STAKE_Y} {P.CABLE_HEIGHT / 2 + 0.05}" {w} group="{GROUP_WORLD}" rgba=".5 .45 .4 1"/>
 </body>
-{''.join(branches)}
+{"".join(branches)}
 <body name="fruit" mocap="true" pos="{_v(HIDDEN_POS)}">
   <geom name="fruit" type="ellipsoid" size="0.045 0.045 0.055" pos="0 0 0.05" contype="0" conaffinity="0" group="{GROUP_FRUIT}" rgba=".85 .15 .45 1"/>
   <geom name="stem" type="cylinder" size="0.012 0.01" pos="0 0 -0.01" contype="0" conaffinity="0" group="{GROUP_FRUIT}" rgba=".35 .6 .25 1"/>

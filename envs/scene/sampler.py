@@ -19,8 +19,17 @@ from envs.scene.orchard import Branch, Fruit, Layout, SceneHandles
 
 BASE = np.array([0.0, 0.0, P.BASE_HEIGHT])
 #: The paper's field mix (Sec. 6.5): 75 % of fruit unobstructed, 25 % obstructed by stems.
-DEFAULT_MIX = {"none": 1 - P.FIELD_OBSTRUCTED_FRACTION, "partial": P.FIELD_OBSTRUCTED_FRACTION / 2, "heavy": P.FIELD_OBSTRUCTED_FRACTION / 2}
-MIXES = {"default": DEFAULT_MIX, "clear": {"none": 1.0}, "heavy": {"heavy": 1.0}, "obstructed": {"partial": 0.5, "heavy": 0.5}}
+DEFAULT_MIX = {
+    "none": 1 - P.FIELD_OBSTRUCTED_FRACTION,
+    "partial": P.FIELD_OBSTRUCTED_FRACTION / 2,
+    "heavy": P.FIELD_OBSTRUCTED_FRACTION / 2,
+}
+MIXES = {
+    "default": DEFAULT_MIX,
+    "clear": {"none": 1.0},
+    "heavy": {"heavy": 1.0},
+    "obstructed": {"partial": 0.5, "heavy": 0.5},
+}
 #: Joint box in which cut poses are drawn (around the paper's picking pose of Table 3). J4 stays
 #: 20 deg clear of 0, where the upper arm lies on the J3 axis (a singularity: there a few mm of
 #: camera error leave the reachable set), and J2 clear of the lift's ends for the same reason.
@@ -208,7 +217,11 @@ class SceneSampler:
                 branches = [parent, *self._occluders(bucket, fruit, q_start, q_goal, row_x, camera, rng)]
                 layout = Layout(fruit=fruit, row_x=row_x, branches=tuple(branches[: len(self.h.branch_mocap)]))
                 self.h.apply(self.data, layout)
-                if self.arm_hits_branch(q_goal) or self.arm_hits_branch(q_start) or not self._clear(layout, q_start, q_goal):
+                if (
+                    self.arm_hits_branch(q_goal)
+                    or self.arm_hits_branch(q_start)
+                    or not self._clear(layout, q_start, q_goal)
+                ):
                     continue
                 occ = O.measure(self.model, self.data, camera, fruit, q_start, q_goal)
                 best = Scene(layout, q_start, q_goal, occ, bucket, tries)
@@ -226,7 +239,9 @@ class SceneSampler:
         self.h.apply(self.data, best.layout)
         return best
 
-    def compose(self, q_start: np.ndarray, q_goal: np.ndarray, occluders: list[Branch], rng: np.random.Generator) -> Scene:
+    def compose(
+        self, q_start: np.ndarray, q_goal: np.ndarray, occluders: list[Branch], rng: np.random.Generator
+    ) -> Scene:
         """A hand-built scene: the fruit at q_goal's cut pose on its parent branch, plus `occluders`."""
         q_goal, fruit, parent = self._fruit_and_parent(np.asarray(q_goal, float), rng)
         layout = Layout(fruit=fruit, row_x=parent.start[0], branches=(parent, *occluders))

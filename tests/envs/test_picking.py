@@ -244,7 +244,18 @@ def test_every_episode_attribute_exists_after_init_and_state_needs_a_reset():
     before = set(vars(env))
     with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
         env.step(np.zeros(6))
-    for name in ("q_cmd", "scene", "true_target", "steps", "energy", "peak_torque", "contact_steps", "contact_unseen", "stem_hidden", "camera_target"):
+    for name in (
+        "q_cmd",
+        "scene",
+        "true_target",
+        "steps",
+        "energy",
+        "peak_torque",
+        "contact_steps",
+        "contact_unseen",
+        "stem_hidden",
+        "camera_target",
+    ):
         with pytest.raises(RuntimeError, match=rf"call reset\(\) before reading {name}"):
             getattr(env, name)
     with pytest.raises(RuntimeError, match="call reset"):
@@ -262,7 +273,11 @@ def test_potential_weights_come_from_the_config():
     scene = clear_scene(env)
     env.reset(seed=0, options={"scene": scene})
     phi = env._phi()
-    heavy = perfect_env(reward=dataclasses.replace(env.config.reward, potential_position=4.0, potential_axis=0.6, potential_roll=0.6, potential_joint=1.0))
+    heavy = perfect_env(
+        reward=dataclasses.replace(
+            env.config.reward, potential_position=4.0, potential_axis=0.6, potential_roll=0.6, potential_joint=1.0
+        )
+    )
     heavy.reset(seed=0, options={"scene": scene})
     assert phi < 0 and heavy._phi() == pytest.approx(2 * phi, rel=1e-12)
 

@@ -20,7 +20,9 @@ def test_docs_env_md_is_generated_from_the_code():
 
 
 def test_class_docstring_is_the_reference():
-    assert inspect.cleandoc(DragonFruitPickEnv.__doc__) == R.reference(), "stale docstring: python -m envs.reference --write"
+    assert inspect.cleandoc(DragonFruitPickEnv.__doc__) == R.reference(), (
+        "stale docstring: python -m envs.reference --write"
+    )
     assert R.main(["--check"]) == 0
 
 

@@ -30,7 +30,10 @@ PACKAGES = ("envs", "policies", "training", "eval")
 #: contain it besides the contract (the config declares and validates the fields it reads; the
 #: scene defines the arm-geom mask).
 CONTRACT_ONLY = {
-    "tolerance fields": (r"\.(position_tolerance|axis_tolerance|roll_tolerance|hard_contact_force)\b", {"envs/config.py"}),
+    "tolerance fields": (
+        r"\.(position_tolerance|axis_tolerance|roll_tolerance|hard_contact_force)\b",
+        {"envs/config.py"},
+    ),
     "contact force": (r"\bmj_contactForce\b", set()),
     "arm-geom mask": (r"\.is_arm_geom\b", {"envs/scene/orchard.py"}),
 }
@@ -82,7 +85,9 @@ def test_joint_target_clips_the_action_then_the_joint_range():
     assert np.array_equal(joint_target(q, [2.0, 1.0, -3.0, 0.5, 0.0, -1.0], step), s.q_cmd)
 
 
-@pytest.mark.parametrize("bad, match", [([0, 0, 0, np.inf, 0, 0], r"action\[3\] \(j4\) is inf"), ([0.0] * 5, r"shape \(6,\)")])
+@pytest.mark.parametrize(
+    "bad, match", [([0, 0, 0, np.inf, 0, 0], r"action\[3\] \(j4\) is inf"), ([0.0] * 5, r"shape \(6,\)")]
+)
 def test_bad_action_is_an_error_naming_it(bad, match):
     with pytest.raises(ActionError, match=match):
         joint_target(np.zeros(6), bad, np.full(6, 0.1))
@@ -133,7 +138,14 @@ def _recorded_states():
                 a = pol.act(None) if mix != "default" else rng.uniform(-1, 1, 6)
                 _, _, term, trunc, info = env.step(a)
                 done = term or trunc
-                states.append(((info["position_error"], info["axis_error"], info["roll_error"]), info["collision"], info["hard_collision"], info["is_success"]))
+                states.append(
+                    (
+                        (info["position_error"], info["axis_error"], info["roll_error"]),
+                        info["collision"],
+                        info["hard_collision"],
+                        info["is_success"],
+                    )
+                )
     return states
 
 
@@ -189,7 +201,9 @@ def test_world_for_seed_is_the_envs_reset(seed, options):
         for f in ("point", "approach", "roll_ref", "q"):
             assert np.array_equal(getattr(a, f), getattr(b, f)), f
     seen, env_seen = ep.seen_layout(), env.seen_layout()
-    assert np.array_equal(seen.fruit.cut_point, env_seen.fruit.cut_point) and len(seen.branches) == len(env_seen.branches)
+    assert np.array_equal(seen.fruit.cut_point, env_seen.fruit.cut_point) and len(seen.branches) == len(
+        env_seen.branches
+    )
     for a, b in zip(seen.branches, env_seen.branches):
         assert np.array_equal(a.start, b.start) and np.array_equal(a.direction, b.direction) and a.length == b.length
     assert np.array_equal(world.controller.q, env.q) and np.array_equal(world.data.mocap_pos, env.data.mocap_pos)

@@ -10,7 +10,15 @@ import numpy as np
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "v0_golden.json"
 INFO_FLOATS = ("occlusion", "position_error", "axis_error", "roll_error", "energy", "time")
-INFO_FLAGS = ("is_success", "collision", "hard_collision", "contact_steps", "contact_unseen", "camera_valid", "occlusion_bucket")
+INFO_FLAGS = (
+    "is_success",
+    "collision",
+    "hard_collision",
+    "contact_steps",
+    "contact_unseen",
+    "camera_valid",
+    "occlusion_bucket",
+)
 
 
 def _episode(env, seed, act, steps, on_reset=None):
@@ -23,7 +31,9 @@ def _episode(env, seed, act, steps, on_reset=None):
         rec["reward"].append(r)
         if t % 5 == 4 or term or trunc:
             rec["obs"].append(obs.tolist())
-        rec["info"].append([float(info[k]) for k in INFO_FLOATS] + [info[k] for k in INFO_FLAGS] + [info["peak_torque"].tolist()])
+        rec["info"].append(
+            [float(info[k]) for k in INFO_FLOATS] + [info[k] for k in INFO_FLAGS] + [info["peak_torque"].tolist()]
+        )
         if term or trunc:
             break
     return rec

@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 
 from envs.config import PickConfig, VisionConfig
-from envs.target import Target
-from envs.task import World, at_cut_pose, is_success, pose_errors_at
 from envs.robot import params as P
 from envs.robot.trapezoid import Segment, plan
+from envs.target import Target
+from envs.task import World, at_cut_pose, is_success, pose_errors_at
 from policies.deploy import protocol as p
 from policies.deploy.camera_report import report_dict
 from policies.deploy.emulator.checks import FrameReader, config_refusal, limit_violation
@@ -235,7 +235,9 @@ class Emulator:
         items: list[tuple[float, p.Frame | tuple[int, int]]] = []
         for t_avail, data in wire.pop_due(now):
             items.extend((t_avail, item) for item in self._reader.feed(data))
-        last_urgent = max((i for i, (_, it) in enumerate(items) if isinstance(it, p.Frame) and isinstance(it.msg, URGENT)), default=-1)
+        last_urgent = max(
+            (i for i, (_, it) in enumerate(items) if isinstance(it, p.Frame) and isinstance(it.msg, URGENT)), default=-1
+        )
         for i, (t_avail, item) in enumerate(items):
             if i < last_urgent and isinstance(item, p.Frame) and isinstance(item.msg, p.SegmentCmd):
                 self.events["segment_superseded_by_stop"] += 1  # a stop behind it in the same burst wins

@@ -6,8 +6,8 @@ from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from envs.jsonable import jsonable
-from envs.task import tolerances
 from envs.robot.trapezoid import Segment
+from envs.task import tolerances
 from policies.deploy.camera_report import target_to_dict
 
 if TYPE_CHECKING:

@@ -24,11 +24,11 @@ import numpy as np
 
 from envs.jsonable import jsonable as _jsonable
 from envs.observation import Observer
-from envs.target import Target
-from envs.task import at_cut_pose, joint_target_step, pose_errors_at
 from envs.robot import params as P
 from envs.robot.model import joint_ids
 from envs.scene.orchard import Layout, SceneHandles, load_scene_model
+from envs.target import Target
+from envs.task import at_cut_pose, joint_target_step, pose_errors_at
 from policies.base import Policy
 from policies.deploy import protocol as p
 from policies.deploy.camera_report import TargetError, target_to_dict
@@ -57,7 +57,9 @@ class Adapter:
     """Runs a policy against the lower controller over a Link (see module docstring); target_source is
     a FileTarget, DictTarget or PoseTarget."""
 
-    def __init__(self, link: Link, policy: Policy, target_source: TargetSource, config: AdapterConfig | None = None) -> None:
+    def __init__(
+        self, link: Link, policy: Policy, target_source: TargetSource, config: AdapterConfig | None = None
+    ) -> None:
         self.link, self.policy, self.source = link, policy, target_source
         self.config = cfg = (config or AdapterConfig()).validate()
         self.pick = cfg.pick
@@ -66,7 +68,9 @@ class Adapter:
         self.clock = McuClock(link.tick)
         self.targets = SentTargets()
         self._step_size = np.asarray(self.pick.action_step, float)
-        self.max_steps = int(math.ceil((cfg.max_time or self.pick.max_steps * self.pick.control_dt) / self.pick.control_dt - 1e-9))
+        self.max_steps = int(
+            math.ceil((cfg.max_time or self.pick.max_steps * self.pick.control_dt) / self.pick.control_dt - 1e-9)
+        )
         self.ctrl_ticks = int(round(self.pick.control_dt / link.tick))
         self.tel_ticks = max(1, int(round(link.telemetry_period / link.tick)))
         self.counters: Counter[str] = Counter()
@@ -139,7 +143,13 @@ class Adapter:
             self._chain(sample)
 
     def _event(self, kind: str, **data: Any) -> None:
-        ev = {"host_time": round(time.monotonic() - self._t0, 6), "mcu_time": round(self.clock.ticks * self.link.tick, 4), "step": self.steps, "kind": kind, **data}
+        ev = {
+            "host_time": round(time.monotonic() - self._t0, 6),
+            "mcu_time": round(self.clock.ticks * self.link.tick, 4),
+            "step": self.steps,
+            "kind": kind,
+            **data,
+        }
         self.events.append(ev)
         self.counters[kind] += 1
         if kind.endswith("clamp"):
@@ -156,7 +166,9 @@ class Adapter:
         grace = self.link.telemetry_period + 0.01
         return self.clock.now() >= tick * self.link.tick + grace
 
-    def _wait(self, cond: Callable[[TelemetrySample], bool], timeout: float, what: str, poll: float = 0.05) -> TelemetrySample:
+    def _wait(
+        self, cond: Callable[[TelemetrySample], bool], timeout: float, what: str, poll: float = 0.05
+    ) -> TelemetrySample:
         """Block until the newest TELEMETRY satisfies cond; AdapterError/LinkError on trouble."""
         deadline = time.monotonic() + timeout
         with self._cond:
@@ -207,7 +219,9 @@ class Adapter:
             self._observer = Observer(model, self._data, self._handles)
         handles = self._handles
         if len(layout.branches) > len(handles.branch_mocap):
-            raise TargetError(f"the target's layout has {len(layout.branches)} branches, the model holds {len(handles.branch_mocap)}")
+            raise TargetError(
+                f"the target's layout has {len(layout.branches)} branches, the model holds {len(handles.branch_mocap)}"
+            )
         handles.apply(self._data, layout)
         self._visible = handles.branch_geoms[: len(layout.branches)].ravel().astype(int)
 
@@ -232,7 +246,9 @@ class Adapter:
             s = self._wait_start()
             self.begin(s)
             # the grid starts at a report that arrives while the host is idle (so, read on time)
-            self._wait(lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout, "telemetry")
+            self._wait(
+                lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout, "telemetry"
+            )
             next_tick = self._latest_ticks + 1
             first = True
             bar = _progress(self.max_steps, self.config.progress)
@@ -240,7 +256,12 @@ class Adapter:
                 if until is not None and until():
                     ended = "until"
                     break
-                s = self._wait(lambda s, t=next_tick: self._period_due(t), self.config.no_telemetry_timeout + 1, "telemetry", poll=0.002)
+                s = self._wait(
+                    lambda s, t=next_tick: self._period_due(t),
+                    self.config.no_telemetry_timeout + 1,
+                    "telemetry",
+                    poll=0.002,
+                )
                 ticks = self._latest_ticks
                 if ticks < next_tick:
                     self.counters["late_telemetry_steps"] += 1  # its report was lost: act on the newest
@@ -259,7 +280,11 @@ class Adapter:
             bar.close()
             if ended == "max_time" and self.config.settle:
                 try:
-                    s = self._wait(lambda s: s.msg.state != p.McuState.MOVING and self._at_rest(s), self.config.settle_timeout, "the arm to settle")
+                    s = self._wait(
+                        lambda s: s.msg.state != p.McuState.MOVING and self._at_rest(s),
+                        self.config.settle_timeout,
+                        "the arm to settle",
+                    )
                     self._take(s)
                 except AdapterError as e:
                     self._event("settle_timeout", error=str(e))
@@ -285,7 +310,9 @@ class Adapter:
         try:
             self.policy.reset(self)
         except Exception as e:  # noqa: BLE001
-            raise AdapterError(f"policy {getattr(self.policy, 'name', '?')} failed in reset: {type(e).__name__}: {e}") from e
+            raise AdapterError(
+                f"policy {getattr(self.policy, 'name', '?')} failed in reset: {type(e).__name__}: {e}"
+            ) from e
         # warm up what the first period runs (first calls are slow), so that it starts on time
         self.observe()
         p.encode(p.SegmentCmd.to(self._q_cmd), 1)
@@ -324,7 +351,10 @@ class Adapter:
         self.steps += 1
         a = self.gate.finite_action(action)
         if a is None:
-            self._event("nonfinite_action", action=_jsonable(np.asarray(action, dtype=object).tolist()) if _listable(action) else repr(action))
+            self._event(
+                "nonfinite_action",
+                action=_jsonable(np.asarray(action, dtype=object).tolist()) if _listable(action) else repr(action),
+            )
             self._command_stop("non-finite action")
             return
         update = joint_target_step(self._q_cmd, a, self._step_size)  # the environment's update (envs.task)
@@ -334,7 +364,12 @@ class Adapter:
         target, clipped = self.gate.clamp_target(update.q_cmd)
         clipped |= update.range_clipped
         if np.any(clipped):
-            self._event("position_clamp", joints=joint_list(clipped), requested=raw[clipped].tolist(), sent=target[clipped].tolist())
+            self._event(
+                "position_clamp",
+                joints=joint_list(clipped),
+                requested=raw[clipped].tolist(),
+                sent=target[clipped].tolist(),
+            )
         self._q_cmd = target
         self._send_toward(target, s)
 
@@ -365,7 +400,11 @@ class Adapter:
         """The arm at rest (recovering a watchdog fault from a slow start) and the clock calibrated."""
         deadline = time.monotonic() + self.config.start_timeout
         while True:
-            s = self._wait(lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout + 1, "telemetry")
+            s = self._wait(
+                lambda s, t=self._latest_ticks: self._latest_ticks > t,
+                self.config.no_telemetry_timeout + 1,
+                "telemetry",
+            )
             if self._at_rest(s) and self.clock.span() >= McuClock.CALIBRATION_SPAN:
                 return s
             self._recover(s)
@@ -442,7 +481,11 @@ class Adapter:
             "latency_s": self.latency,
             "counters": dict(self.counters),
             "events": dict(Counter(e["kind"] for e in self.events)),
-            "policy_time_ms": {"mean": float(pt.mean() * 1e3), "p95": float(np.percentile(pt, 95) * 1e3), "max": float(pt.max() * 1e3)},
+            "policy_time_ms": {
+                "mean": float(pt.mean() * 1e3),
+                "p95": float(np.percentile(pt, 95) * 1e3),
+                "max": float(pt.max() * 1e3),
+            },
             "obs_time_ms": {"mean": float(ot.mean() * 1e3), "p95": float(np.percentile(ot, 95) * 1e3)},
             "final_q": self._q.tolist(),
             "q_cmd": self._q_cmd.tolist(),
