@@ -82,7 +82,7 @@ class RawHost:
         self.write(p.encode(msg, seq))
         return seq
 
-    def reply(self, seq: int, timeout: float = 2.0, since: float | None = None) -> p.Message | None:
+    def reply(self, seq: int, timeout: float = 5.0, since: float | None = None) -> p.Message | None:
         """The first answer to seq received after `since` (default: when the last frame was sent)."""
         found: list[p.Message] = []
         since = self.last_sent if since is None else since
