@@ -29,3 +29,17 @@ def test_a_fresh_episode_writes_the_committed_keys():
         assert strip_timing(EpisodeRecord.from_json(rec.to_json()).to_json()) == strip_timing(rec.to_json())
     failed = EpisodeRecord.from_json({**rec.to_json(), "success": False, "cycle": None})
     assert failed.cycle_run and failed.to_json()["cycle"] is None
+
+
+def test_report_diff_finds_a_changed_outcome_and_passes_the_committed_reports(capsys) -> None:
+    from eval.report_diff import main, outcome_mismatches
+
+    old = {"episodes_detail": [{"seed": 1, "success": True, "wall_s": 0.1}, {"seed": 2, "success": False}]}
+    slower = {"episodes_detail": [{"seed": 1, "success": True, "wall_s": 9.0}, {"seed": 2, "success": False}]}
+    assert outcome_mismatches(old, slower) == []  # timing is not an outcome
+    flipped = {"episodes_detail": [{"seed": 1, "success": True}, {"seed": 2, "success": True}]}
+    assert outcome_mismatches(old, flipped) == [1]
+    assert outcome_mismatches(old, {"episodes_detail": old["episodes_detail"][:1]}) == [1]
+    assert main(["--rev", "HEAD"]) == 0  # the committed reports against themselves
+    assert "0 differing" in capsys.readouterr().out
+    assert main(["--reports", "no/such/folder"]) == 2
