@@ -24,7 +24,11 @@ def main(argv: list[str] | None = None) -> int:
         if name not in BENCHES:
             ap.error(f"unknown benchmark {name!r}, expected one of {BENCHES}")
         print(f"\n== {name} ==", flush=True)
-        mod = importlib.import_module(f"eval.benchmarks.{name}")
+        try:
+            mod = importlib.import_module(f"eval.benchmarks.{name}")
+        except ImportError as e:  # vecenv trains PPO: it needs the train extra, a robot host has none
+            print(f"skipped: {e} (install the train extra: pip install -e '.[train]')", flush=True)
+            continue
         quick = {
             "robot": ["--quick"],
             "trapezoid": ["--quick"],

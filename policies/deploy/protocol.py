@@ -85,7 +85,7 @@ class McuState(IntEnum):
 
     IDLE = 0  # no handshake yet, or holding position
     MOVING = 1
-    STOPPING = 2  # controlled deceleration after STOP or watchdog
+    STOPPING = 2  # braking after STOP, HANDSHAKE, the watchdog or a fault (an ESTOP shows ESTOPPED)
     ESTOPPED = 3  # latched until CLEAR
     FAULT = 4  # latched fault other than e-stop, until CLEAR
 
@@ -126,7 +126,7 @@ class NackReason(IntEnum):
     STALE_SEQ = 6  # SEGMENT not newer than the newest accepted one: ignored
     ESTOP_LATCHED = 7
     FAULT_ACTIVE = 8
-    BAD_VALUE = 9  # fields well formed but not acceptable (for example a tick the MCU cannot run)
+    BAD_VALUE = 9  # a frame past the CRC whose values are not acceptable (NaN, a period over 1 s, seq 0)
     NOT_AT_REST = 11  # CONFIG while the arm moves (limits change only at rest)
 
 

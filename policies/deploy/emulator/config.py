@@ -75,8 +75,10 @@ class EmulatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: expected a number > 0")
-        if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
-            raise ValueError(f"queue_size = {self.queue_size!r}: expected an integer >= 1")
+        if not (isinstance(self.queue_size, int) and 1 <= self.queue_size <= 255):
+            raise ValueError(
+                f"queue_size = {self.queue_size!r}: expected an integer in 1..255 (TELEMETRY's u8 queue_depth)"
+            )
         if not (isinstance(self.rx_buffer, int) and self.rx_buffer >= 2 * p.MAX_ENCODED):
             raise ValueError(
                 f"rx_buffer = {self.rx_buffer!r}: expected an integer >= {2 * p.MAX_ENCODED} (two longest frames)"

@@ -120,7 +120,8 @@ class Emulator:
         self.energy = np.zeros(N_JOINTS)
         self.peak_torque = np.zeros(N_JOINTS)
         self.error: BaseException | None = None
-        self.internal_errors: list[str] = []  # exceptions the loop caught (each stopped the arm, fault INTERNAL)
+        #: exceptions the loop caught (each stopped the arm, fault INTERNAL): the newest, all counted
+        self.internal_errors: deque[str] = deque(maxlen=100)
         self._lock = threading.RLock()
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
@@ -205,8 +206,8 @@ class Emulator:
             due = min(wire.next_due(), now + 0.01)
             if self._next_tel is not None:
                 due = min(due, self._wall0 + self._next_tel * self.dt / self.cfg.time_scale)
-            if self._wd_last is not None and not (self.faults & p.Fault.WATCHDOG):
-                due = min(due, self._wd_last + self.cfg.watchdog_misses * self.hb_period)
+            if (deadline := self._watchdog_deadline()) is not None:
+                due = min(due, deadline)
             timeout = max(0.0, due - time.monotonic())
             try:
                 ready, _, _ = select.select([self._master], [], [], timeout)
@@ -242,13 +243,29 @@ class Emulator:
             if i < last_urgent and isinstance(item, p.Frame) and isinstance(item.msg, p.SegmentCmd):
                 self.events["segment_superseded_by_stop"] += 1  # a stop behind it in the same burst wins
                 continue
-            self._guarded(self._advance_to, self._sim_step_at(t_avail))
+            self._run_until(t_avail)
             with self._lock:
                 self._guarded(self._handle, item, t_avail)
-        self._guarded(self._advance_to, self._sim_step_at(now))
-        with self._lock:
-            self._guarded(self._watchdog, now)
+        self._run_until(now)
         wire.flush(now)
+
+    def _run_until(self, wall: float) -> None:
+        """Physics up to wall time `wall`; a watchdog deadline on the way trips at its own time, so a
+        late pass (a loaded host, a frame arriving after the silence) cannot mask it."""
+        deadline = self._watchdog_deadline()
+        if deadline is not None and deadline < wall:
+            self._guarded(self._advance_to, self._sim_step_at(deadline))
+            with self._lock:
+                self._guarded(self._watchdog, deadline + 1e-9)
+        self._guarded(self._advance_to, self._sim_step_at(wall))
+        with self._lock:
+            self._guarded(self._watchdog, wall)
+
+    def _watchdog_deadline(self) -> float | None:
+        """Wall time the watchdog trips unless a valid frame arrives (None: not armed or tripped)."""
+        if self._wd_last is None or self.faults & p.Fault.WATCHDOG:
+            return None
+        return self._wd_last + self.cfg.watchdog_misses * self.hb_period
 
     def _guarded(self, fn: Any, *args: Any) -> None:
         """Run one part of the loop; an exception stops the arm with fault INTERNAL."""
@@ -403,15 +420,19 @@ class Emulator:
             self._segment(seq, msg)
         elif isinstance(msg, p.Stop):
             self.events["stop"] += 1
-            self._stop(decel=1.0)
-            self._ack(seq, msg.TYPE)
+            try:
+                self._stop(decel=1.0)
+            finally:  # answered even if braking failed (the loop's guard then stops and faults)
+                self._ack(seq, msg.TYPE)
         elif isinstance(msg, p.EStop):
             self.events["estop"] += 1
             if not self.faults & p.Fault.ESTOP:
                 self.faults_seen["ESTOP"] += 1
             self.faults |= p.Fault.ESTOP
-            self._stop(decel=self.cfg.estop_decel)
-            self._ack(seq, msg.TYPE)
+            try:
+                self._stop(decel=self.cfg.estop_decel)
+            finally:
+                self._ack(seq, msg.TYPE)
         elif isinstance(msg, p.Clear):
             self._clear(seq)
         elif isinstance(msg, p.Heartbeat):
@@ -566,9 +587,8 @@ class Emulator:
         self.applied_count += 1
 
     def _watchdog(self, now: float) -> None:
-        if self._wd_last is None or self.faults & p.Fault.WATCHDOG:
-            return
-        if now - self._wd_last > self.cfg.watchdog_misses * self.hb_period:
+        deadline = self._watchdog_deadline()
+        if deadline is not None and now > deadline:
             self.events["watchdog"] += 1
             self._raise_fault(p.Fault.WATCHDOG)
 

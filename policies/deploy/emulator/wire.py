@@ -87,11 +87,26 @@ class Wire:
             return
         self.rx.append((now, out))
         self._rx_bytes += len(out)
-        while self._rx_bytes > self.cfg.rx_buffer:  # a fixed buffer: the oldest bytes go
-            _, old = self.rx.popleft()
-            self._rx_bytes -= len(old)
-            self.stats["rx_overflow_bytes"] += len(old)
+        if self._rx_bytes > self.cfg.rx_buffer:
+            self._evict()
         self.stats["rx_backlog_peak_bytes"] = max(self.stats["rx_backlog_peak_bytes"], self._rx_bytes)
+
+    def _evict(self) -> None:
+        """A fixed buffer: the oldest bytes go, except a STOP or ESTOP (the newest of each is kept in
+        its place, as a receive interrupt that latches a stop request would): a flood behind a stop
+        must not erase it."""
+        keep: dict[int, tuple[float, bytes]] = {}
+        while self._rx_bytes > self.cfg.rx_buffer and self.rx:
+            item = self.rx.popleft()
+            self._rx_bytes -= len(item[1])
+            kind = urgent_type(item[1])
+            if kind is not None:
+                keep[kind] = item  # an older one of the same kind is a duplicate: idempotent
+            else:
+                self.stats["rx_overflow_bytes"] += len(item[1])
+        for item in sorted(keep.values(), key=lambda it: it[0], reverse=True):
+            self.rx.appendleft(item)
+            self._rx_bytes += len(item[1])
 
     def _rx_end(self) -> float:
         """Wall time the line has carried the frame at the head of the buffer (latency not added)."""
@@ -149,3 +164,15 @@ class Wire:
         if self._tx_pending:
             times.append(0.0)
         return min(times) if times else math.inf
+
+
+_URGENT_TYPES = (int(p.MsgType.STOP), int(p.MsgType.ESTOP))
+
+
+def urgent_type(frame: bytes) -> int | None:
+    """The message type of a well-formed STOP or ESTOP frame (None for anything else)."""
+    try:
+        _, msg = p.decode_frame(frame)
+    except ValueError:
+        return None
+    return int(msg.TYPE) if int(msg.TYPE) in _URGENT_TYPES else None

@@ -1,5 +1,5 @@
 """The host adapter: the environment's observation, the gate (hypothesis over random and non-finite
-actions), target sources, the controller clock and setpoint mirror, and end to end over a real pty
+actions), target sources, the controller clock and the sent targets, and end to end over a real pty
 against the emulator: the scripted policy reaches the V-cut pose, also on a line with 1 % byte
 corruption and 5 % frame loss; the CLI's errors, replay, and eval.deploy_check on 3 scenes."""
 
@@ -222,7 +222,7 @@ def test_gate_takes_only_six_finite_numbers() -> None:
     assert clipped.all()
 
 
-# --- clock and mirror -----------------------------------------------------------------------------------
+# --- clock and sent targets -----------------------------------------------------------------------------------
 def test_clock_estimates_rate_and_offset() -> None:
     c = McuClock(1e-3)
     rng = np.random.default_rng(1)

@@ -4,9 +4,10 @@ For arbitrary sequences of valid-CRC frames (every host message type in any orde
 targets at and past the limits, zero-length moves, stale and zero sequence numbers, STOP, ESTOP and
 host silence at any moment) the emulator, driven by hand on its own clock (no thread, no pacing):
 
-- keeps its setpoint inside the joint range in force, its speed within v_max and its acceleration
-  within a_max (4 x a_max while an ESTOP brakes), with the protocol's relative 1e-4;
-- moves the setpoint continuously (between two samples no more than v_max and a_max allow);
+- keeps its setpoint inside the joint range in force and its speed within the v_max in force;
+- runs only segments (planned ones and stops) whose speeds keep v_max and whose accelerations keep
+  a_max (4 x a_max for an ESTOP's braking), with the protocol's relative 1e-4;
+- moves the setpoint continuously (between two samples no more than those limits allow);
 - answers every STOP and ESTOP with ACK;
 - never raises (no INTERNAL fault, no crash).
 """
@@ -18,6 +19,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from envs.robot import params as P
+from envs.robot.trapezoid import Segment
 from policies.deploy import protocol as p
 from policies.deploy.emulator import Emulator, EmulatorConfig, limit_violation
 
@@ -73,8 +75,15 @@ class Driver:
 
         em._send = record  # type: ignore[method-assign]
         self.prev: tuple[np.ndarray, np.ndarray] | None = None
+        self.segment = None  # the controller's running segment when last checked
         self.beating = True  # a heartbeat every 50 ms while run() waits, unless the host falls silent
         self._next_beat = 0.0
+
+    def __enter__(self) -> Driver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.em.stop()  # closes the pty: hundreds of examples must not leak descriptors
 
     def next_seq(self, kind: str = "next") -> int:
         if kind == "zero":
@@ -114,15 +123,22 @@ class Driver:
         tol = 1e-6 + 1e-9 * np.abs(hi)
         assert np.all(q >= lo - tol) and np.all(q <= hi + tol), (q, lo, hi)
         assert np.all(q >= P.JOINT_LOWER - tol) and np.all(q <= P.JOINT_UPPER + tol)
-        v_max = em.ctrl.v_max if em.config is None else np.asarray(em.config.v_max)
-        assert np.all(np.abs(v) <= np.maximum(v_max, P.V_MAX) * (1 + RTOL)), v
+        v_max = em.ctrl.v_max * (1 + RTOL)  # the limits the running motion was planned under
+        a_lim = em.ctrl.a_max * (em.cfg.estop_decel if em.faults & p.Fault.ESTOP else 1.0) * (1 + RTOL)
+        assert np.all(np.abs(v) <= v_max), (v, v_max)
+        seg = em.ctrl.segment
+        if seg is not None and seg is not self.segment:  # a new segment: its law keeps the limits exactly
+            for name in ("v0", "v_cruise"):
+                assert np.all(np.abs(getattr(seg, name)) <= v_max), (name, getattr(seg, name))
+            for name in ("a_acc", "a_dec"):
+                assert np.all(np.abs(getattr(seg, name)) <= a_lim), (name, getattr(seg, name), a_lim)
+        self.segment = seg
         if self.prev is not None:
             q0, v0, t0 = self.prev
             # a segment starts at the tick its frame arrived, up to one physics step ahead of the
-            # physics time at which this samples the setpoint
+            # physics time at which the setpoint is sampled: allow the motion of that step too
             dt = em.sim_time - t0 + em.dt
-            a_lim = P.A_MAX * (em.cfg.estop_decel if em.faults & p.Fault.ESTOP else 1.0) * (1 + RTOL)
-            assert np.all(np.abs(q - q0) <= P.V_MAX * (1 + RTOL) * dt + 1e-9), (q - q0, dt)
+            assert np.all(np.abs(q - q0) <= v_max * dt + 1e-9), (q - q0, dt)
             assert np.all(np.abs(v - v0) <= a_lim * dt + 1e-9), ((v - v0) / max(dt, 1e-12), a_lim)
         self.prev = (q, v, em.sim_time)
 
@@ -183,10 +199,19 @@ class Driver:
             assert limit_violation(a.segment, a.config) is None
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,  # the same sequences on every run: CI is reproducible (raise max_examples to explore)
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(st.sampled_from([True, True, True, False]), st.lists(step, min_size=1, max_size=25))
 def test_mcu_invariants_hold_for_any_frame_sequence(open_first: bool, steps: list) -> None:
-    d = Driver()
+    with Driver() as d:
+        _drive(d, open_first, steps)
+
+
+def _drive(d: Driver, open_first: bool, steps: list) -> None:
     if open_first:  # most sequences start from a session, so that segments run
         d.send(p.Handshake())
         d.run(0.01)
@@ -211,9 +236,11 @@ def test_a_target_whose_planned_path_leaves_the_range_is_refused() -> None:
     """J1 cruising at v_max 0.1 rad below its upper limit (a state no segment the MCU planned can
     reach: its stopping distance is 0.49 rad), then a target just behind it: braking would carry J1
     past the limit, so the plan is refused (NACK LIMIT) and the running motion is left alone."""
-    from envs.robot.trapezoid import Segment
+    with Driver() as d:
+        _refused_past_the_range(d)
 
-    d = Driver()
+
+def _refused_past_the_range(d: Driver) -> None:
     d.send(p.Handshake())
     d.run(0.01)
     d.send(p.Config.from_params())
@@ -235,3 +262,21 @@ def test_a_target_whose_planned_path_leaves_the_range_is_refused() -> None:
     assert nacks and nacks[0].reason == p.NackReason.LIMIT
     assert "path of joint 1" in em.rejections[-1][2]
     assert em.ctrl.segment is running and not em.applied
+
+
+def test_a_late_pass_cannot_mask_the_watchdog() -> None:
+    """1 s of host silence, then a heartbeat, then a single pass of the loop (a loaded host): the
+    watchdog trips at its own deadline, before the late frame is served."""
+    with Driver() as d:
+        d.send(p.Handshake())
+        d.run(0.01)
+        d.send(p.Config.from_params())
+        d.run(0.01)
+        d.send(p.SegmentCmd.to(P.JOINT_LOWER + 0.5 * SPAN))
+        d.run(0.2)
+        d.beating = False
+        d.now += 1.0
+        d.send(p.Heartbeat(host_time_ms=1))
+        d.em.poll(d.now)
+        assert d.em.faults & p.Fault.WATCHDOG and d.em.events["watchdog"] == 1
+        assert d.em.state() in (p.McuState.STOPPING, p.McuState.FAULT)
