@@ -120,7 +120,8 @@ class Emulator:
         self.energy = np.zeros(N_JOINTS)
         self.peak_torque = np.zeros(N_JOINTS)
         self.error: BaseException | None = None
-        #: exceptions the loop caught (each stopped the arm, fault INTERNAL): the newest, all counted
+        #: exceptions the loop caught (each stopped the arm, fault INTERNAL): the newest 100; all are
+        #: counted in events["internal_error"]
         self.internal_errors: deque[str] = deque(maxlen=100)
         self._lock = threading.RLock()
         self._halt = threading.Event()
@@ -273,6 +274,7 @@ class Emulator:
             fn(*args)
         except Exception as e:  # noqa: BLE001 - the firmware's fail-safe: stop, latch, report, go on
             with self._lock:
+                self.events["internal_error"] += 1
                 self.internal_errors.append(f"{type(e).__name__}: {e}")
                 if not self.faults & p.Fault.INTERNAL:
                     self.faults_seen["INTERNAL"] += 1

@@ -111,7 +111,7 @@ def test_an_exception_in_the_mcu_loop_ends_in_a_stop_and_a_fault(emulator, host_
     assert em.running
     r = host.reply(host.send(p.Stop()))
     assert isinstance(r, p.Ack)  # still serving stops
-    assert "firmware bug" in em.report()["internal_errors"][0]
+    assert "firmware bug" in em.report()["internal_errors"][0] and em.events["internal_error"] >= 1
 
 
 # --- 2. CONFIG only at rest; a stop stays inside the joint range -------------------------------------------
