@@ -23,7 +23,8 @@ HOST_TYPES = {p.MsgType.HANDSHAKE, p.MsgType.CONFIG, p.MsgType.SEGMENT, p.MsgTyp
 LATCHED = p.LATCHED_FAULTS
 #: Applied segments kept for the report (several episodes' worth; older ones are counted, not kept).
 APPLIED_LOG = 20_000
-#: Frames served before the others when several are due at once.
+#: Stops: a SEGMENT that came before one of these in the same pass of the loop is dropped (it would be
+#: overridden at once); the receive buffer never drops them (wire.urgent_type).
 URGENT = (p.Stop, p.EStop)
 
 

@@ -1,5 +1,5 @@
 """The emulator's wire: the pty master with per-frame faults (loss, corruption, latency), line-rate
-pacing at the port's baud, and the MCU's fixed receive buffer (oldest bytes dropped)."""
+pacing at the port's baud, and the MCU's fixed receive buffer (oldest bytes dropped, never a STOP or ESTOP)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from collections import Counter, deque
 import numpy as np
 
 from policies.deploy import protocol as p
-from policies.deploy.emulator.config import EmulatorConfig
+from policies.deploy.emulator.config import URGENT, EmulatorConfig
 
 _BAUDS = {getattr(termios, n): int(n[1:]) for n in dir(termios) if n.startswith("B") and n[1:].isdigit()}
 
@@ -166,7 +166,7 @@ class Wire:
         return min(times) if times else math.inf
 
 
-_URGENT_TYPES = (int(p.MsgType.STOP), int(p.MsgType.ESTOP))
+_URGENT_TYPES = tuple(int(cls.TYPE) for cls in URGENT)
 
 
 def urgent_type(frame: bytes) -> int | None:
