@@ -186,4 +186,8 @@ class TrainConfig:
             raw = yaml.safe_load(path.read_text())
         except yaml.YAMLError as e:
             raise ValueError(f"{path}: not valid YAML: {e}") from None
-        return cls.from_dict(raw or {})
+        if raw is None:
+            raise ValueError(
+                f"{path} is empty: a training config names at least its run (see training/configs/ppo.yaml)"
+            )
+        return cls.from_dict(raw)

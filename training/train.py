@@ -12,6 +12,7 @@ import contextlib
 import json
 import os
 import platform
+import shutil
 import signal
 import sys
 import time
@@ -178,6 +179,10 @@ def _cfg_dict(cfg: TrainConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
+#: What a run writes into its directory; one of them there means a run is (or was) there.
+RUN_FILES = ("checkpoints", "policy.npz", "summary.json", "learning_curve.csv", "tb")
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m training`: train from a YAML config; 2 on a bad config or nothing to --resume, 130
     when interrupted (after a checkpoint)."""
@@ -185,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", required=True, help="YAML training config (see training/configs/ppo.yaml)")
     ap.add_argument("--out", help="run directory (default runs/<name>)")
     ap.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
+    ap.add_argument(
+        "--force", action="store_true", help="start over in a run directory that already holds a run (deletes it)"
+    )
     ap.add_argument("--total-steps", type=int, help="override total_steps")
     args = ap.parse_args(argv)
     try:
@@ -195,6 +203,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out or f"runs/{cfg.name}")
+    held = sorted(n for n in RUN_FILES if (out / n).exists())
+    if held and not args.resume:
+        if not args.force:
+            print(f"error: {out} already holds a run ({', '.join(held)}): --resume continues it, "
+                  "--force deletes it and starts over", file=sys.stderr)  # fmt: skip
+            return 2
+        print(f"--force: deleting the run in {out} ({', '.join(held)})", file=sys.stderr)
+        shutil.rmtree(out)
     try:
         summary = train(cfg, out, resume=args.resume, total_steps=args.total_steps, config_file=args.config)
     except ValueError as e:

@@ -192,3 +192,34 @@ def test_a_seeded_reset_plans_the_same_path_whatever_ran_before():
         env.reset(seed=s)
     env.reset(seed=11)
     assert np.array_equal(np.array(env.composer.planner.path), first)
+
+
+def test_training_into_a_folder_with_a_run_needs_resume_or_force(run_dir, tmp_path, capsys, monkeypatch):
+    out, _ = run_dir
+    cfg = tmp_path / "smoke.yaml"
+    cfg.write_text(json.dumps(SMOKE))
+    policy_before = (out / "policy.npz").read_bytes()
+    assert main(["--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(out) in err and "--resume" in err and "--force" in err
+    assert (out / "policy.npz").read_bytes() == policy_before  # nothing overwritten
+    # --force starts over: the old run is deleted before training begins
+    old = tmp_path / "old_run"
+    (old / "tb" / "ppo_1").mkdir(parents=True)
+    (old / "summary.json").write_text("{}")
+    seen = {}
+
+    def fake_train(cfg, out, resume=False, total_steps=None, config_file=None):
+        seen["left"] = sorted(p.name for p in out.iterdir()) if out.exists() else []
+        return {"name": cfg.name, "steps": 0, "wall_s": 0.0, "final_eval": {}, "policy": "", "interrupted": False}
+
+    monkeypatch.setattr("training.train.train", fake_train)
+    assert main(["--config", str(cfg), "--out", str(old), "--force"]) == 0
+    assert seen["left"] == [] and "deleting the run" in capsys.readouterr().err
+
+
+def test_an_empty_config_file_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "empty.yaml"
+    cfg.write_text("")
+    assert main(["--config", str(cfg), "--out", str(tmp_path / "never")]) == 2
+    assert "empty" in capsys.readouterr().err and not (tmp_path / "never").exists()
