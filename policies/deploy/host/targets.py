@@ -38,6 +38,12 @@ class TargetInfo:
     source: str = ""
 
 
+#: Largest distance [m] between target.point and the TCP of target.q that a report may hold. The
+#: camera's own report carries a first-order IK of its estimate, up to 70 mm off (300 default-mix
+#: scenes at reset), so the bound is loose; it catches a q that belongs to another target.
+Q_POINT_TOL = 0.15
+
+
 class TargetSource(Protocol):
     """Where the camera's report comes from; `q_ref` picks the IK solution when the report has no joints."""
 
@@ -54,6 +60,14 @@ def target_info(d: dict, q_ref: np.ndarray, source: str) -> TargetInfo:
     t = target_from_dict(d.get("target", d), f"{source}: target")
     if t.q is None:
         t = Target(t.point, t.approach, t.roll_ref, ik_goal(t, q_ref))
+    else:
+        off = float(np.linalg.norm(K.fk_unchecked(t.q)[:3, 3] - t.point))
+        if off > Q_POINT_TOL:
+            raise TargetError(
+                f"{source}: target.q puts the TCP {1000 * off:.0f} mm from target.point "
+                f"{np.round(t.point, 4).tolist()} m (more than {1000 * Q_POINT_TOL:.0f} mm): they must name the same "
+                "pose (leave out q to solve the IK)"
+            )
     lay = layout_from_dict(d["layout"], f"{source}: layout") if d.get("layout") else bare_layout(t)
     cam = d.get("camera", {}) or {}
     return TargetInfo(t, lay, float(cam.get("valid", 1.0)), int(cam.get("age", 0)), source)

@@ -258,6 +258,12 @@ def test_target_sources(tmp_path: Path, emulator) -> None:
     info = FileTarget(path).get(em.scene.q_start)
     np.testing.assert_allclose(info.target.q, em.camera_target.q)
     assert len(info.layout.branches) == len(em.seen_layout.branches)
+    # a q that belongs to another pose is refused, not silently obeyed (it used to run "TCP 8694 mm")
+    far = json.loads(path.read_text())
+    far["target"]["point"] = [5.0, 5.0, 5.0]
+    (tmp_path / "far.json").write_text(json.dumps(far))
+    with pytest.raises(TargetError, match="target.q puts the TCP"):
+        FileTarget(tmp_path / "far.json").get(em.scene.q_start)
     # by hand: degrees at the edge, no joint goal (IK, the solution closest to the arm)
     g_point = em.true_target.point
     approach = em.true_target.approach
