@@ -14,6 +14,10 @@ from envs.scene.sampler import MIXES
 from policies.deploy.emulator.config import EmulatorConfig
 from policies.deploy.emulator.mcu import Emulator
 
+#: Where the CLI writes by default: under runs/ (git-ignored), not into the current folder.
+DEFAULT_OUT = Path("runs/emulator/run.json")
+DEFAULT_TARGET = DEFAULT_OUT.with_name("target.json")
+
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -40,8 +44,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-line-rate", action="store_true", help="do not pace bytes at the baud rate")
     ap.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
-    ap.add_argument("--out", type=Path, default=Path("emulator_run.json"), help="run report written on exit")
-    ap.add_argument("--target-out", type=Path, default=None, help="camera report for the host (default: next to --out)")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"run report written on exit (default {DEFAULT_OUT})")
+    ap.add_argument(
+        "--target-out",
+        type=Path,
+        default=None,
+        help=f"camera report for the host (default {DEFAULT_TARGET.name} next to --out)",
+    )
     return ap
 
 
@@ -59,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    target_out = args.target_out or args.out.with_name("emulator_target.json")
+    target_out = args.target_out or args.out.with_name(DEFAULT_TARGET.name)
     em.write_target(target_out)
     done = threading.Event()
 

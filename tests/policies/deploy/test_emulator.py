@@ -393,3 +393,15 @@ def test_stop_right_after_a_moving_start_at_a_limit(emulator, host_factory) -> N
         assert em.state() == p.McuState.STOPPING
     assert wait_for(lambda: em.ctrl.idle and host.latest().state == p.McuState.IDLE, timeout=5)
     assert em.running and em.error is None and not em.internal_errors
+
+
+def test_cli_writes_under_runs_and_the_readme_deploy_command_reads_it() -> None:
+    """The emulator wrote emulator_run.json and emulator_target.json into the current folder, and the
+    README's deploy command named a twin.json that nothing wrote."""
+    from policies.deploy.emulator.__main__ import DEFAULT_OUT, DEFAULT_TARGET, _parser
+
+    args = _parser().parse_args(["--scene-seed", "1"])
+    assert args.out == DEFAULT_OUT and DEFAULT_OUT.parts[0] == DEFAULT_TARGET.parts[0] == "runs"
+    readme = (ROOT / "README.md").read_text()
+    assert f"--target-json {DEFAULT_TARGET.as_posix()}" in readme
+    assert "runs/" in (ROOT / ".gitignore").read_text().split()
