@@ -1,7 +1,7 @@
 """python -m eval: evaluate a picking policy (or several side by side) on DragonFruitPick-v0.
 
     python -m eval --policy scripted --episodes 200 --seed 0 --out runs/eval/scripted
-    python -m eval --compare scripted,rrt_connect,policies/zoo/ppo/policy.npz --episodes 200 --out runs/eval/cmp
+    python -m eval --compare scripted,rrt_connect,policies/zoo/ppo_best4/policy.npz --episodes 200 --out runs/eval/cmp
     python -m eval --policy scripted --episodes 40 --cycle --out runs/eval/cycle
 
 Writes DIR/results.json, DIR/summary.md and DIR/success_vs_occlusion.png (with --compare: one such
@@ -107,11 +107,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("one of --policy or --compare is required")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} exists and is not a directory")
+    try:  # before any episode runs: a folder that cannot be written is a one-line error, not a traceback
+        args.out.mkdir(parents=True, exist_ok=True)
+        probe = args.out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        parser.error(f"--out {args.out}: cannot write there ({e.strerror or e})")
     for spec in specs:  # fail here, in one line, rather than inside the workers
         try:
             make_policy(spec)
         except (ValueError, FileNotFoundError, PolicyUnavailableError) as e:
-            parser.error(f"policy {spec!r}: {_one_line(e)}")
+            msg = _one_line(e)
+            parser.error(msg if repr(spec) in msg or spec in msg else f"policy {spec!r}: {msg}")
 
     from eval import runner
     from eval.report import print_summary

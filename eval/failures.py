@@ -149,7 +149,9 @@ def failures_markdown(a: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     """`python -m eval.failures DIR`: replay the failures of DIR/results.json, write failures.json and
     failures.md beside it; 2 if the results file is missing or not python -m eval's."""
-    p = argparse.ArgumentParser(prog="python -m eval.failures", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m eval.failures", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("dir", type=Path, help="an evaluation directory holding results.json (python -m eval --out)")
     p.add_argument("--draws", type=int, default=8, help="other planner seeds per failed episode (default 8)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")

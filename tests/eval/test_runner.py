@@ -161,13 +161,15 @@ def test_two_workers_match_one(runs):
         (["--policy", "scripted", "--episodes", "-4"], "episodes must be >= 1"),
         (["--policy", "scripted", "--mix", "foggy"], "unknown mix 'foggy'"),
         ([], "--policy or --compare"),
+        (["--policy", "scripted", "--out", "/proc/forbidden"], "--out /proc/forbidden: cannot write there"),
     ],
 )
 def test_bad_input_exits_2(args, needle, tmp_path):
-    p = cli(*args, "--out", str(tmp_path / "o"))
+    p = cli(*args, *([] if "--out" in args else ["--out", str(tmp_path / "o")]))
     assert p.returncode == 2, (p.stdout, p.stderr)
     err = p.stderr.strip()
     assert needle in err and "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert err.count("no_such_policy") <= 1  # the name once, not "policy 'x': unknown policy 'x'"
 
 
 def test_corrupt_policy_file_exits_2(tmp_path):
