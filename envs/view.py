@@ -28,11 +28,15 @@ def straight(env: DragonFruitPickEnv) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     """Render one episode to PNG frames and an MP4 under --out; exit status 2 for bad input."""
     ap = argparse.ArgumentParser(prog="python -m envs.view", description=__doc__.splitlines()[0])
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="episode seed, as env.reset(seed=S) (default 0)")
     ap.add_argument("--bucket", choices=("none", "partial", "heavy"), help="force an occlusion bucket")
-    ap.add_argument("--out", type=Path, default=Path("runs/view"))
-    ap.add_argument("--fps", type=int, default=10)
+    ap.add_argument("--out", type=Path, default=Path("runs/view"), help="folder for scene.png and episode.mp4")
+    ap.add_argument("--fps", type=int, default=10, help="frames per second of the MP4 (default 10)")
     args = ap.parse_args(argv)
+    if args.seed < 0:
+        ap.error(f"--seed {args.seed}: expected an integer >= 0")
+    if args.fps < 1:
+        ap.error(f"--fps {args.fps}: expected an integer >= 1")
     try:
         import imageio.v2 as imageio
     except ImportError:

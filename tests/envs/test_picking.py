@@ -1,6 +1,7 @@
 """DragonFruitPick-v0 on the real MuJoCo scene: API conformance, determinism, task semantics."""
 
 import dataclasses
+import os
 import subprocess
 import sys
 
@@ -237,6 +238,31 @@ def test_view_cli_writes_png_and_mp4(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert (tmp_path / "scene.png").stat().st_size > 10_000 and (tmp_path / "episode.mp4").stat().st_size > 10_000
     assert "heavy" in out.stdout
+
+
+def test_human_rendering_without_a_display_raises_a_clear_error(tmp_path):
+    """It used to end Python (GLFW could not initialize, exit 1, no exception) and write MUJOCO_LOG.TXT."""
+    code = (
+        "from envs.picking import DragonFruitPickEnv\n"
+        "env = DragonFruitPickEnv(render_mode='human')\n"
+        "env.reset(seed=0)\n"
+        "try:\n    env.render()\nexcept RuntimeError as e:\n    print('RAISED', e)\n"
+    )
+    bare = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    run = [sys.executable, "-c", code]
+    out = subprocess.run(run, capture_output=True, text=True, timeout=120, cwd=tmp_path, env=bare)
+    assert out.returncode == 0 and "RAISED render_mode='human' needs a display" in out.stdout, out.stderr[-2000:]
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+@pytest.mark.parametrize("bad, needle", [(["--seed", "-1"], "--seed -1"), (["--fps", "0"], "--fps 0")])
+def test_view_cli_refuses_bad_options_in_one_line(tmp_path, bad, needle):
+    out = subprocess.run(
+        [sys.executable, "-m", "envs.view", *bad, "--out", str(tmp_path)], capture_output=True, text=True, timeout=120
+    )
+    err = out.stderr.strip()
+    assert out.returncode == 2 and needle in err and "Traceback" not in err, err
+    assert not (tmp_path / "scene.png").exists()
 
 
 def test_every_episode_attribute_exists_after_init_and_state_needs_a_reset():
