@@ -103,3 +103,20 @@ def test_cli_writes_reports_and_rejects_bad_input(tmp_path, unseen_hit):
     assert got["episodes_detail"][0]["verdict"] == "perception"
     assert (tmp_path / "failures.md").read_text().startswith("# Why rrt_connect failed")
     assert np.isfinite(got["episodes_detail"][0]["path_time"])
+
+
+def test_help_shows_every_verdict_and_the_eval_example_exists(capsys):
+    """eval.failures --help stopped at "Each failure gets one verdict:"; eval's example named a policy
+    file that does not exist."""
+    import re
+
+    from eval.__main__ import __doc__ as eval_doc
+    from eval.failures import VERDICTS, main
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    shown = capsys.readouterr().out
+    assert all(f'"{v}"' in shown for v in VERDICTS), shown
+    root = Path(__file__).resolve().parents[2]
+    for path in re.findall(r"policies/zoo/\S+\.npz", eval_doc):
+        assert (root / path).exists(), path
