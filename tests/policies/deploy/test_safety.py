@@ -261,4 +261,6 @@ def test_noisy_line_still_picks() -> None:
     ok = [r["success"] for r in results]
     # before the fix: 0 of 3, every scene with 8-20 segments refused DISCONTINUOUS
     assert sum(ok) >= 2, [(r["success"], r["error"], r["rejected"]) for r in results]
-    assert all(r["rejected"] == {} for r in results), [r["rejected"] for r in results]
+    # nothing refused as discontinuous, out of range or stale; FAULT_ACTIVE only while a watchdog trip
+    # (the noise can silence the host for 3 heartbeat periods) waits for the host's CLEAR
+    assert all(set(r["rejected"]) <= {"FAULT_ACTIVE"} for r in results), [r["rejected"] for r in results]
