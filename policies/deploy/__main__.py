@@ -11,7 +11,8 @@ pose in the base frame, metres, approach axis and claw roll in degrees. --max-ti
 on the controller's clock (default: the environment's episode, max_steps * control_dt).
 
 Writes the telemetry log (CSV), its events (LOG.events.jsonl) and a summary (LOG.summary.json / .md).
-Exit status 0 when the run completed; 2 with a one-line error for bad input or a failure (wrong port,
+Exit status 0 when the run completed at the cut pose (estimated from telemetry against the camera's
+target), 1 when it completed without reaching it; 2 with a one-line error for bad input or a failure (wrong port,
 device gone mid-run, bad policy file, unreachable target, a fault of the controller), after commanding
 the arm to stop whenever the link was up; 130 when interrupted (the arm is stopped too).
 """
@@ -83,7 +84,7 @@ def _summary_md(s: dict) -> str:
     lines = [
         f"# Deployment run: {s['policy']}",
         "",
-        f"- ended: {s['ended']} after {s['steps']} steps, {s['mcu_time_s']:.2f} s controller time, "
+        f"- ended: {s['ended']} after {s['steps']} steps, {s['run_time_s']:.2f} s on the controller's clock, "
         f"{s['wall_s']:.2f} s wall",
         f"- segments sent: {s['counters'].get('segments_sent', 0)}, NACKed: {s['counters'].get('nacks', 0)}, "
         f"unconfirmed: {s['counters'].get('segments_unconfirmed', 0)}, clamps: {s['counters'].get('clamps', 0)}, "
@@ -153,13 +154,18 @@ def _run(argv: list[str]) -> int:
     base.with_suffix(".summary.json").write_text(json.dumps(summary, indent=1))
     base.with_suffix(".summary.md").write_text(_summary_md(summary))
     err = summary["estimated_errors"] or {}
+    reached = bool(summary["estimated_reached"])
     print(
         f"deploy: {summary['policy']} {summary['steps']} steps, "
         f"{summary['counters'].get('segments_sent', 0)} segments, {summary['counters'].get('nacks', 0)} NACKs; "
         f"TCP {err.get('position', float('nan')) * 1000:.1f} mm from the camera's "
         f"target; log {args.log}"
     )
-    return 0
+    print(
+        f"pick: the cut pose {'reached' if reached else 'NOT reached'} "
+        "(estimated from telemetry against the camera's target; the host sees no contacts)"
+    )
+    return 0 if reached else 1
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -88,9 +88,14 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rep, indent=1))
     t = rep["target"]
+    seen = dict(rep["faults"]["seen"])
+    quiet = rep["events"].get("watchdog_at_rest", 0)
+    if quiet and seen.get("WATCHDOG", 0) <= quiet:  # not a fault of the run: the host left with the arm at rest
+        seen.pop("WATCHDOG")
+    left = "; the host went quiet with the arm at rest (watchdog)" if quiet else ""
     print(
         f"emulator: {rep['segments']['applied']} segments applied, {rep['segments']['rejected']} rejected, "
-        f"faults seen {rep['faults']['seen'] or 'none'}, V-cut pose {'reached' if t['reached'] else 'not reached'} "
+        f"faults seen {seen or 'none'}{left}, V-cut pose {'reached' if t['reached'] else 'not reached'} "
         f"(position {t['final_errors']['position'] * 1000:.1f} mm); report {args.out}",
         flush=True,
     )

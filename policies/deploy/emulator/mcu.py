@@ -591,6 +591,8 @@ class Emulator:
     def _watchdog(self, now: float) -> None:
         deadline = self._watchdog_deadline()
         if deadline is not None and now > deadline:
+            if self.ctrl.idle:
+                self.events["watchdog_at_rest"] += 1  # the host went quiet with the arm at rest (its run ended)
             self.events["watchdog"] += 1
             self._raise_fault(p.Fault.WATCHDOG)
 

@@ -93,6 +93,7 @@ class Adapter:
         self._stops_seen = 0
         self._recoveries = 0
         self._mcu_stopping = False
+        self._begin_ticks: int | None = None  # controller tick at which the run began (begin())
         self._observer: Observer | None = None
         self._chain = link.on_telemetry
         link.on_telemetry = self._on_telemetry
@@ -302,6 +303,7 @@ class Adapter:
         """Start an episode from TELEMETRY of the arm at rest: read the target (IK from there when
         the source has no joint goal), build the seen scene, reset the policy."""
         self._take(s)
+        self._begin_ticks = self._latest_ticks
         self.info = self.source.get(self._q)
         self._setup_observer(self.info.layout)
         self._q_cmd = np.clip(self._q.copy(), self.q_min, self.q_max)
@@ -476,7 +478,10 @@ class Adapter:
             "ended": ended,
             "steps": self.steps,
             "wall_s": wall,
-            "mcu_time_s": self.clock.ticks * self.link.tick,
+            "run_time_s": (self.clock.ticks - self._begin_ticks) * self.link.tick
+            if self._begin_ticks is not None
+            else 0.0,
+            "mcu_uptime_s": self.clock.ticks * self.link.tick,
             "clock_rate": self.clock.rate(),
             "latency_s": self.latency,
             "counters": dict(self.counters),

@@ -367,10 +367,21 @@ def test_cli_run_and_replay(emulator, tmp_path: Path, capsys) -> None:
         capsys,
     )
     assert rc == 0, err
-    assert "deploy: scripted" in out
+    assert "deploy: scripted" in out and "pick: the cut pose reached" in out
     assert em.at_target(), em.pose_errors()
     summary = json.loads(log.with_suffix(".summary.json").read_text())
     assert summary["steps"] == 50 and summary["estimated_reached"]
+    # the run's time on the controller's clock, not the controller's uptime
+    assert 4.5 <= summary["run_time_s"] <= 6.0 and summary["run_time_s"] < summary["mcu_uptime_s"], summary
+    # a run too short to get there completes with exit status 1 and says so
+    em2 = emulator(scene_seed=3)
+    twin2 = em2.write_target(tmp_path / "twin2.json")
+    rc, out, err = _cli(
+        ["--policy", "scripted", "--port", em2.port, "--target-json", str(twin2), "--log", str(tmp_path / "short.csv"),
+         "--max-time", "0.3", "--no-progress"],
+        capsys,
+    )  # fmt: skip
+    assert rc == 1 and "pick: the cut pose NOT reached" in out, (out, err)
     assert log.with_suffix(".summary.md").exists() and log.with_suffix(".events.jsonl").exists()
     rc, out, err = _cli(["replay", str(log), "--out", str(tmp_path / "tel.png")], capsys)
     assert rc == 0 and (tmp_path / "tel.png").stat().st_size > 10_000

@@ -351,7 +351,9 @@ def test_cli_serves_until_sigterm_and_reports(tmp_path: Path) -> None:
     assert rep["scene_seed"] == 2 and rep["sessions"] == 1
     assert rep["faults"]["seen"].get("WATCHDOG") == 1  # the host left without a word
     assert rep["target"]["reached"] is False and rep["segments"]["applied"] == 0
-    assert "emulator:" in proc.stdout.read()
+    last = proc.stdout.read()
+    # a host that leaves the arm at rest is the normal end of a run, not a fault of it
+    assert "emulator:" in last and "faults seen none; the host went quiet with the arm at rest" in last, last
 
 
 def test_cli_rejects_bad_options() -> None:
