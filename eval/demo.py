@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = ["scripted", "rrt_connect"] + ([SHIPPED] if SHIPPED in zoo_entries() else [])
     cmp = runner.compare(specs, args.episodes, seed=0, mix="default", out=args.out / "compare", workers=args.workers)
     print()
-    print(compare_markdown(cmp))
+    print("\n".join(line for line in compare_markdown(cmp).splitlines() if not line.startswith("![")))  # no image here
     print()
     paper.main(["--out", str(args.out / "paper"), "--samples", str(args.samples)])
     print(f"\nreports: {args.out / 'compare' / 'compare.md'}, {args.out / 'paper' / 'paper.md'}")

@@ -23,6 +23,11 @@ def _ci(ci: list[float]) -> str:
     return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}] %"
 
 
+def _rate_ci(rate: float | None, ci: list[float]) -> str:
+    """A rate with its 95 % interval in brackets, the unit once: 84.0 % [79.4, 87.7]."""
+    return f"{_pct(rate)} [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
 def _fmt(v: list[float], d: int = 2) -> str:
     return " / ".join(f"{x:.{d}f}" for x in v)
 
@@ -85,7 +90,7 @@ def _cycle_markdown(res: dict) -> list[str]:
         "| | this run | paper (Sec. 6.3 / 6.5) |",
         "|---|---|---|",
         f"| mean cycle time | {c['mean_cycle_time_s']:.1f} s | {p['time_per_fruit_s']} s per fruit |",
-        f"| success | {_pct(res['success_rate'])} {_ci(res['success_ci95'])} "
+        f"| success [95 % CI] | {_rate_ci(res['success_rate'], res['success_ci95'])} "
         f"| {_pct(p['field_success'])} (53/80, field) |",
         "",
         "| stage | mean time [s] | J3 / J4 / J5 / J6 peak torque, mean [N m] | contact-free mean [N m] | max [N m] "
@@ -123,8 +128,8 @@ def compare_markdown(cmp: dict) -> str:
         "",
         head,
         sep,
-        line("success", [f"{_pct(ov[lab]['success_rate'])} {_ci(ov[lab]['success_ci95'])}" for lab in labs]),
-        line("collision rate", [_pct(ov[lab]["collision_rate"]) for lab in labs]),
+        line("success [95 % CI]", [_rate_ci(ov[lab]["success_rate"], ov[lab]["success_ci95"]) for lab in labs]),
+        line("contact rate", [_pct(ov[lab]["collision_rate"]) for lab in labs]),
         line("mean time", [f"{ov[lab]['mean_time_s']:.2f} s" for lab in labs]),
         line("mean energy", [f"{ov[lab]['mean_energy']:.2f} J" for lab in labs]),
     ]
@@ -141,14 +146,21 @@ def compare_markdown(cmp: dict) -> str:
                 L.append(
                     line("of them: branch not detected", [str(ov[lab]["collision_failures_unseen"]) for lab in labs])
                 )
+    L += [
+        "",
+        "Success: the rate and its 95 % Wilson interval. Contact rate: episodes in which the arm touched the "
+        "world at all, successful ones included. Failures: why the others failed; a `collision` failure "
+        "touched the world (a hard contact ends the episode at once), `of them: branch not detected` "
+        "touched a branch the camera missed.",
+    ]
     L += ["", "## Success by occlusion bucket", "", head, sep]
     for b, per in cmp["by_bucket"].items():
         cells = [
-            f"{_pct(v['success_rate'])} {_ci(v['ci95'])} (n={v['episodes']})" if (v := per.get(lab)) else "-"
+            f"{_rate_ci(v['success_rate'], v['ci95'])} (n={v['episodes']})" if (v := per.get(lab)) else "-"
             for lab in labs
         ]
         L.append(line(b, cells))
-    L += ["", "## Collision rate by occlusion bucket", "", head, sep]
+    L += ["", "## Contact rate by occlusion bucket", "", head, sep]
     for b, per in cmp["by_bucket"].items():
         L.append(line(b, [_pct(per[lab]["collision_rate"]) if lab in per else "-" for lab in labs]))
     L += ["", "![success vs occlusion](success_vs_occlusion.png)", ""]

@@ -237,4 +237,6 @@ def test_compare_same_seeds(tmp_path):
     assert a["success_rate"] == b["success_rate"] and math.isclose(a["mean_time_s"], b["mean_time_s"])
     for f in ("compare.md", "success_vs_occlusion.png", "scripted/results.json", "scripted-2/summary.md"):
         assert (tmp_path / f).is_file()
-    assert "| success |" in (tmp_path / "compare.md").read_text()
+    md = (tmp_path / "compare.md").read_text()
+    assert "| success [95 % CI] |" in md and "Contact rate: episodes in which the arm touched" in md
+    assert "] %" not in md  # the unit once per cell: "84.0 % [79.4, 87.7]"
