@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import platform
 import shutil
@@ -103,6 +104,13 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
 
 
+def whole_rollouts(total: int, start: int, rollout: int) -> int:
+    """The step count PPO reaches when asked for `total` from `start`: whole rollouts of `rollout` steps."""
+    if total <= start:
+        return total
+    return start + math.ceil((total - start) / rollout) * rollout
+
+
 def train(
     cfg: TrainConfig, out: Path, resume: bool = False, total_steps: int | None = None, config_file: str | None = None
 ) -> dict:
@@ -111,9 +119,14 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     set_random_seed(cfg.seed)
     torch.set_num_threads(1)
-    total = int(total_steps or cfg.total_steps)
+    requested = int(total_steps or cfg.total_steps)
     model, vec = build(cfg, out, resume)
     start_steps = model.num_timesteps
+    rollout = cfg.ppo.n_steps * cfg.n_envs
+    total = whole_rollouts(requested, start_steps, rollout)
+    if total != requested:
+        print(f"total_steps {requested}: PPO collects whole rollouts of n_steps {cfg.ppo.n_steps} x {cfg.n_envs} envs "
+              f"= {rollout} steps, so it trains to {total}", file=sys.stderr)  # fmt: skip
     ckpt = CheckpointCallback(out, cfg.checkpoint_every)
     summary_path = out / "summary.json"
     prev = json.loads(summary_path.read_text()) if resume and summary_path.exists() else {}

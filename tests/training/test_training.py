@@ -223,3 +223,14 @@ def test_an_empty_config_file_is_refused(tmp_path, capsys):
     cfg.write_text("")
     assert main(["--config", str(cfg), "--out", str(tmp_path / "never")]) == 2
     assert "empty" in capsys.readouterr().err and not (tmp_path / "never").exists()
+
+
+def test_total_steps_are_whole_rollouts():
+    """--total-steps 3000 trained 4096 steps without a word and the progress bar ran past its end:
+    the run's total is now the step count PPO reaches (and the CLI says so)."""
+    from training.train import whole_rollouts
+
+    assert whole_rollouts(3000, 0, 2048) == 4096
+    assert whole_rollouts(4096, 0, 2048) == 4096
+    assert whole_rollouts(3072, 2048, 512) == 3072 and whole_rollouts(3000, 2048, 512) == 3072
+    assert whole_rollouts(2048, 3072, 512) == 2048  # already past it: nothing to learn
