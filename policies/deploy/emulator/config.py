@@ -20,7 +20,6 @@ POS_ATOL = 1e-6
 #: Host -> MCU message types.
 HOST_TYPES = {p.MsgType.HANDSHAKE, p.MsgType.CONFIG, p.MsgType.SEGMENT, p.MsgType.STOP, p.MsgType.ESTOP,
               p.MsgType.CLEAR, p.MsgType.HEARTBEAT}  # fmt: skip
-LATCHED = p.LATCHED_FAULTS
 #: Applied segments kept for the report (several episodes' worth; older ones are counted, not kept).
 APPLIED_LOG = 20_000
 #: Stops: a SEGMENT that came before one of these in the same pass of the loop is dropped (it would be

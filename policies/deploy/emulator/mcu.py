@@ -37,7 +37,6 @@ from policies.deploy.emulator.checks import FrameReader, config_refusal, limit_v
 from policies.deploy.emulator.config import (
     APPLIED_LOG,
     HOST_TYPES,
-    LATCHED,
     N_JOINTS,
     POS_ATOL,
     URGENT,
@@ -483,7 +482,7 @@ class Emulator:
         if np.any(q < P.JOINT_LOWER - margin) or np.any(q > P.JOINT_UPPER + margin):
             self._nack(seq, p.MsgType.CLEAR, p.NackReason.FAULT_ACTIVE)
             return
-        self.faults &= ~LATCHED
+        self.faults &= ~p.LATCHED_FAULTS
         self._torque_time = 0.0
         self._ack(seq, p.MsgType.CLEAR)
 
@@ -512,7 +511,7 @@ class Emulator:
             return p.NackReason.NOT_READY, "no HANDSHAKE" if not self.session else "no CONFIG"
         if self.faults & p.Fault.ESTOP:
             return p.NackReason.ESTOP_LATCHED, ""
-        if self.faults & LATCHED:
+        if self.faults & p.LATCHED_FAULTS:
             return p.NackReason.FAULT_ACTIVE, ",".join(p.fault_names(self.faults))
         if seq == 0:
             return p.NackReason.BAD_VALUE, "seq 0 names no host frame"
@@ -603,7 +602,7 @@ class Emulator:
             return p.McuState.ESTOPPED
         if self._stop_seg is not None and ctrl.segment is self._stop_seg:
             return p.McuState.STOPPING
-        if self.faults & LATCHED:
+        if self.faults & p.LATCHED_FAULTS:
             return p.McuState.FAULT
         return p.McuState.IDLE if ctrl.idle else p.McuState.MOVING
 

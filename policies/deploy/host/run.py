@@ -45,7 +45,6 @@ log = logging.getLogger(__name__)
 N = P.N_JOINTS
 #: Telemetry faults that end a run (the adapter clears WATCHDOG itself, ESTOP needs a person).
 FATAL_FAULTS = p.DRIVE_FAULTS | p.Fault.INTERNAL
-LATCHED = p.LATCHED_FAULTS
 
 
 class AdapterError(RuntimeError):
@@ -426,7 +425,7 @@ class Adapter:
         if stops != self._stops_seen:
             self._stops_seen = stops
             self._event("link_stop", reason="the link sent STOP (stale telemetry)")
-        stopping = m.state == p.McuState.STOPPING or bool(faults & LATCHED)
+        stopping = m.state == p.McuState.STOPPING or bool(faults & p.LATCHED_FAULTS)
         if stopping and not self._mcu_stopping:
             self._event("mcu_stopping", state=p.McuState(m.state).name, faults=p.fault_names(faults))
         self._mcu_stopping = stopping
@@ -494,6 +493,9 @@ class Adapter:
             "obs_time_ms": {"mean": float(ot.mean() * 1e3), "p95": float(np.percentile(ot, 95) * 1e3)},
             "final_q": self._q.tolist(),
             "q_cmd": self._q_cmd.tolist(),
+            # the target telemetry last confirmed the MCU runs (None before any): q_cmd unless the last
+            # segments were lost on the wire
+            "mcu_target": None if (t := self.targets.running()) is None else t.tolist(),
             "target_source": self.info.source if self.info else None,
             "camera_target": target_to_dict(self.info.target) if self.info else None,
             "estimated_errors": err,

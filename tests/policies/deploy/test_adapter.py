@@ -371,6 +371,7 @@ def test_cli_run_and_replay(emulator, tmp_path: Path, capsys) -> None:
     assert em.at_target(), em.pose_errors()
     summary = json.loads(log.with_suffix(".summary.json").read_text())
     assert summary["steps"] == 50 and summary["estimated_reached"]
+    np.testing.assert_allclose(summary["mcu_target"], summary["q_cmd"], atol=1e-6)  # the last target arrived
     # the run's time on the controller's clock, not the controller's uptime
     assert 4.5 <= summary["run_time_s"] <= 6.0 and summary["run_time_s"] < summary["mcu_uptime_s"], summary
     # a run too short to get there completes with exit status 1 and says so
