@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from envs.robot.params import A_MAX, CONTROL_TICK, JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, N_JOINTS, V_MAX
@@ -49,21 +50,43 @@ _V0_TOL = 1e-9
 #: A time less than this fraction of a tick above a whole tick is rounded down to it (float noise).
 _TICK_TOL = 1e-9
 
+#: The law's arithmetic is compiled (numba, cached next to this file): a re-plan and its samples cost
+#: microseconds, as the lower controller does them every control step. Only IEEE +, -, *, / and sqrt
+#: in a fixed order, so the results are the same as NumPy's, bit for bit (tests/envs/test_trapezoid.py).
+_jit = numba.njit(cache=True, nogil=True)
 
-def _sample(q0, v0, q1, duration, t_acc, t_dec, a_acc, v_cruise, a_dec, t):
-    """Evaluate the three-phase law; parameters broadcast against ``t`` along the joint axis."""
-    tc = np.minimum(np.maximum(t, 0.0), duration)
-    tau1 = np.minimum(tc, t_acc)  # time spent in phase 1
-    tau23 = np.maximum(tc - t_acc, 0.0)  # ... in phases 2 and 3
-    tau3 = np.maximum(tc - t_dec, 0.0)  # ... in phase 3
-    q = q0 + tau1 * (v0 + (0.5 * a_acc) * tau1) + v_cruise * tau23 + (0.5 * a_dec) * tau3 * tau3
-    qd = v0 + a_acc * tau1 + a_dec * tau3
-    qdd = np.where(tc < t_acc, a_acc, np.where(tc >= t_dec, a_dec, 0.0))
-    after = t > duration
-    if np.any(after):
-        q = np.where(after, q1, q)
-        qd = np.where(after, 0.0, qd)
-        qdd = np.where(after, 0.0, qdd)
+
+@_jit
+def _law(q0, v0, q1, duration, t_acc, t_dec, a_acc, v_cruise, a_dec, t, acc):
+    """The three-phase law of m segments (fields (m, n), duration (m,)) at times t (m, k): q, qd and
+    (if acc, else zeros) qdd of shape (m, k, n). Before 0 the start state holds, after the
+    duration the target at rest."""
+    m, k = t.shape
+    n = q0.shape[1]
+    q = np.empty((m, k, n))
+    qd = np.empty((m, k, n))
+    qdd = np.zeros((m, k, n))
+    for i in range(m):
+        T = duration[i]
+        for s in range(k):
+            ts = t[i, s]
+            tc = min(max(ts, 0.0), T)
+            for j in range(n):
+                if ts > T:
+                    q[i, s, j] = q1[i, j]
+                    qd[i, s, j] = 0.0
+                    continue
+                ta, td = t_acc[i, j], t_dec[i, j]
+                tau1 = min(tc, ta)  # time spent in phase 1
+                tau23 = max(tc - ta, 0.0)  # ... in phases 2 and 3
+                tau3 = max(tc - td, 0.0)  # ... in phase 3
+                aa, ad = a_acc[i, j], a_dec[i, j]
+                q[i, s, j] = (
+                    q0[i, j] + tau1 * (v0[i, j] + (0.5 * aa) * tau1) + v_cruise[i, j] * tau23 + (0.5 * ad) * tau3 * tau3
+                )
+                qd[i, s, j] = v0[i, j] + aa * tau1 + ad * tau3
+                if acc:
+                    qdd[i, s, j] = aa if tc < ta else (ad if tc >= td else 0.0)
     return q, qd, qdd
 
 
@@ -81,26 +104,19 @@ class Segment:
     v_cruise: np.ndarray
     a_dec: np.ndarray
 
-    def sample(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sample(self, t: float | np.ndarray, acc: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(q, qd, qdd) at time(s) ``t``: (n,) arrays for a scalar, (k, n) for ``t`` of shape (k,).
 
-        Before 0 the start state is held, after ``duration`` the target at rest.
+        Before 0 the start state is held, after ``duration`` the target at rest. ``acc=False``
+        leaves out qdd (None), which the servo setpoints do not need.
         """
         t = np.asarray(t, dtype=float)
-        if t.ndim:
-            t = t[:, None]
-        return _sample(
-            self.q0,
-            self.v0,
-            self.q1,
-            self.duration,
-            self.t_acc,
-            self.t_dec,
-            self.a_acc,
-            self.v_cruise,
-            self.a_dec,
-            t,
-        )
+        scalar = t.ndim == 0
+        f = (self.q0, self.v0, self.q1, self.t_acc, self.t_dec, self.a_acc, self.v_cruise, self.a_dec)
+        q0, v0, q1, ta, td, aa, vc, ad = (x[None] for x in f)
+        q, qd, qdd = _law(q0, v0, q1, np.array([self.duration]), ta, td, aa, vc, ad, t.reshape(1, -1), acc)
+        q, qd, qdd = (x[0, 0] if scalar else x[0] for x in (q, qd, qdd))
+        return q, qd, qdd if acc else None
 
     def extent(self) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) position of each joint over the whole segment.
@@ -142,11 +158,8 @@ class BatchSegment:
         if t.ndim not in (1, 2) or t.shape[0] != m:
             raise ValueError(f"t has shape {t.shape}, expected ({m},) or ({m}, k)")
         f = (self.q0, self.v0, self.q1, self.t_acc, self.t_dec, self.a_acc, self.v_cruise, self.a_dec)
-        if t.ndim == 1:
-            q0, v0, q1, ta, td, aa, vc, ad = f
-            return _sample(q0, v0, q1, self.duration[:, None], ta, td, aa, vc, ad, t[:, None])
-        q0, v0, q1, ta, td, aa, vc, ad = (x[:, None, :] for x in f)
-        return _sample(q0, v0, q1, self.duration[:, None, None], ta, td, aa, vc, ad, t[:, :, None])
+        q, qd, qdd = _law(*f[:3], self.duration, *f[3:], t.reshape(m, -1), True)
+        return (q[:, 0], qd[:, 0], qdd[:, 0]) if t.ndim == 1 else (q, qd, qdd)
 
     def segment(self, i: int) -> Segment:
         """The i-th segment on its own."""
@@ -227,6 +240,7 @@ def _check_tick(tick: float) -> float:
     return tick
 
 
+@_jit
 def _round_up(t: float, tick: float) -> float:
     """Round a duration > 0 up to whole ticks, at least one (a hair above a whole tick counts as it)."""
     return max(math.ceil(t / tick - _TICK_TOL), 1) * tick if tick else t
@@ -244,6 +258,7 @@ def _round_up(t: float, tick: float) -> float:
 # same arithmetic.
 
 
+@_jit
 def _line_one(dist: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, tick: float):
     """Straight-line law from rest for one segment: (T, t_acc, t_dec, a_acc, v_cruise, a_dec)."""
     ad = np.abs(dist)
@@ -307,6 +322,7 @@ def _line(dist: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, tick: float):
     )
 
 
+@_jit
 def _moving(dist, v0, v_max, a_max, tick):
     """Per-joint three-phase profiles from a moving state, all arriving at the common duration."""
     A = a_max
@@ -346,6 +362,7 @@ def plan(
     v0=None,
     tick: float = CONTROL_TICK,
     limits: tuple[np.ndarray, np.ndarray] | None = None,
+    check: bool = True,
 ) -> Segment:
     """Plan one synchronized segment from (q0, v0) to q1 at rest.
 
@@ -355,22 +372,28 @@ def plan(
     ``limits``: (lower, upper) joint range checked for q0 and q1, default the arm's range when n == 6,
     else no check. ``tick``: the duration is a whole number of ticks (0: not rounded).
     Raises ValueError naming the quantity, the joint, the value and the expected range.
+    ``check=False`` skips the checks for a caller that re-plans from its own setpoint (the lower
+    controller, every control step): float arrays of n joints, finite, in range, v_max and a_max given.
     """
-    q0 = _vector("q0", q0, None, False)
-    n = q0.shape[0]
-    q1 = _vector("q1", q1, n, False)
-    v_max = _limit("v_max", v_max, V_MAX, n)
-    a_max = _limit("a_max", a_max, A_MAX, n)
-    tick = _check_tick(tick)
-    _check_range("q0", q0, limits, n)
-    _check_range("q1", q1, limits, n)
+    if check:
+        q0 = _vector("q0", q0, None, False)
+        n = q0.shape[0]
+        q1 = _vector("q1", q1, n, False)
+        v_max = _limit("v_max", v_max, V_MAX, n)
+        a_max = _limit("a_max", a_max, A_MAX, n)
+        tick = _check_tick(tick)
+        _check_range("q0", q0, limits, n)
+        _check_range("q1", q1, limits, n)
+    else:
+        q0, q1, n = q0.copy(), q1.copy(), q0.shape[0]
     dist = q1 - q0
     if v0 is not None:
-        v0 = _vector("v0", v0, n, False)
-        over = np.abs(v0) > v_max * (1.0 + _V0_TOL)
-        if over.any():
-            j = int(np.flatnonzero(over)[0])
-            raise ValueError(f"v0{_where((j,), n)} = {v0[j]} exceeds v_max: expected |v0| <= {v_max[j]}")
+        if check:
+            v0 = _vector("v0", v0, n, False)
+            over = np.abs(v0) > v_max * (1.0 + _V0_TOL)
+            if over.any():
+                j = int(np.flatnonzero(over)[0])
+                raise ValueError(f"v0{_where((j,), n)} = {v0[j]} exceeds v_max: expected |v0| <= {v_max[j]}")
         v0 = np.clip(v0, -v_max, v_max)
     if v0 is None or not v0.any():
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
@@ -422,6 +445,7 @@ def brake(
     return Segment(q0, v0.copy(), q1, T, t_stop, np.full(n, T), a_acc, z, z)
 
 
+@_jit
 def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-4) -> float | None:
     """s' if v0 = dist * s' with s' > 0 (moving along the line toward q1), else None. The tolerance
     admits states that went through float32 (the serial link) and are still on the line."""
@@ -435,6 +459,7 @@ def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-4) -> float | 
     return rate
 
 
+@_jit
 def _along_line(dist, rate, v_max, a_max, tick):
     """Re-plan from a state moving along the line to q1: one law s(t) for q0 + dist * s, so the path
     stays the straight line (streamed targets on a line neither stop and go nor cut corners)."""

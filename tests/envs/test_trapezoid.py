@@ -397,3 +397,37 @@ def test_replan_along_the_line_stays_on_it_and_arrives():
     off = qs - (q32 + s[:, None] * d)
     assert np.abs(off).max() < 1e-9
     assert np.allclose(seg.sample(seg.duration)[0], q_far, atol=1e-9)
+
+
+def test_compiled_law_equals_the_interpreted_source_bit_for_bit():
+    """numba compiles the law's arithmetic; it must not change a single bit of it (no fused
+    multiply-add, the same operation order), so the episodes stay those of the NumPy law."""
+    from envs.robot import params as P
+    from envs.robot import trapezoid as T
+
+    rng = np.random.default_rng(11)
+    for i in range(150):
+        q0 = rng.uniform(P.JOINT_LOWER, P.JOINT_UPPER)
+        q1 = np.clip(q0 + rng.normal(0, 0.3 if i % 2 else 0.02, 6), P.JOINT_LOWER, P.JOINT_UPPER)
+        v0 = (
+            np.zeros(6)
+            if i % 3 == 0
+            else (q1 - q0) * rng.uniform(0.2, 1.5)
+            if i % 3 == 1
+            else rng.uniform(-1, 1, 6) * P.V_MAX * 0.7
+        )
+        v0 = np.clip(v0, -P.V_MAX, P.V_MAX)
+        dist = q1 - q0
+        for fn, args in (
+            (T._moving, (dist, v0, P.V_MAX, P.A_MAX, P.CONTROL_TICK)),
+            (T._line_one, (dist, P.V_MAX, P.A_MAX, P.CONTROL_TICK)),
+            (T._rate_along, (dist, v0)),
+        ):
+            a, b = fn(*args), fn.py_func(*args)
+            a, b = (x if isinstance(x, tuple) else (x,) for x in (a, b))
+            assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b)), fn.__name__
+        seg = T.plan(q0, q1, v0=v0)
+        t = np.concatenate([[-0.1, 0.0, seg.duration], rng.uniform(0, 1.2 * seg.duration, 12)])
+        f = (seg.q0, seg.v0, seg.q1, seg.t_acc, seg.t_dec, seg.a_acc, seg.v_cruise, seg.a_dec)
+        args = (*(x[None] for x in f[:3]), np.array([seg.duration]), *(x[None] for x in f[3:]), t[None], True)
+        assert all(np.array_equal(x, y) for x, y in zip(T._law(*args), T._law.py_func(*args)))
