@@ -6,6 +6,7 @@ deployment adapter so that both build the same vector; OBS_LAYOUT says what each
 from __future__ import annotations
 
 import mujoco
+import numba
 import numpy as np
 
 from envs.camera import MAX_AGE
@@ -20,6 +21,7 @@ __all__ = ["OBS_DIM", "OBS_LAYOUT", "Observer", "obs_slice", "PoseErrors", "Targ
 #: Arm geoms whose clearance to the nearest seen branch is observed (link 3 to the cutter).
 CLEARANCE_GEOMS = ("link3", "upper_arm", "forearm", "motor6", "bucket")
 CLEARANCE_MAX = 0.3  # m: clearances are reported up to this distance
+_LOWER_BOUND_MARGIN = 1e-6  # m: far above mj_geomDistance's round-off, far below any clearance that matters
 
 #: The observation vector, in order: (name, size, meaning, unit, scaling). The class docstring of
 #: DragonFruitPickEnv and docs/env.md are generated from it (envs.reference).
@@ -59,6 +61,26 @@ OBS_LAYOUT: tuple[tuple[str, int, str, str, str], ...] = (
 OBS_DIM = sum(size for _, size, *_ in OBS_LAYOUT)
 
 
+@numba.njit(cache=True, nogil=True)
+def _lower_bounds(geom_xpos, geom_xmat, geom_size, links, rbound, boxes, margin):
+    """(links, boxes): distance from each link geom's bounding sphere to each box geom, less `margin`
+    (the distance solver's tolerance); never above the pair's true distance."""
+    out = np.empty((len(links), len(boxes)))
+    for a in range(len(links)):
+        c = geom_xpos[links[a]]
+        for v in range(len(boxes)):
+            b = boxes[v]
+            p, R, half = geom_xpos[b], geom_xmat[b], geom_size[b]
+            acc = 0.0
+            for j in range(3):  # the centre in the box's frame, its excess over the half-size
+                x = (c[0] - p[0]) * R[j] + (c[1] - p[1]) * R[3 + j] + (c[2] - p[2]) * R[6 + j]
+                e = abs(x) - half[j]
+                if e > 0.0:
+                    acc += e * e
+            out[a, v] = np.sqrt(acc) - rbound[a] - margin
+    return out
+
+
 def obs_slice(name: str) -> slice:
     """Indices of the named part of the observation (OBS_LAYOUT)."""
     start = 0
@@ -75,22 +97,36 @@ class Observer:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles):
         self.model, self.data, self.handles = model, data, handles
         self.clear_geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in CLEARANCE_GEOMS])
+        self._rbound = model.geom_rbound[self.clear_geoms].copy()
+        self._fromto = np.zeros(6)
+        self._clear_scale = np.tile([1 / CLEARANCE_MAX, 1, 1, 1], len(self.clear_geoms))
+        self._buf = np.empty(OBS_DIM)
 
     def clearances(self, visible: np.ndarray) -> np.ndarray:
-        """Per arm link: distance to the nearest seen branch (capped) and the unit direction to it."""
+        """Per arm link: distance to the nearest seen branch (capped) and the unit direction to it.
+
+        `visible` are wing geoms (boxes). A pair is measured (mj_geomDistance) only if a lower bound
+        of its distance (the link's bounding sphere to the box) is below the nearest found so far:
+        the others could not change the result."""
         m, d = self.model, self.data
         out = np.zeros((len(self.clear_geoms), 4))
         out[:, 0] = CLEARANCE_MAX
-        fromto = np.zeros(6)
-        for i, ga in enumerate(self.clear_geoms):
-            best = CLEARANCE_MAX
-            for gb in visible:
-                dist = mujoco.mj_geomDistance(m, d, int(ga), int(gb), best, fromto)
-                if dist < best:
-                    best = dist
-                    vec = fromto[3:] - fromto[:3]
-                    n = np.linalg.norm(vec)
-                    out[i] = (dist, *(vec / n if n > 1e-9 else np.zeros(3)))
+        if len(visible) == 0:
+            return out.ravel()
+        lower = _lower_bounds(
+            d.geom_xpos, d.geom_xmat, m.geom_size, self.clear_geoms, self._rbound, visible, _LOWER_BOUND_MARGIN
+        )
+        fromto = self._fromto
+        best = [CLEARANCE_MAX] * len(self.clear_geoms)
+        for i, j in np.argwhere(lower < CLEARANCE_MAX).tolist():  # in order: link by link, box by box
+            if lower[i, j] >= best[i]:
+                continue
+            dist = mujoco.mj_geomDistance(m, d, int(self.clear_geoms[i]), int(visible[j]), best[i], fromto)
+            if dist < best[i]:
+                best[i] = dist
+                vec = fromto[3:] - fromto[:3]
+                n = np.linalg.norm(vec)
+                out[i] = (dist, *(vec / n if n > 1e-9 else np.zeros(3)))
         return out.ravel()
 
     def build(
@@ -109,19 +145,14 @@ class Observer:
         `g` is the TCP pose at q if the caller has it already."""
         g = K.fk_unchecked(q) if g is None else g
         roll = roll_error_signed(g, cam.roll_ref)
-        clear = self.clearances(visible) * np.tile([1 / CLEARANCE_MAX, 1, 1, 1], len(self.clear_geoms))
-        obs = np.concatenate(
-            [
-                q,
-                qd / P.V_MAX,
-                q_cmd - q,
-                cam.q - q,
-                cam.point - g[:3, 3],
-                cam.approach - g[:3, 2],
-                [np.sin(4 * roll), np.cos(4 * roll)],
-                [cam_valid, min(cam_age, MAX_AGE) / MAX_AGE],
-                clear,
-                [time_left],
-            ]
-        )
-        return np.clip(obs, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+        o = self._buf  # OBS_LAYOUT, part by part
+        o[0:6] = q
+        np.divide(qd, P.V_MAX, out=o[6:12])
+        np.subtract(q_cmd, q, out=o[12:18])
+        np.subtract(cam.q, q, out=o[18:24])
+        np.subtract(cam.point, g[:3, 3], out=o[24:27])
+        np.subtract(cam.approach, g[:3, 2], out=o[27:30])
+        o[30:34] = (np.sin(4 * roll), np.cos(4 * roll), cam_valid, min(cam_age, MAX_AGE) / MAX_AGE)
+        np.multiply(self.clearances(visible), self._clear_scale, out=o[34:54])
+        o[54] = time_left
+        return np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32)

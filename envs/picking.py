@@ -20,11 +20,11 @@ import mujoco
 import numpy as np
 
 from envs.config import PickConfig
-from envs.observation import OBS_DIM, Observer, Target, pose_errors
+from envs.observation import OBS_DIM, Observer, PoseErrors, Target, pose_errors
 from envs.robot import kinematics as K
 from envs.scene.orchard import Layout
 from envs.scene.sampler import BASE, Scene
-from envs.task import OBS_BOUND, Episode, World, is_success, joint_target
+from envs.task import OBS_BOUND, AmbiguousContacts, Episode, World, is_success, joint_target
 
 #: Per-joint scale (rad, J2 in m) of the joint-space distance in the progress potential.
 JOINT_WEIGHT = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 0.3])
@@ -270,6 +270,8 @@ class DragonFruitPickEnv(gym.Env):
         self._contact = self._hard = False  # during the current step
         self._potential = 0.0
         self._g_q: np.ndarray | None = None  # joints of the cached TCP pose
+        #: control periods run step by step from Python because the contact sensors could not decide
+        self.stepwise_periods = 0
         self._g = np.eye(4)
 
     # -- episode ----------------------------------------------------------------------------------
@@ -291,12 +293,23 @@ class DragonFruitPickEnv(gym.Env):
 
     def step(self, action):
         """One control period: move the joint target (envs.task.joint_target), run the controller."""
+        period = self._begin_step(action)
+        if period is not None:
+            self.controller.run(period)
+        return self._end_step(period)
+
+    def _begin_step(self, action):
+        """The first part of step(): the new joint target and the period's setpoints (a
+        controller Period, or None if it must run step by step)."""
         if self._episode is None:
             raise RuntimeError("DragonFruitPickEnv: call reset() before step()")
         self._q_cmd = joint_target(self._q_cmd, action, self._step_size)
         self.controller.command(self._q_cmd)
-        self._contact, self._hard = False, False
-        stats = self.controller.advance(self.config.control_dt, on_contact=self._check_contacts)
+        return self.controller.prepare(self.config.control_dt)
+
+    def _end_step(self, period):
+        """The rest of step() after the period's physics ran: contacts, camera, reward, observation."""
+        stats = self._period_stats(period)
         self._steps += 1
         step_energy = float(stats.energy.sum())
         self._energy += step_energy
@@ -305,10 +318,9 @@ class DragonFruitPickEnv(gym.Env):
         self.camera.step(self.np_random, self._episode.scene.occlusion.view)
 
         cfg = self.config
-        success = is_success(
-            pose_errors(self._tcp(), self.true_target), cfg, contact=self._contact, hard_contact=self._hard
-        )
-        phi = self._phi()
+        errors = pose_errors(self._tcp(), self._episode.true_target)
+        success = is_success(errors, cfg, contact=self._contact, hard_contact=self._hard)
+        phi = self._phi(errors)
         w = cfg.reward
         terms = {
             "progress": w.progress * (phi - self._potential),
@@ -325,7 +337,7 @@ class DragonFruitPickEnv(gym.Env):
         obs = self._obs()
         if self.render_mode == "human":
             self.render()
-        return obs, reward, terminated, truncated, self._info(success, terms)
+        return obs, reward, terminated, truncated, self._info(success, terms, errors)
 
     def set_mix(self, mix: dict[str, float] | str) -> None:
         """Change the occlusion mix of future resets (a curriculum uses it); validated."""
@@ -396,16 +408,37 @@ class DragonFruitPickEnv(gym.Env):
             self._g_q, self._g = q, K.fk_unchecked(q)
         return self._g
 
-    def _phi(self) -> float:
-        """Progress potential: minus a weighted distance to the true cut pose (Cartesian and joint)."""
-        g = self._tcp()
-        t = self.true_target
-        pos, axis, roll = pose_errors(g, t)
+    def _phi(self, errors: PoseErrors | None = None) -> float:
+        """Progress potential: minus a weighted distance to the true cut pose (Cartesian and joint);
+        `errors`: the TCP's pose errors against it, if the caller has them."""
+        t = self._episode.true_target
+        pos, axis, roll = pose_errors(self._tcp(), t) if errors is None else errors
         joint = np.linalg.norm((self.controller.q - t.q) * JOINT_WEIGHT)
         w = self.config.reward
         return -(
             w.potential_position * pos + w.potential_axis * axis + w.potential_roll * roll + w.potential_joint * joint
         )
+
+    def _period_stats(self, period):
+        """The period's stats and contacts, read from its sensors; where those cannot decide
+        (AmbiguousContacts) or a MuJoCo warning cut the rollout short, the period is undone and run
+        step by step with a contact callback (counted in `stepwise_periods`)."""
+        ctrl = self.controller
+        self._contact, self._hard = False, False
+        if period is not None:
+            stats = ctrl.finish(period)  # None: undone
+            if stats is not None:
+                try:
+                    c = self.contacts.period(stats.sensordata)
+                except AmbiguousContacts:
+                    ctrl.rewind()
+                else:
+                    if c is not None:
+                        self._contact, self._hard = True, c.hard
+                        self._contact_unseen |= c.unseen
+                    return stats
+        self.stepwise_periods += 1
+        return ctrl.advance(self.config.control_dt, on_contact=self._check_contacts)
 
     def _check_contacts(self) -> bool:
         """After a physics step with contacts: note arm contacts of this step (envs.task.ArmContacts)."""
@@ -433,9 +466,9 @@ class DragonFruitPickEnv(gym.Env):
             br[i] = (*(b.start - BASE), *b.direction, b.length)
         return np.concatenate([t.point, t.approach, t.roll_ref, t.q, br.ravel()]).astype(np.float32)
 
-    def _info(self, success: bool, terms: dict) -> dict[str, Any]:
-        """The info dict (INFO_KEYS)."""
-        pos, axis, roll = pose_errors(self._tcp(), self.true_target)
+    def _info(self, success: bool, terms: dict, errors: PoseErrors | None = None) -> dict[str, Any]:
+        """The info dict (INFO_KEYS); `errors` as in _phi."""
+        pos, axis, roll = pose_errors(self._tcp(), self._episode.true_target) if errors is None else errors
         occ = self.scene.occlusion
         return {
             "is_success": bool(success),

@@ -23,7 +23,7 @@ from envs.config import PickConfig
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot.controller import LowerController
-from envs.scene.orchard import Layout, SceneHandles, load_scene_model
+from envs.scene.orchard import ARM_CONTACT_SLOTS, N_BRANCHES, Layout, SceneHandles, load_scene_model
 from envs.scene.sampler import Scene, SceneSampler
 from envs.target import PoseErrors, Target, pose_errors
 
@@ -125,10 +125,15 @@ def is_success(
 # -- contacts ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Contact:
-    """The arm touched the world during a physics step; how."""
+    """The arm touched the world during a physics step (or a control period); how."""
 
     hard: bool  # a contact's normal force above PickConfig.hard_contact_force (damages the branch)
     unseen: bool  # a branch the camera did not detect was touched
+
+
+class AmbiguousContacts(Exception):
+    """A period's contact sensors cannot tell whether a contact was hard (more contacts than sensor
+    slots, all pushing harder than the threshold in total force): re-run it step by step."""
 
 
 class ArmContacts:
@@ -144,6 +149,11 @@ class ArmContacts:
         #: branches the camera detected this episode (World.reset sets it)
         self.seen_branch = np.zeros(len(handles.branch_mocap), bool)
         self._force = np.zeros(6)
+        sensor = lambda n: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)]  # noqa: E731
+        arm = sensor("arm_contact")
+        self._found = arm
+        self._slot_force = arm + np.arange(ARM_CONTACT_SLOTS)[:, None] * 4 + 1 + np.arange(3)  # (slots, 3)
+        self._branch_found = np.array([sensor(f"arm_branch{b}") for b in range(N_BRANCHES)])
 
     def pairs(self) -> np.ndarray:
         """Indices into data.contact of the arm-versus-world contacts."""
@@ -172,6 +182,25 @@ class ArmContacts:
             mujoco.mj_contactForce(self.model, d, int(i), self._force)
             if self._force[0] > self.hard_force:
                 hard = True
+        return Contact(hard, unseen)
+
+    def period(self, sensordata: np.ndarray) -> Contact | None:
+        """classify() over a control period from each physics step's contact sensors (steps x
+        nsensordata, scene_sensors_xml): None without an arm contact. The same verdict as classify()
+        after every step: the sensor keeps the contacts with the largest total forces, and a normal
+        force never exceeds its total; where that cannot decide, AmbiguousContacts."""
+        found = sensordata[:, self._found]
+        touching = found > 0
+        if not touching.any():
+            return None
+        f = sensordata[touching][:, self._slot_force]  # (steps, slots, 3)
+        hard = bool((f[:, :, 0] > self.hard_force).any())
+        if not hard:
+            full = found[touching] > ARM_CONTACT_SLOTS  # contacts beyond the slots were not reported
+            if full.any() and (np.sqrt((f[full] ** 2).sum(axis=-1)).min(axis=-1) > self.hard_force).any():
+                raise AmbiguousContacts(f"{int(found.max())} contacts in one step, {ARM_CONTACT_SLOTS} slots")
+        touched = (sensordata[:, self._branch_found] > 0).any(axis=0)
+        unseen = bool((touched & ~self.seen_branch).any())
         return Contact(hard, unseen)
 
 

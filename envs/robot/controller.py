@@ -13,9 +13,10 @@ from typing import Callable
 
 import mujoco
 import numpy as np
+from mujoco import rollout as mj_rollout
 
 from envs.robot import params as P
-from envs.robot.model import joint_ids
+from envs.robot.model import joint_ids, torque_sensor_adr
 from envs.robot.trapezoid import Segment, brake, plan
 
 
@@ -38,11 +39,21 @@ class Record:
 
 @dataclass
 class StepStats:
-    """What one `advance` call saw: energy [J] per joint, peak |torque|, and the step callback's flag."""
+    """What one `advance` call saw: energy [J] per joint, peak |torque|, and the step callback's flag.
+    `sensordata` holds every physics step's sensors (steps x nsensordata) when the period ran as one
+    rollout (a view, valid until the next advance), else None."""
 
     energy: np.ndarray
     peak_torque: np.ndarray
     flagged: bool = False
+    sensordata: np.ndarray | None = None
+
+
+#: What a rollout sets before each physics step: the servo setpoints (ctrl, first) and the mocap bodies
+#: (held, so the rollout does not reset them to the model's defaults).
+_S = mujoco.mjtState
+_CONTROL_SPEC = int(_S.mjSTATE_CTRL | _S.mjSTATE_MOCAP_POS | _S.mjSTATE_MOCAP_QUAT)
+_FULL = _S.mjSTATE_FULLPHYSICS
 
 
 class LowerController:
@@ -73,6 +84,13 @@ class LowerController:
         self.recording = False
         self.record = Record()
         self.time = 0.0
+        # slices where contiguous: a fancy index would give the per-step arrays Fortran order, and
+        # numpy's sum over steps would then round differently from the step-by-step path
+        self._tau_adr = _as_slice(torque_sensor_adr(model)) if model.nsensor else None
+        self._rollout: mj_rollout.Rollout | None = None  # made on first use (one per controller, no threads)
+        self._period: Period | None = None  # the rollout's buffers, reused
+        self._saved: Period | None = None  # the last period run as a rollout (rewind)
+        self._last_set: tuple | None = None  # (segment, t_seg, q, qd): the setpoint the last period ended on
 
     # -- state ----------------------------------------------------------------------------------
     def reset(self, q: np.ndarray) -> None:
@@ -91,7 +109,9 @@ class LowerController:
         """Current servo setpoint position and velocity (what a re-plan continues from)."""
         if self.segment is None:
             return self.hold.copy(), np.zeros(6)
-        q, qd, _ = self.segment.sample(self.t_seg)
+        if self._last_set is not None and self._last_set[0] is self.segment and self._last_set[1] == self.t_seg:
+            return self._last_set[2].copy(), self._last_set[3].copy()  # the last period's last setpoint
+        q, qd, _ = self.segment.sample(self.t_seg, acc=False)
         return q, qd
 
     @property
@@ -119,7 +139,10 @@ class LowerController:
         """Newest wins: drop the queue and re-plan from the moving setpoint to q_target."""
         q0, v0 = self.setpoint()
         q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)  # sampling round-off at a limit
-        seg = plan(q0, q_target, self.v_max, self.a_max, v0=v0, tick=self.tick)
+        q_target = np.asarray(q_target, dtype=float)
+        ok = q_target.shape == (6,) and (q_target >= P.JOINT_LOWER).all() and (q_target <= P.JOINT_UPPER).all()
+        # (NaN fails both comparisons); a bad target gets the checked plan's ValueError naming the joint
+        seg = plan(q0, q_target, self.v_max, self.a_max, v0=v0, tick=self.tick, check=not ok)
         self.queue.clear()
         self.step_mode = False
         self._start(seg)
@@ -169,15 +192,91 @@ class LowerController:
     def advance(self, duration: float, on_contact: Callable[[], bool] | None = None) -> StepStats:
         """Run the physics for `duration` seconds (whole physics steps), following the setpoints.
 
-        `on_contact`, if given, is called after every physics step that has contacts; the result is
-        flagged if it ever returns True (the environment uses it to watch for branch contacts)."""
+        Without `on_contact` or recording, and with the setpoints known for the whole period, the
+        period runs as one mujoco.rollout call (one call into C: prepare, run, finish) and the stats
+        carry each step's sensordata. `on_contact`, if given, is called after every physics step
+        that has contacts (a Python loop over the steps); the result is flagged if it ever returns
+        True. Both give the same physics, bit for bit (tests/envs/test_controller.py)."""
         n = max(1, int(round(duration / self.dt)))
+        if on_contact is None:
+            period = self.prepare(duration)
+            if period is not None:
+                self.run(period)
+                stats = self.finish(period)
+                if stats is not None:
+                    return stats
+        setpoints, velocities = self._setpoints(n)
+        stats = self._advance_loop(n, setpoints, velocities, on_contact)
+        self._advance_clock(n, setpoints, velocities)
+        return stats
+
+    def prepare(self, duration: float) -> "Period | None":
+        """The first part of advance(): the period's setpoints as a rollout's controls. None where it
+        cannot run as one rollout (a queued segment may start meanwhile, or recording is on)."""
+        if self.queue or self.recording:
+            return None
+        m, d = self.model, self.data
+        n = max(1, int(round(duration / self.dt)))
+        if self._rollout is None:
+            self._rollout = mj_rollout.Rollout(nthread=0)
+            self._qv = _as_slice(1 + m.nq + self.dadr)  # qvel columns of the full-physics state
+        p = self._period
+        if p is None or p.n != n:
+            p = self._period = Period(m, n)
+        p.before = (self.segment, self.t_seg, self.hold, self.time, self.step_mode)
+        p.setpoints, p.velocities = self._setpoints(n)
+        mujoco.mj_getState(m, d, p.state0[0], _FULL)
+        mujoco.mj_getState(m, d, p.ctl_row, _CONTROL_SPEC)
+        p.warm[0] = d.qacc_warmstart
+        ctl = p.control[0]
+        ctl[:] = p.ctl_row
+        ctl[:, :6] = p.setpoints
+        ctl[:, 6:12] = p.velocities
+        p.t_end = d.time + n * self.dt
+        self._saved = p
+        return p
+
+    def run(self, period: "Period") -> None:
+        """The period's physics: one mujoco.rollout call, which releases the GIL (a vector env runs
+        several controllers' periods in threads)."""
+        self._rollout.rollout(
+            [self.model], [self.data], period.state0, period.control, control_spec=_CONTROL_SPEC, skip_checks=True,
+            nstep=period.n, initial_warmstart=period.warm, state=period.states, sensordata=period.sens,
+        )  # fmt: skip
+
+    def finish(self, period: "Period") -> StepStats | None:
+        """The last part of advance(): the stats, and the segment's clock. None, with the period
+        undone (rewind), if a MuJoCo warning cut the rollout short."""
+        if abs(self.data.time - period.t_end) > 0.5 * self.dt:
+            self.rewind()
+            return None
+        sens = period.sens[0]
+        tau = sens[:, self._tau_adr]
+        qd = period.states[0][:, self._qv]
+        self._advance_clock(period.n, period.setpoints, period.velocities)
+        return StepStats(np.abs(tau * qd).sum(axis=0) * self.dt, np.abs(tau).max(axis=0), False, sens)
+
+    def rewind(self) -> None:
+        """Undo the last period run as a rollout: the physics and the setpoint state as before it (so
+        that it can be re-run step by step with a callback; the same physics follows)."""
+        p = self._saved
+        if p is None:
+            raise RuntimeError("LowerController.rewind: no rollout period to undo")
+        self.segment, self.t_seg, self.hold, self.time, self.step_mode = p.before
+        m, d = self.model, self.data
+        mujoco.mj_setState(m, d, p.state0[0], _FULL)
+        mujoco.mj_setState(m, d, p.ctl_row, _CONTROL_SPEC)
+        d.qacc_warmstart[:] = p.warm[0]
+        mujoco.mj_forward(m, d)
+        self._saved = None
+
+    def _advance_loop(self, n: int, setpoints, velocities, on_contact) -> StepStats:
+        """The period step by step from Python (queued segments, recording, a per-step callback)."""
         flagged = False
         m, d = self.model, self.data
         sl = self._sl
         tau = np.empty((n, 6))
         qd = np.empty((n, 6))
-        setpoints, velocities = self._setpoints(n)
         if self.recording:
             q = np.empty((n, 6))
             q_sets = np.empty((n, 6))
@@ -203,12 +302,18 @@ class LowerController:
             r.qd.extend(qd)
             r.tau.extend(tau)
             r.q_set.extend(q_sets)
+        return StepStats(np.abs(tau * qd).sum(axis=0) * self.dt, np.abs(tau).max(axis=0), flagged)
+
+    def _advance_clock(self, n: int, setpoints=None, velocities=None) -> None:
+        """After n physics steps along precomputed setpoints: the segment's clock (and its end), and
+        the last setpoint, which is where the next re-plan starts (setpoint())."""
         self.time += n * self.dt
         if setpoints is not None and self.segment is not None:
             self.t_seg += n * self.dt
             if self.t_seg >= self.segment.duration:
                 self.hold, self.segment, self.t_seg = self.segment.q1.copy(), None, 0.0
-        return StepStats(np.abs(tau * qd).sum(axis=0) * self.dt, np.abs(tau).max(axis=0), flagged)
+            else:
+                self._last_set = (self.segment, self.t_seg, setpoints[-1], velocities[-1])
 
     def _setpoints(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """All n setpoints (and their velocities) at once when no queued segment can start meanwhile."""
@@ -221,7 +326,7 @@ class LowerController:
             return ramp, np.zeros((n, 6))  # the motor's own step mode: no velocity feed-forward
         if self.segment is None:
             return np.broadcast_to(self.hold, (n, 6)), np.zeros((n, 6))
-        q, qd, _ = self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1))
+        q, qd, _ = self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1), acc=False)
         return q, qd
 
     def _next_setpoint(self) -> tuple[np.ndarray, np.ndarray]:
@@ -235,6 +340,23 @@ class LowerController:
             self.segment = self.queue.popleft() if self.queue else None
             self.t_seg = 0.0
         return q_set, v_set
+
+
+class Period:
+    """One control period as a rollout: its inputs (the start state, warm start and per-step controls)
+    and outputs (per-step state and sensordata), in buffers reused from period to period."""
+
+    def __init__(self, model: mujoco.MjModel, n: int):
+        self.n = n
+        self.state0 = np.empty((1, mujoco.mj_stateSize(model, _FULL)))
+        self.ctl_row = np.empty(mujoco.mj_stateSize(model, _CONTROL_SPEC))
+        self.warm = np.empty((1, model.nv))
+        self.control = np.empty((1, n, len(self.ctl_row)))
+        self.states = np.empty((1, n, self.state0.shape[1]))
+        self.sens = np.empty((1, n, model.nsensordata))
+        self.setpoints = self.velocities = None
+        self.before: tuple = ()
+        self.t_end = 0.0
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:

@@ -154,8 +154,15 @@ def arm_actuators_xml() -> str:
     return "<actuator>\n  " + "\n  ".join(rows) + "\n</actuator>"
 
 
-def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.002) -> str:
-    """A complete MJCF document: the arm plus any extra world bodies (the orchard scene)."""
+def arm_sensors_xml() -> str:
+    """Per joint the motor's torque (qfrc_actuator: servo, velocity loop and gravity feed-forward),
+    so a rollout of many physics steps returns it for each step (envs.robot.controller)."""
+    rows = [f'<jointactuatorfrc name="tau_{name}" joint="{name}"/>' for name in P.JOINT_NAMES]
+    return "\n  ".join(rows)
+
+
+def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.002, sensors_xml: str = "") -> str:
+    """A complete MJCF document: the arm plus any extra world bodies and sensors (the orchard scene)."""
     return f"""<mujoco model="dragonpick">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep}" integrator="implicitfast" gravity="0 0 {-P.GRAVITY}"/>
@@ -175,15 +182,27 @@ def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.00
     {world_xml}
   </worldbody>
   {arm_actuators_xml()}
+  <sensor>
+  {arm_sensors_xml()}
+  {sensors_xml}
+  </sensor>
   <keyframe>
     <key name="pre_picking" qpos="{_fmt(P.Q_PRE_PICK)}" ctrl="{_fmt(np.concatenate([P.Q_PRE_PICK, np.zeros(6)]))}"/>
   </keyframe>
 </mujoco>"""
 
 
-def load_model(world_xml: str = "", assets_xml: str = "", timestep: float = 0.002) -> mujoco.MjModel:
-    """Compile the arm (optionally inside a scene) and return the MjModel."""
-    return mujoco.MjModel.from_xml_string(build_mjcf(world_xml, assets_xml, timestep))
+def load_model(
+    world_xml: str = "", assets_xml: str = "", timestep: float = 0.002, sensors_xml: str = ""
+) -> mujoco.MjModel:
+    """Compile the arm (optionally inside a scene with its sensors) and return the MjModel."""
+    return mujoco.MjModel.from_xml_string(build_mjcf(world_xml, assets_xml, timestep, sensors_xml))
+
+
+def torque_sensor_adr(model: mujoco.MjModel) -> np.ndarray:
+    """sensordata addresses of the six joint torques (arm_sensors_xml), J1 to J6."""
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"tau_{n}") for n in P.JOINT_NAMES]
+    return model.sensor_adr[ids].copy()
 
 
 def joint_ids(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,9 @@ WING_THICKNESS = 0.018
 #: Geom groups, so that ray casts can select what they see.
 GROUP_WORLD, GROUP_ARM, GROUP_BRANCH, GROUP_FRUIT = 0, 1, 2, 3
 HIDDEN_POS = np.array([0.0, 0.0, -20.0])
+#: Slots of the arm's contact sensor: the contacts with the largest forces of a physics step, each
+#: (count of all arm contacts, normal force, two tangential forces) in N.
+ARM_CONTACT_SLOTS = 4
 STAKE_Y = 1.8  # stakes at both ends of the modelled stretch of row
 
 
@@ -104,13 +107,26 @@ def scene_xml() -> str:
 </body>"""
 
 
+def scene_sensors_xml() -> str:
+    """Contact sensors, so that a rollout of a control period returns every physics step's contacts:
+    the arm's against anything (`arm_contact`, the ARM_CONTACT_SLOTS largest forces) and the count
+    of its contacts with each branch of the pool (`arm_branch<b>`)."""
+    rows = [
+        f'<contact name="arm_contact" subtree1="link1" data="found force" reduce="maxforce" num="{ARM_CONTACT_SLOTS}"/>'
+    ]
+    rows += [
+        f'<contact name="arm_branch{b}" subtree1="link1" body2="branch{b}" data="found"/>' for b in range(N_BRANCHES)
+    ]
+    return "\n  ".join(rows)
+
+
 def _v(x) -> str:
     return " ".join(f"{float(a):.6g}" for a in x)
 
 
 def load_scene_model(timestep: float = 0.002) -> mujoco.MjModel:
     """The arm in the orchard row (compiled once per environment)."""
-    return load_model(scene_xml(), timestep=timestep)
+    return load_model(scene_xml(), timestep=timestep, sensors_xml=scene_sensors_xml())
 
 
 class SceneHandles:
