@@ -1,0 +1,257 @@
+"""DragonFruitPick-v0 as a batched Gymnasium VectorEnv: N environments stepped in one call.
+
+Each step runs every sub-environment's Python part (the joint target, the segment's setpoints, then
+contacts, camera, reward and observation) in turn, and their physics, one mujoco.rollout per
+sub-environment, on `num_threads` threads: a rollout releases the GIL, so the physics of several
+sub-environments runs at once. The sub-environments are DragonFruitPickEnv themselves, so each gives
+exactly the episodes the single environment gives for the same seed. Autoreset follows Gymnasium
+1.x (`autoreset_mode`, next-step by default); `gym.make_vec("DragonFruitPick-v0", num_envs=N,
+vectorization_mode="vector_entry_point")` builds one.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from envs.config import PickConfig
+from envs.picking import DragonFruitPickEnv
+from envs.robot import params as P
+from envs.robot.controller import LowerController, Period
+
+
+class PhysicsThreads:
+    """Worker threads that run controllers' rollout periods; the caller takes the first share."""
+
+    def __init__(self, num_threads: int):
+        if num_threads < 1:
+            raise ValueError(f"num_threads = {num_threads}, expected >= 1")
+        self.num_threads = num_threads
+        self._jobs: list[list[tuple[LowerController, Period]]] = [[] for _ in range(num_threads)]
+        self._start = [threading.Event() for _ in range(num_threads - 1)]
+        self._done = [threading.Event() for _ in range(num_threads - 1)]
+        self._errors: list[BaseException | None] = [None] * num_threads
+        self._closed = False
+        self._threads = [
+            threading.Thread(target=self._worker, args=(k,), daemon=True, name=f"dragonpick-physics-{k + 1}")
+            for k in range(num_threads - 1)
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _worker(self, k: int) -> None:
+        while True:
+            self._start[k].wait()
+            self._start[k].clear()
+            if self._closed:
+                return
+            try:
+                for ctrl, period in self._jobs[k + 1]:
+                    ctrl.run(period)
+            except BaseException as e:  # noqa: BLE001 -- raised in the caller's thread
+                self._errors[k + 1] = e
+            self._done[k].set()
+
+    def run(self, jobs: list[tuple[LowerController, Period]]) -> None:
+        """Run every (controller, period) job; returns when all have run (re-raises a worker's error)."""
+        if self._closed:
+            raise RuntimeError("PhysicsThreads.run after close()")
+        share = [jobs[k :: self.num_threads] for k in range(self.num_threads)]
+        busy = [k for k in range(1, self.num_threads) if share[k]]
+        for k in busy:
+            self._jobs[k] = share[k]
+            self._start[k - 1].set()
+        try:
+            for ctrl, period in share[0]:
+                ctrl.run(period)
+        finally:
+            for k in busy:
+                self._done[k - 1].wait()
+                self._done[k - 1].clear()
+        for k, e in enumerate(self._errors):
+            if e is not None:
+                self._errors[k] = None
+                raise e
+
+    def close(self) -> None:
+        """Stop the worker threads."""
+        if not self._closed:
+            self._closed = True
+            for ev in self._start:
+                ev.set()
+            for t in self._threads:
+                t.join()
+
+
+def _stack_infos(infos: list[dict[str, Any] | None]) -> dict[str, Any]:
+    """Gymnasium's vector info layout: per key an array over the sub-environments (a dict of them for
+    dict values) and a `_key` mask of those that have it (None: a sub-environment without info)."""
+    out: dict[str, Any] = {}
+    keys = dict.fromkeys(k for info in infos if info for k in info)
+    for key in keys:
+        mask = np.array([info is not None and key in info for info in infos])
+        values = [info[key] if m else None for info, m in zip(infos, mask)]  # type: ignore[index]
+        first = next(v for v in values if v is not None)
+        if isinstance(first, dict):
+            out[key] = _stack_infos([v if v else None for v in values])
+        elif isinstance(first, np.ndarray):
+            out[key] = np.stack([v if v is not None else np.zeros_like(first) for v in values])
+        elif isinstance(first, (bool, np.bool_)):
+            out[key] = np.array([bool(v) for v in values])
+        elif isinstance(first, (int, float, np.number)):
+            out[key] = np.array([v if v is not None else 0 for v in values])
+        else:
+            out[key] = np.array(values, dtype=object)
+        out[f"_{key}"] = mask
+    return out
+
+
+class DragonFruitPickVectorEnv(VectorEnv):
+    """`num_envs` DragonFruitPickEnv stepped in one call, their physics on `num_threads` threads.
+
+    `config`: a PickConfig or dict for every sub-environment (each validated as the single env does).
+    `num_threads`: threads for the physics (default: the machine's cores, at most num_envs).
+    `autoreset_mode`: Gymnasium's AutoresetMode (or its value): NEXT_STEP (default) resets a done
+    sub-environment on the following step; SAME_STEP resets it at once and puts its last observation
+    and info in `infos["final_obs"]`, `infos["final_info"]`; DISABLED leaves resets to the caller
+    (`reset(options={"reset_mask": mask})`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: PickConfig | dict | None = None,
+        num_threads: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+    ):
+        if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
+            raise ValueError(f"num_envs = {num_envs!r}, expected an integer >= 1")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode = {autoreset_mode!r}, expected one of {[m.value for m in AutoresetMode]}"
+            ) from None
+        if num_threads is None:
+            num_threads = min(int(num_envs), os.cpu_count() or 1)
+        if not isinstance(num_threads, (int, np.integer)) or isinstance(num_threads, bool) or num_threads < 1:
+            raise ValueError(f"num_threads = {num_threads!r}, expected an integer >= 1")
+        self.num_envs = int(num_envs)
+        self.envs = [DragonFruitPickEnv(config, render_mode=render_mode) for _ in range(self.num_envs)]
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "autoreset_mode": mode}
+        self.autoreset_mode = mode
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.num_threads = int(num_threads)
+        self._threads = PhysicsThreads(self.num_threads)
+        self._obs = np.zeros((self.num_envs, *self.single_observation_space.shape), np.float32)
+        self._rewards = np.zeros(self.num_envs)
+        self._terminated = np.zeros(self.num_envs, bool)
+        self._truncated = np.zeros(self.num_envs, bool)
+        self._autoreset = np.zeros(self.num_envs, bool)
+        self._was_reset = False
+
+    # -- Gymnasium API ------------------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset the sub-environments (seed: None, an int s for seeds s, s+1, ..., or one per
+        sub-environment). `options` go to each; `options["reset_mask"]` resets only those."""
+        self._check_open()
+        n = self.num_envs
+        seeds = [None] * n if seed is None else [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"{len(seeds)} seeds for {n} sub-environments, expected {n}")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, bool)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(f"reset_mask {mask!r}, expected a boolean array of shape ({n},) with a True")
+        infos: list[dict[str, Any] | None] = [None] * n
+        for i in np.flatnonzero(mask):
+            self._obs[i], infos[i] = self.envs[i].reset(seed=seeds[i], options=options or None)
+        self._terminated[mask] = self._truncated[mask] = self._autoreset[mask] = False
+        self._was_reset = True
+        return self._obs.copy(), _stack_infos(infos)
+
+    def step(self, actions):
+        """Step every sub-environment (NEXT_STEP: one that ended last step is reset instead)."""
+        self._check_open()
+        if not self._was_reset:
+            raise RuntimeError("DragonFruitPickVectorEnv: call reset() before step()")
+        actions = self._check_actions(actions)
+        n = self.num_envs
+        resetting = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
+            i = int(np.flatnonzero(self._autoreset)[0])
+            raise RuntimeError(f"sub-environment {i} ended: reset it (options={{'reset_mask': ...}}) before step()")
+        periods: list[Period | None] = [None] * n
+        for i in np.flatnonzero(~resetting):
+            periods[i] = self.envs[i]._begin_step(actions[i])
+        self._threads.run([(self.envs[i].controller, p) for i, p in enumerate(periods) if p is not None])
+        infos: list[dict[str, Any]] = [{}] * n
+        finals: list[dict[str, Any] | None] = [None] * n
+        for i, env in enumerate(self.envs):
+            if resetting[i]:
+                self._obs[i], infos[i] = env.reset()
+                self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
+                continue
+            obs, r, te, tr, info = env._end_step(periods[i])
+            self._rewards[i], self._terminated[i], self._truncated[i] = r, te, tr
+            if self.autoreset_mode == AutoresetMode.SAME_STEP and (te or tr):
+                finals[i] = {"final_obs": obs, "final_info": info}
+                obs, info = env.reset()
+            self._obs[i], infos[i] = obs, info
+        self._autoreset = self._terminated | self._truncated
+        out = _stack_infos(infos)
+        if any(f is not None for f in finals):
+            out.update(_stack_infos(finals))
+        return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), out
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Every sub-environment's frame (rgb_array)."""
+        if self.render_mode is None:
+            return None
+        return tuple(env.render() for env in self.envs)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Stop the physics threads and close the sub-environments."""
+        self._threads.close()
+        for env in self.envs:
+            env.close()
+
+    # -- helpers ------------------------------------------------------------------------------------
+    def set_mix(self, mix: dict[str, float] | str) -> None:
+        """Change every sub-environment's occlusion mix for its future resets (a curriculum)."""
+        for env in self.envs:
+            env.set_mix(mix)
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError("DragonFruitPickVectorEnv is closed")
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        """All actions checked before any sub-environment moves: shape (num_envs, 6), finite."""
+        a = np.asarray(actions, dtype=float)
+        if a.shape != (self.num_envs, P.N_JOINTS):
+            raise ValueError(f"actions have shape {a.shape}, expected ({self.num_envs}, {P.N_JOINTS})")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i, j = (int(x) for x in np.argwhere(bad)[0])
+            raise ValueError(
+                f"actions[{i}, {j}] (sub-environment {i}, {P.JOINT_NAMES[j]}) is {a[i, j]}, "
+                "expected a finite number in [-1, 1]; no sub-environment was stepped"
+            )
+        return a
