@@ -34,6 +34,8 @@ class Camera:
         self._bias = np.zeros(6)
         self._jac_pinv = np.zeros((6, 6))
         self._frame = np.eye(3)
+        #: the per-step jitter's standard deviations (point, axis twice, roll), before the jitter factor
+        self._std = np.array([config.position_noise] * 3 + [config.axis_noise] * 2 + [config.roll_noise])
 
     def detect(self, layout: Layout) -> np.ndarray:
         """Wing geoms of the branches the camera sees (a ray to the branch centre or either end hits it)."""
@@ -86,9 +88,7 @@ class Camera:
         v = self.config
         err = self._bias.copy()
         if v.jitter > 0:
-            err += (
-                rng.normal(0, 1, 6) * np.array([v.position_noise] * 3 + [v.axis_noise] * 2 + [v.roll_noise]) * v.jitter
-            )
+            err += rng.normal(0, 1, 6) * self._std * v.jitter
         t = self._truth
         R = self._frame
         # axis error as small rotations about the tool x and y axes, roll about the tool axis
@@ -98,7 +98,7 @@ class Camera:
         roll_ref = Rerr @ t.roll_ref
         point = t.point + err[:3]
         dq = self._jac_pinv @ np.concatenate([err[:3], rotvec])
-        q = np.clip(t.q + dq, P.JOINT_LOWER, P.JOINT_UPPER)
+        q = np.minimum(np.maximum(t.q + dq, P.JOINT_LOWER), P.JOINT_UPPER)  # np.clip, cheaper to call
         return Target(point, approach, roll_ref, q)
 
 

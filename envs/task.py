@@ -77,8 +77,12 @@ def joint_target_step(q_cmd: np.ndarray, action: Any, action_step: np.ndarray | 
 
 
 def joint_target(q_cmd: np.ndarray, action: Any, action_step: np.ndarray | Sequence[float]) -> np.ndarray:
-    """The new joint target of joint_target_step (the environment's step, the composer's shield)."""
-    return joint_target_step(q_cmd, action, action_step).q_cmd
+    """The new joint target of joint_target_step (the environment's step, the composer's shield):
+    the same arithmetic without the record (np.minimum of np.maximum is np.clip for finite values,
+    at a fraction of its call cost; this runs every control step)."""
+    a = np.minimum(np.maximum(check_action(action), -1.0), 1.0)
+    raw = q_cmd + a * np.asarray(action_step, dtype=float)
+    return np.minimum(np.maximum(raw, P.JOINT_LOWER), P.JOINT_UPPER)
 
 
 # -- the success test -----------------------------------------------------------------------------------

@@ -90,6 +90,7 @@ class LowerController:
         self._rollout: mj_rollout.Rollout | None = None  # made on first use (one per controller, no threads)
         self._period: Period | None = None  # the rollout's buffers, reused
         self._saved: Period | None = None  # the last period run as a rollout (rewind)
+        self._ticks = np.zeros(0)  # dt * (1 .. n): a period's sample times after its start
         self._last_set: tuple | None = None  # (segment, t_seg, q, qd): the setpoint the last period ended on
 
     # -- state ----------------------------------------------------------------------------------
@@ -138,7 +139,7 @@ class LowerController:
     def command(self, q_target: np.ndarray) -> Segment:
         """Newest wins: drop the queue and re-plan from the moving setpoint to q_target."""
         q0, v0 = self.setpoint()
-        q0 = np.clip(q0, P.JOINT_LOWER, P.JOINT_UPPER)  # sampling round-off at a limit
+        q0 = np.minimum(np.maximum(q0, P.JOINT_LOWER), P.JOINT_UPPER)  # sampling round-off at a limit (clip)
         q_target = np.asarray(q_target, dtype=float)
         ok = q_target.shape == (6,) and (q_target >= P.JOINT_LOWER).all() and (q_target <= P.JOINT_UPPER).all()
         # (NaN fails both comparisons); a bad target gets the checked plan's ValueError naming the joint
@@ -326,7 +327,9 @@ class LowerController:
             return ramp, np.zeros((n, 6))  # the motor's own step mode: no velocity feed-forward
         if self.segment is None:
             return np.broadcast_to(self.hold, (n, 6)), np.zeros((n, 6))
-        q, qd, _ = self.segment.sample(self.t_seg + self.dt * np.arange(1, n + 1), acc=False)
+        if len(self._ticks) != n:
+            self._ticks = self.dt * np.arange(1, n + 1)
+        q, qd, _ = self.segment.sample(self.t_seg + self._ticks, acc=False)
         return q, qd
 
     def _next_setpoint(self) -> tuple[np.ndarray, np.ndarray]:

@@ -137,6 +137,14 @@ def tcp_jacobian(q, *, limits: bool = True) -> np.ndarray:
     return out
 
 
+def cross3(a, b) -> np.ndarray:
+    """np.cross of two 3-vectors, the same products and differences (bit for bit) at a tenth of its
+    call cost: scene sampling and the camera call it thousands of times per reset."""
+    a0, a1, a2 = (float(x) for x in a)
+    b0, b1, b2 = (float(x) for x in b)
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def tool_rotation(approach, roll: float = 0.0) -> np.ndarray:
     """Tool frame whose z axis is `approach` and whose x axis is base +z projected normal to it,
     turned by `roll` [rad] about the approach axis (roll 0 in the zero pose)."""
@@ -148,7 +156,7 @@ def tool_rotation(approach, roll: float = 0.0) -> np.ndarray:
     ref = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
     x = ref - z * (ref @ z)
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
+    y = cross3(z, x)
     c, s = np.cos(roll), np.sin(roll)
     x, y = c * x + s * y, -s * x + c * y
     return np.column_stack([x, y, z])

@@ -35,6 +35,7 @@ checked against the joint range.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -111,12 +112,17 @@ class Segment:
         leaves out qdd (None), which the servo setpoints do not need.
         """
         t = np.asarray(t, dtype=float)
-        scalar = t.ndim == 0
+        q, qd, qdd = _law(*self._as_batch, t.reshape(1, -1), acc)
+        if t.ndim == 0:
+            return q[0, 0], qd[0, 0], qdd[0, 0] if acc else None
+        return q[0], qd[0], qdd[0] if acc else None
+
+    @functools.cached_property
+    def _as_batch(self) -> tuple:
+        """The fields as a batch of one, in _law's order (made once: the controller samples every step)."""
         f = (self.q0, self.v0, self.q1, self.t_acc, self.t_dec, self.a_acc, self.v_cruise, self.a_dec)
         q0, v0, q1, ta, td, aa, vc, ad = (x[None] for x in f)
-        q, qd, qdd = _law(q0, v0, q1, np.array([self.duration]), ta, td, aa, vc, ad, t.reshape(1, -1), acc)
-        q, qd, qdd = (x[0, 0] if scalar else x[0] for x in (q, qd, qdd))
-        return q, qd, qdd if acc else None
+        return q0, v0, q1, np.array([self.duration]), ta, td, aa, vc, ad
 
     def extent(self) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) position of each joint over the whole segment.
@@ -394,7 +400,7 @@ def plan(
             if over.any():
                 j = int(np.flatnonzero(over)[0])
                 raise ValueError(f"v0{_where((j,), n)} = {v0[j]} exceeds v_max: expected |v0| <= {v_max[j]}")
-        v0 = np.clip(v0, -v_max, v_max)
+        v0 = np.minimum(np.maximum(v0, -v_max), v_max)  # np.clip, at a fraction of its call cost
     if v0 is None or not v0.any():
         T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
         v0 = np.zeros(n)

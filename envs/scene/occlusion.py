@@ -81,11 +81,11 @@ def view_fraction(model: mujoco.MjModel, data: mujoco.MjData, camera: np.ndarray
     centre = fruit.cut_point + fruit.axis * (fruit.length / 2 - fruit.embed)
     view = centre - camera
     view /= np.linalg.norm(view)
-    u = np.cross(view, fruit.axis)
+    u = K.cross3(view, fruit.axis)
     if np.linalg.norm(u) < 1e-6:
-        u = np.cross(view, [0.0, 0.0, 1.0])
+        u = K.cross3(view, [0.0, 0.0, 1.0])
     u /= np.linalg.norm(u)
-    v = np.cross(view, u)
+    v = K.cross3(view, u)
     r = 0.8 * fruit.radius
     rim = [centre + r * (np.cos(t) * u + np.sin(t) * v) for t in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
     targets = [centre, *rim, fruit.cut_point + fruit.axis * (fruit.length - fruit.embed) * 0.9, fruit.cut_point]

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from envs.robot import params as P
+from envs.robot.kinematics import cross3
 from envs.robot.model import WORLD_CONAFFINITY, WORLD_CONTYPE, load_model
 
 #: Pool size: one parent branch carrying the fruit plus occluding / background branches.
@@ -19,6 +20,10 @@ WING_THICKNESS = 0.018
 #: Geom groups, so that ray casts can select what they see.
 GROUP_WORLD, GROUP_ARM, GROUP_BRANCH, GROUP_FRUIT = 0, 1, 2, 3
 HIDDEN_POS = np.array([0.0, 0.0, -20.0])
+#: Wing k of a cladode points along _WING_DIR[k] in the branch frame, turned by _WING_QUAT[k] about its axis.
+_WING_PHI = [2 * np.pi * k / WINGS for k in range(WINGS)]
+_WING_DIR = [np.array([np.cos(phi), np.sin(phi), 0.0]) for phi in _WING_PHI]
+_WING_QUAT = [np.array([np.cos(phi / 2), 0, 0, np.sin(phi / 2)]) for phi in _WING_PHI]
 #: Slots of the arm's contact sensor: the contacts with the largest forces of a physics step, each
 #: (count of all arm contacts, normal force, two tangential forces) in N.
 ARM_CONTACT_SLOTS = 4
@@ -69,9 +74,9 @@ def frame_from_z(z: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
     z = z / np.linalg.norm(z)
     x = x_hint - z * (x_hint @ z)
     if np.linalg.norm(x) < 1e-9:
-        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        x = cross3(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
-    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
+    y = cross3(z, x)
     return np.column_stack([x, y, z])
 
 
@@ -181,13 +186,14 @@ class SceneHandles:
                     best = min(best, mujoco.mj_geomDistance(self.model, data, int(ga), int(gb), best, None))
         return best
 
-    def _set_box(self, g: int, half: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
+    def _set_box(self, g: int, half: np.ndarray, rbound: float, pos: np.ndarray, quat: np.ndarray) -> None:
         m = self.model
         m.geom_size[g] = half
         m.geom_pos[g] = pos
         m.geom_quat[g] = quat
-        m.geom_rbound[g] = np.linalg.norm(half)  # compile-time bounds must follow the new size
-        m.geom_aabb[g] = np.concatenate([np.zeros(3), half])
+        m.geom_rbound[g] = rbound  # compile-time bounds must follow the new size
+        m.geom_aabb[g, :3] = 0.0
+        m.geom_aabb[g, 3:] = half
 
     def apply(self, data: mujoco.MjData, layout: Layout) -> None:
         """Move the pool's bodies to `layout` (unused branches are hidden far below the ground)."""
@@ -203,10 +209,10 @@ class SceneHandles:
             data.mocap_pos[mid] = br.start + br.direction * (br.length / 2)
             data.mocap_quat[mid] = mat2quat(R)
             half = np.array([br.wing_width / 2, WING_THICKNESS / 2, br.length / 2])
+            rbound = np.linalg.norm(half)
             for k in range(WINGS):
-                phi = 2 * np.pi * k / WINGS
-                pos = (br.wing_width / 2) * np.array([np.cos(phi), np.sin(phi), 0.0])
-                self._set_box(self.branch_geoms[b, k], half, pos, np.array([np.cos(phi / 2), 0, 0, np.sin(phi / 2)]))
+                pos = (br.wing_width / 2) * _WING_DIR[k]
+                self._set_box(self.branch_geoms[b, k], half, rbound, pos, _WING_QUAT[k])
         f = layout.fruit
         R = frame_from_z(f.axis, f.stem_ref)
         data.mocap_pos[self.fruit_mocap] = f.cut_point

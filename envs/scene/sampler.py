@@ -92,7 +92,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _perp(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    p = np.cross(v, rng.normal(size=3))
+    p = K.cross3(v, rng.normal(size=3))
     return _unit(p)
 
 
