@@ -14,10 +14,14 @@ if not os.environ.get("DISPLAY"):
 import gymnasium as gym  # noqa: E402
 
 ENV_ID = "DragonFruitPick-v0"
+#: Each registered version: (env id, entry point). v1 adds the camera's detections to the observation.
+ENV_IDS = {"v0": ENV_ID, "v1": "DragonFruitPick-v1"}
+_SUFFIX = {"v0": "", "v1": "V1"}
 
-if ENV_ID not in gym.registry:
-    gym.register(
-        id=ENV_ID,
-        entry_point="envs.picking:DragonFruitPickEnv",
-        vector_entry_point="envs.vector:DragonFruitPickVectorEnv",
-    )
+for _version, _id in ENV_IDS.items():
+    if _id not in gym.registry:
+        gym.register(
+            id=_id,
+            entry_point=f"envs.picking:DragonFruitPick{_SUFFIX[_version]}Env",
+            vector_entry_point=f"envs.vector:DragonFruitPick{_SUFFIX[_version]}VectorEnv",
+        )

@@ -10,13 +10,27 @@ import numba
 import numpy as np
 
 from envs.camera import MAX_AGE
+from envs.detections import DETECTION_DIM, DETECTION_LAYOUT, LayoutArrays, detection_features
 from envs.robot import kinematics as K
 from envs.robot import params as P
-from envs.scene.orchard import SceneHandles
+from envs.scene.orchard import Layout, SceneHandles
+from envs.scene.sampler import BASE
 from envs.target import PoseErrors, Target, pose_errors, roll_error_signed
 from envs.task import OBS_BOUND
 
-__all__ = ["OBS_DIM", "OBS_LAYOUT", "Observer", "obs_slice", "PoseErrors", "Target", "pose_errors", "roll_error_signed"]
+__all__ = [
+    "LAYOUTS",
+    "OBS_DIM",
+    "OBS_DIM_V1",
+    "OBS_LAYOUT",
+    "OBS_LAYOUT_V1",
+    "Observer",
+    "PoseErrors",
+    "Target",
+    "obs_slice",
+    "pose_errors",
+    "roll_error_signed",
+]
 
 #: Arm geoms whose clearance to the nearest seen branch is observed (link 3 to the cutter).
 CLEARANCE_GEOMS = ("link3", "upper_arm", "forearm", "motor6", "bucket")
@@ -81,26 +95,39 @@ def _lower_bounds(geom_xpos, geom_xmat, geom_size, links, rbound, boxes, margin)
     return out
 
 
-def obs_slice(name: str) -> slice:
-    """Indices of the named part of the observation (OBS_LAYOUT)."""
+def obs_slice(name: str, layout: tuple = OBS_LAYOUT) -> slice:
+    """Indices of the named part of an observation layout (OBS_LAYOUT, or OBS_LAYOUT_V1)."""
     start = 0
-    for part, size, *_ in OBS_LAYOUT:
+    for part, size, *_ in layout:
         if part == name:
             return slice(start, start + size)
         start += size
-    raise ValueError(f"no observation part {name!r}, expected one of {[n for n, *_ in OBS_LAYOUT]}")
+    raise ValueError(f"no observation part {name!r}, expected one of {[n for n, *_ in layout]}")
+
+
+#: DragonFruitPick-v1's observation: v0's, then the camera's detections (envs.detections).
+OBS_LAYOUT_V1 = OBS_LAYOUT + DETECTION_LAYOUT
+OBS_DIM_V1 = OBS_DIM + DETECTION_DIM
+#: The observation layout of each environment version.
+LAYOUTS = {"v0": OBS_LAYOUT, "v1": OBS_LAYOUT_V1}
 
 
 class Observer:
-    """Builds observations against a compiled scene model whose qpos holds the arm's state."""
+    """Builds observations against a compiled scene model whose qpos holds the arm's state.
+    `version` "v1" appends the camera's detections (the fruit and the nearest cladodes)."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles):
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, version: str = "v0"):
+        if version not in LAYOUTS:
+            raise ValueError(f"observation version {version!r}, expected one of {sorted(LAYOUTS)}")
+        self.version, self.layout = version, LAYOUTS[version]
+        self.dim = sum(size for _, size, *_ in self.layout)
         self.model, self.data, self.handles = model, data, handles
         self.clear_geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in CLEARANCE_GEOMS])
         self._rbound = model.geom_rbound[self.clear_geoms].copy()
         self._fromto = np.zeros(6)
         self._clear_scale = np.tile([1 / CLEARANCE_MAX, 1, 1, 1], len(self.clear_geoms))
-        self._buf = np.empty(OBS_DIM)
+        self._buf = np.empty(self.dim)
+        self._arrays: LayoutArrays | None = None
 
     def clearances(self, visible: np.ndarray) -> np.ndarray:
         """Per arm link: distance to the nearest seen branch (capped) and the unit direction to it.
@@ -140,9 +167,11 @@ class Observer:
         visible: np.ndarray,
         time_left: float,
         g: np.ndarray | None = None,
+        seen: Layout | None = None,
     ) -> np.ndarray:
-        """The observation vector (OBS_LAYOUT; float32, clipped to +-OBS_BOUND); geom poses must be current for q.
-        `g` is the TCP pose at q if the caller has it already."""
+        """The observation vector (self.layout; float32, clipped to +-OBS_BOUND); geom poses must be current
+        for q. `g` is the TCP pose at q if the caller has it already; `seen` is the scene as the camera
+        reports it (the fruit and the detected cladodes), which v1 needs."""
         g = K.fk_unchecked(q) if g is None else g
         roll = roll_error_signed(g, cam.roll_ref)
         o = self._buf  # OBS_LAYOUT, part by part
@@ -155,4 +184,12 @@ class Observer:
         o[30:34] = (np.sin(4 * roll), np.cos(4 * roll), cam_valid, min(cam_age, MAX_AGE) / MAX_AGE)
         np.multiply(self.clearances(visible), self._clear_scale, out=o[34:54])
         o[54] = time_left
+        if self.version == "v1":
+            if seen is None:
+                raise ValueError("a v1 observation needs `seen`, the layout the camera reports")
+            if self._arrays is None or self._arrays.layout is not seen:
+                self._arrays = LayoutArrays(seen)
+            tcp = g[:3, 3]
+            arm = np.vstack([self.data.geom_xpos[self.clear_geoms] - BASE, tcp])
+            detection_features(self._arrays, arm, tcp, o[OBS_DIM:])
         return np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32)

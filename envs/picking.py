@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from envs.config import PickConfig
-from envs.observation import OBS_DIM, Observer, PoseErrors, Target, pose_errors
+from envs.observation import Observer, PoseErrors, Target, pose_errors
 from envs.robot import kinematics as K
 from envs.scene.orchard import Layout
 from envs.scene.sampler import BASE, Scene
@@ -102,7 +102,7 @@ class DragonFruitPickEnv(gym.Env):
 
     `Box(-10, 10, (55,), float32)` (envs.task.OBS_BOUND; values are clipped to it).
 
-    Only what the real robot knows; envs.observation.OBS_LAYOUT, `obs_slice(name)` gives the indices.
+    Only what the real robot knows; envs.observation.OBS_LAYOUT, `obs_slice(name, OBS_LAYOUT)` gives the indices.
 
     | Num | Name | Observation | Unit | Scaling |
     |---|---|---|---|---|
@@ -227,9 +227,12 @@ class DragonFruitPickEnv(gym.Env):
     ## Version History
 
     * v0: first version: the observation of OBS_LAYOUT, the rewards and the success test above.
+    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); actions, rewards, success test and episodes as v0's.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    #: The observation's version (envs.observation.LAYOUTS): what a policy file records it was trained on.
+    version = "v0"
 
     def __init__(self, config: PickConfig | dict | None = None, render_mode: str | None = None):
         if config is None:
@@ -252,15 +255,16 @@ class DragonFruitPickEnv(gym.Env):
         )
         self.n_sub = int(round(self.config.control_dt / self.config.physics_dt))
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
-        self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (OBS_DIM,), np.float32)
         self._step_size = np.asarray(self.config.action_step)
-        self.observer = Observer(self.model, self.data, self.handles)
+        self.observer = Observer(self.model, self.data, self.handles, self.version)
+        self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.observer.dim,), np.float32)
         self._renderer = None
         self._viewer = None
         self._cam_view: mujoco.MjvCamera | None = None
         self._vis: mujoco.MjvOption | None = None
         # episode state: set by reset(); the public views of it raise until then
         self._episode: Episode | None = None
+        self._seen: Layout | None = None  # v1: the episode's seen layout, made once per reset
         self._q_cmd = np.zeros(6)
         self._steps = 0
         self._energy = 0.0
@@ -280,6 +284,7 @@ class DragonFruitPickEnv(gym.Env):
         none/partial/heavy), `detect_all` (every branch counts as detected: an oracle camera)."""
         super().reset(seed=seed)
         self._episode = self.world.reset(self.np_random, options)
+        self._seen = self._episode.seen_layout() if self.version != "v0" else None
         self._q_cmd = self._episode.scene.q_start.copy()
         self._steps = 0
         self._energy = 0.0
@@ -455,8 +460,9 @@ class DragonFruitPickEnv(gym.Env):
         mujoco.mj_kinematics(self.model, self.data)  # geom poses at the current q (mj_step leaves them one step old)
         time_left = 1.0 - self._steps / self.config.max_steps
         return self.observer.build(
-            c.q, c.qd, self._q_cmd, cam.report, cam.valid, cam.age, self._episode.visible, time_left, g=self._tcp()
-        )
+            c.q, c.qd, self._q_cmd, cam.report, cam.valid, cam.age, self._episode.visible, time_left, g=self._tcp(),
+            seen=self._seen,
+        )  # fmt: skip
 
     def privileged_observation(self) -> np.ndarray:
         """State a real robot cannot know, for an asymmetric critic: true target and all branches."""
@@ -527,3 +533,164 @@ class DragonFruitPickEnv(gym.Env):
         if self._viewer is not None:
             self._viewer.close()
             self._viewer = None
+
+
+class DragonFruitPickV1Env(DragonFruitPickEnv):
+    """DragonFruitPick-v1: reach the fruit's V-cut pose past randomized occluding branches.
+
+    ## Action Space
+
+    `Box(-1, 1, (6,), float32)`: a step of the joint target per control period (`control_dt` = 0.1 s).
+    envs.task.joint_target: q_cmd = clip(q_cmd + clip(a, -1, 1) * action_step,
+    joint range). Values outside [-1, 1] are clipped; a non-finite value is a ValueError naming the joint.
+    The lower controller runs to q_cmd with the trapezoid motion law.
+
+    | Num | Joint target step of | Min | Max | Step at 1 (`action_step`) | Joint range |
+    |---|---|---|---|---|---|
+    | 0 | J1 base yaw (z) | -1 | 1 | 0.1 rad | -3.142 .. 3.142 rad |
+    | 1 | J2 lift (prismatic, z) | -1 | 1 | 0.03 m | 0.07 .. 0.65 m |
+    | 2 | J3 roll of the arm | -1 | 1 | 0.1 rad | -3.142 .. 3.142 rad |
+    | 3 | J4 shoulder pitch | -1 | 1 | 0.1 rad | -1.571 .. 1.571 rad |
+    | 4 | J5 elbow pitch | -1 | 1 | 0.1 rad | -2.513 .. 2.513 rad |
+    | 5 | J6 cutter roll (tool axis) | -1 | 1 | 0.1 rad | -3.142 .. 3.142 rad |
+
+    ## Observation Space
+
+    `Box(-10, 10, (171,), float32)` (envs.task.OBS_BOUND; values are clipped to it).
+
+    Only what the real robot knows; envs.observation.OBS_LAYOUT_V1, `obs_slice(name, OBS_LAYOUT_V1)` gives the indices.
+
+    | Num | Name | Observation | Unit | Scaling |
+    |---|---|---|---|---|
+    | 0-5 | `q` | joint positions J1-J6 (motor feedback) | rad (J2: m) | - |
+    | 6-11 | `qd` | joint velocities J1-J6 (motor feedback) | rad/s (J2: m/s) | / V_MAX of the joint |
+    | 12-17 | `target_lead` | joint target minus joint position, q_cmd - q | rad (J2: m) | - |
+    | 18-23 | `goal_error` | the camera's IK joint goal minus q | rad (J2: m) | - |
+    | 24-26 | `point_error` | the camera's cut point minus the TCP position (x, y, z, base frame) | m | - |
+    | 27-29 | `axis_error` | the camera's approach axis minus the tool axis (x, y, z) | unit vector | - |
+    | 30-31 | `roll` | sin, cos of 4x the signed roll error to the camera's stem direction | - | 4x: the claws' 90 deg symmetry |
+    | 32-33 | `camera` | camera flags: this step's frame had a detection (1/0), age of the report | -, steps | age: min(age, 10) / 10 |
+    | 34-37 | `clearance_link3` | link3: distance to the nearest seen branch, unit direction to it (x, y, z) | m, - | distance / 0.3 m, capped at 1 |
+    | 38-41 | `clearance_upper_arm` | upper_arm: distance to the nearest seen branch, unit direction to it (x, y, z) | m, - | distance / 0.3 m, capped at 1 |
+    | 42-45 | `clearance_forearm` | forearm: distance to the nearest seen branch, unit direction to it (x, y, z) | m, - | distance / 0.3 m, capped at 1 |
+    | 46-49 | `clearance_motor6` | motor6: distance to the nearest seen branch, unit direction to it (x, y, z) | m, - | distance / 0.3 m, capped at 1 |
+    | 50-53 | `clearance_bucket` | bucket: distance to the nearest seen branch, unit direction to it (x, y, z) | m, - | distance / 0.3 m, capped at 1 |
+    | 54 | `time_left` | 1 - steps / max_steps | - | - |
+    | 55-62 | `fruit` | the fruit body (an obstacle too): its centre minus the TCP (x, y, z), its axis from base to tip (unit x, y, z), radius, length | m, -, m, m | - |
+    | 63-80 | `branch0` | the nearest detected cladode to the arm (distance from its centre line to the link centres and the TCP): present (1/0), start and end of its centre line minus the TCP (2 x 3), start and end in the base frame (2 x 3), its first wing's direction (unit x, y, z), wing width, wing thickness; zeros when absent | -, m, m, -, m, m | - |
+    | 81-98 | `branch1` | the 2th nearest detected cladode to the arm (distance from its centre line to the link centres and the TCP): present (1/0), start and end of its centre line minus the TCP (2 x 3), start and end in the base frame (2 x 3), its first wing's direction (unit x, y, z), wing width, wing thickness; zeros when absent | -, m, m, -, m, m | - |
+    | 99-116 | `branch2` | the 3th nearest detected cladode to the arm (distance from its centre line to the link centres and the TCP): present (1/0), start and end of its centre line minus the TCP (2 x 3), start and end in the base frame (2 x 3), its first wing's direction (unit x, y, z), wing width, wing thickness; zeros when absent | -, m, m, -, m, m | - |
+    | 117-134 | `branch3` | the 4th nearest detected cladode to the arm (distance from its centre line to the link centres and the TCP): present (1/0), start and end of its centre line minus the TCP (2 x 3), start and end in the base frame (2 x 3), its first wing's direction (unit x, y, z), wing width, wing thickness; zeros when absent | -, m, m, -, m, m | - |
+    | 135-152 | `branch4` | the 5th nearest detected cladode to the arm (distance from its centre line to the link centres and the TCP): present (1/0), start and end of its centre line minus the TCP (2 x 3), start and end in the base frame (2 x 3), its first wing's direction (unit x, y, z), wing width, wing thickness; zeros when absent | -, m, m, -, m, m | - |
+    | 153-170 | `branch5` | the 6th nearest detected cladode to the arm (distance from its centre line to the link centres and the TCP): present (1/0), start and end of its centre line minus the TCP (2 x 3), start and end in the base frame (2 x 3), its first wing's direction (unit x, y, z), wing width, wing thickness; zeros when absent | -, m, m, -, m, m | - |
+
+    ## Rewards
+
+    The reward is the plain sum of the terms (`info['reward_terms']`); weights are `RewardConfig` fields.
+
+    | Term | Weight (default) | Paid |
+    |---|---|---|
+    | `progress` | `reward.progress` = 5 | every step: the weight times the change of the progress potential (potential_* weights) |
+    | `collision` | `reward.collision` = -0.5 | each step with any arm contact |
+    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode) |
+    | `energy` | `reward.energy` = -0.01 | every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt |
+    | `success` | `reward.success` = 10 | the step that reaches the cut pose |
+    | `time` | `reward.time` = -0.01 | every step |
+
+    Progress potential: phi = -(potential_position * position error [m] + potential_axis * axis error [rad]
+    + potential_roll * roll error [rad] + potential_joint * |(q - q_goal) * JOINT_WEIGHT|), JOINT_WEIGHT = (1, 2, 1, 1, 1, 0.3),
+    defaults 2 / 0.3 / 0.3 / 0.5, against the true cut pose and its IK joints.
+
+    ## Episode End
+
+    ### Termination
+
+    Success (envs.task.is_success, checked after each control period): the TCP within `position_tolerance`,
+    `axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a
+    hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).
+
+    ### Truncation
+
+    After `max_steps` = 150 steps (15 s) without termination.
+
+    ## Info
+
+    reset() and step() return the same keys.
+
+    | Key | Type | Meaning |
+    |---|---|---|
+    | `is_success` | bool | this step reached the cut pose (the success test, envs.task.is_success) |
+    | `occlusion` | float | occlusion level of the scene in [0, 1] |
+    | `occlusion_view` | float | its part from the camera's view of the fruit |
+    | `occlusion_path` | float | its part from branches on the approach corridor |
+    | `occlusion_bucket` | str | none, partial or heavy |
+    | `collision` | bool | any arm contact during this step |
+    | `hard_collision` | bool | a contact harder than hard_contact_force during this step |
+    | `position_error` | float | m, TCP to the true cut point |
+    | `axis_error` | float | rad, tool axis to the fruit axis |
+    | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |
+    | `energy` | float | J, motor work since reset |
+    | `peak_torque` | ndarray (6,) | N m, largest abs torque per joint since reset |
+    | `contact_steps` | int | steps with any arm contact since reset |
+    | `contact_unseen` | bool | the arm touched a branch the camera did not detect, since reset |
+    | `camera_valid` | bool | this step's camera frame had a detection |
+    | `stem_hidden` | bool | the stem is hidden this episode (the camera guesses its direction) |
+    | `reward_terms` | dict | this step's reward terms (REWARD_TERMS); empty after reset |
+    | `time` | float | s since reset |
+
+    ## Arguments
+
+    `DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from
+    YAML); unknown fields and values out of range are ValueErrors naming the field. Angles in rad, lengths in m, times in s.
+
+    | Field | Default | Meaning |
+    |---|---|---|
+    | `control_dt` | `0.1` | s per step() (one policy action) |
+    | `physics_dt` | `0.004` | s; 25 substeps per control step: stable with these servos, 1.7x faster than 2 ms |
+    | `max_steps` | `150` | control steps per episode; 15 s: room for a detour around branches |
+    | `action_step` | `(0.1, 0.03, 0.1, 0.1, 0.1, 0.1)` | largest change of the joint target per control step (rad, J2 in m); actions in [-1, 1] scale it, values outside are clipped. |
+    | `mix` | `'default'` | occlusion mix of the sampled scenes: a name in envs.scene.sampler.MIXES or weights per bucket (none / partial / heavy) that sum to 1 |
+    | `position_tolerance` | `0.015` | m: TCP to cut point |
+    | `axis_tolerance` | `15 * DEG = 0.261799` | rad: tool axis to fruit axis |
+    | `roll_tolerance` | `20 * DEG = 0.349066` | rad: claws to stem, modulo the claws' 90 deg symmetry |
+    | `hard_contact_force` | `40` | N: a contact pushing harder than this damages the branch |
+    | `vision` | `VisionConfig()` | the camera model (VisionConfig) |
+    | `reward` | `RewardConfig()` | reward weights (RewardConfig) |
+    | `vision.position_noise` | `0.003` | m, std of the per-episode bias of the cut point |
+    | `vision.axis_noise` | `2.0 * DEG = 0.0349066` | rad, std of the fruit-axis error |
+    | `vision.roll_noise` | `3.0 * DEG = 0.0523599` | rad, std of the stem-direction (roll) error |
+    | `vision.jitter` | `0.3` | per-step jitter as a fraction of the bias std |
+    | `vision.dropout` | `0.05` | probability a control step has no detection (last one is held) |
+    | `vision.stem_hidden` | `0` | probability that the stem is hidden for the episode and its direction is unknown (the paper's 11.25 % failure cause); 0 by default so that success measures reaching. |
+    | `vision.dropout_occlusion_gain` | `2` | how much an occluded view raises the dropout probability: p = min(dropout_max, dropout * (1 + dropout_occlusion_gain * occlusion.view)) |
+    | `vision.dropout_max` | `0.95` | cap of the per-step dropout probability |
+    | `reward.progress` | `5` | times the change of the progress potential |
+    | `reward.collision` | `-0.5` | per control step with any arm-branch contact |
+    | `reward.hard_collision` | `-5` | once, when a hard collision ends the episode |
+    | `reward.energy` | `-0.01` | per joule of motor work |
+    | `reward.success` | `10` | once, on the step that reaches the cut pose |
+    | `reward.time` | `-0.01` | per control step |
+    | `reward.potential_position` | `2` | per m of TCP to cut point |
+    | `reward.potential_axis` | `0.3` | per rad of tool axis to fruit axis |
+    | `reward.potential_roll` | `0.3` | per rad of claw roll to the stem |
+    | `reward.potential_joint` | `0.5` | per unit of weighted joint distance to the true IK goal |
+
+    ## Reset Options
+
+    `reset(seed=..., options={...})`; an unknown key is a ValueError. envs.task.World.reset draws the episode.
+
+    | Key | Type | Meaning |
+    |---|---|---|
+    | `scene` | Scene | replay this scene (envs.scene.sampler.Scene) instead of sampling one |
+    | `bucket` | str | sample a scene of this occlusion bucket: none, partial or heavy |
+    | `detect_all` | bool | every branch counts as detected: an oracle camera, for failure analysis |
+
+    Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() is a RuntimeError.
+
+    ## Version History
+
+    * v0: first version: the observation of OBS_LAYOUT, the rewards and the success test above.
+    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); actions, rewards, success test and episodes as v0's.
+    """
+
+    version = "v1"

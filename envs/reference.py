@@ -1,10 +1,11 @@
 """The environment's reference, generated from the code: observation (OBS_LAYOUT), action, reward
 terms and weights, episode end, info keys, every config field with its default and comment, reset
-options and the version history. It is DragonFruitPickEnv's class docstring and docs/env.md;
-tests/envs/test_reference.py fails when either drifts from what this generates.
+options and the version history. Per version: DragonFruitPickEnv's class docstring and docs/env.md
+(v0), DragonFruitPickV1Env's and docs/env_v1.md (v1); tests/envs/test_reference.py fails when any
+drifts from what this generates.
 
-    python -m envs.reference --write     rewrite docs/env.md and the class docstring
-    python -m envs.reference --check     exit 1 if either differs
+    python -m envs.reference --write     rewrite the documents and the class docstrings
+    python -m envs.reference --check     exit 1 if any differs
 """
 
 from __future__ import annotations
@@ -19,17 +20,28 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import ENV_ID
+from envs import ENV_IDS
 from envs.config import DEG, PickConfig, RewardConfig, VisionConfig
-from envs.observation import OBS_DIM, OBS_LAYOUT
+from envs.detections import N_NEAREST
+from envs.observation import LAYOUTS
 from envs.picking import INFO_KEYS, JOINT_WEIGHT, REWARD_TERMS
 from envs.robot import params as P
 from envs.task import OBS_BOUND, RESET_OPTIONS
 
 ROOT = Path(__file__).resolve().parent.parent
-DOC_PATH = ROOT / "docs" / "env.md"
+DOC_PATHS = {"v0": ROOT / "docs" / "env.md", "v1": ROOT / "docs" / "env_v1.md"}
+DOC_PATH = DOC_PATHS["v0"]
 ENV_SOURCE = Path(__file__).resolve().parent / "picking.py"
-SUMMARY = f"{ENV_ID}: reach the fruit's V-cut pose past randomized occluding branches."
+CLASSES = {"v0": "DragonFruitPickEnv", "v1": "DragonFruitPickV1Env"}
+_BASES = {"v0": "gym.Env", "v1": "DragonFruitPickEnv"}
+
+
+def summary(version: str = "v0") -> str:
+    """The reference's first line for an env version."""
+    return f"{ENV_IDS[version]}: reach the fruit's V-cut pose past randomized occluding branches."
+
+
+SUMMARY = summary()
 #: The joints in the paper's order (DESIGN.md, The robot).
 JOINTS = (
     "base yaw (z)",
@@ -40,7 +52,14 @@ JOINTS = (
     "cutter roll (tool axis)",
 )
 #: (version, what changed)
-VERSIONS = (("v0", "first version: the observation of OBS_LAYOUT, the rewards and the success test above."),)
+VERSIONS = (
+    ("v0", "first version: the observation of OBS_LAYOUT, the rewards and the success test above."),
+    (
+        "v1",
+        f"v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the {N_NEAREST} detected cladodes "
+        "nearest to the arm as geometry (envs.detections); actions, rewards, success test and episodes as v0's.",
+    ),
+)
 _FIELD = re.compile(r"^    (\w+): [^=]+?=\s*(.+?)(?:\s+#\s*(.*))?$")
 
 
@@ -95,10 +114,13 @@ def _config_rows(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
     return rows
 
 
-def reference() -> str:
-    """The reference text: the class docstring of DragonFruitPickEnv, and docs/env.md's body."""
+def reference(version: str = "v0") -> str:
+    """The reference text of an env version: its class docstring, and its document's body."""
     cfg, w = PickConfig(), RewardConfig()
-    L = [SUMMARY, ""]
+    layout = LAYOUTS[version]
+    obs_dim = sum(size for _, size, *_ in layout)
+    layout_name = "OBS_LAYOUT" if version == "v0" else "OBS_LAYOUT_V1"
+    L = [summary(version), ""]
     L += ["## Action Space", ""]
     L += [
         f"`Box(-1, 1, ({P.N_JOINTS},), float32)`: a step of the joint target per control period "
@@ -125,12 +147,16 @@ def reference() -> str:
     L += [
         "## Observation Space",
         "",
-        f"`Box(-{OBS_BOUND:g}, {OBS_BOUND:g}, ({OBS_DIM},), float32)` (envs.task.OBS_BOUND; values are clipped to it).",
+        f"`Box(-{OBS_BOUND:g}, {OBS_BOUND:g}, ({obs_dim},), float32)` (envs.task.OBS_BOUND; values are clipped to it).",
         "",
     ]
-    L += ["Only what the real robot knows; envs.observation.OBS_LAYOUT, `obs_slice(name)` gives the indices.", ""]
+    L += [
+        f"Only what the real robot knows; envs.observation.{layout_name}, `obs_slice(name, {layout_name})` gives "
+        "the indices.",
+        "",
+    ]
     rows, i = [], 0
-    for name, size, meaning, unit, scaling in OBS_LAYOUT:
+    for name, size, meaning, unit, scaling in layout:
         rows.append((f"{i}" if size == 1 else f"{i}-{i + size - 1}", f"`{name}`", meaning, unit, scaling))
         i += size
     L += _table(("Num", "Name", "Observation", "Unit", "Scaling"), rows) + [""]
@@ -191,16 +217,16 @@ def reference() -> str:
     return "\n".join(L)
 
 
-def markdown() -> str:
-    """docs/env.md: a title and the reference."""
+def markdown(version: str = "v0") -> str:
+    """The version's document (docs/env.md for v0): a title and the reference."""
     head = [
-        f"# {ENV_ID}",
+        f"# {ENV_IDS[version]}",
         "",
         "<!-- generated by `python -m envs.reference --write` from the code; "
         "tests/envs/test_reference.py checks it -->",
         "",
     ]
-    return "\n".join(head) + "\n" + reference().split("\n", 2)[2] + "\n"
+    return "\n".join(head) + "\n" + reference(version).split("\n", 2)[2] + "\n"
 
 
 def docstring_source(text: str) -> str:
@@ -211,44 +237,52 @@ def docstring_source(text: str) -> str:
     return f'    """{text.split(chr(10))[0]}\n{body}\n    """'
 
 
-_DOCSTRING = re.compile(r'(class DragonFruitPickEnv\(gym\.Env\):\n)    """.*?"""', re.S)
+def _docstring_re(version: str) -> re.Pattern:
+    return re.compile(rf'(class {CLASSES[version]}\({re.escape(_BASES[version])}\):\n)    """.*?"""', re.S)
 
 
-def write_docstring(path: Path = ENV_SOURCE) -> bool:
-    """Rewrite DragonFruitPickEnv's class docstring in place; True if it changed."""
+def write_docstring(path: Path = ENV_SOURCE, version: str = "v0") -> bool:
+    """Rewrite the version's class docstring in place; True if it changed."""
     src = path.read_text()
-    new, n = _DOCSTRING.subn(lambda m: m.group(1) + docstring_source(reference()), src)
+    new, n = _docstring_re(version).subn(lambda m: m.group(1) + docstring_source(reference(version)), src)
     if n != 1:
-        raise ValueError(f"{path}: found {n} DragonFruitPickEnv class docstrings, expected 1")
+        raise ValueError(f"{path}: found {n} {CLASSES[version]} class docstrings, expected 1")
     if new != src:
         path.write_text(new)
     return new != src
 
 
+def stale() -> list[str]:
+    """The documents and class docstrings that differ from what this generates."""
+    from envs import picking
+
+    out = []
+    for version, path in DOC_PATHS.items():
+        if not path.exists() or path.read_text() != markdown(version):
+            out.append(str(path))
+        if inspect.cleandoc(getattr(picking, CLASSES[version]).__doc__ or "") != reference(version):
+            out.append(f"{ENV_SOURCE} ({CLASSES[version]} docstring)")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    """CLI: --write rewrites docs/env.md and the docstring, --check compares, --out writes the Markdown there."""
+    """CLI: --write rewrites the documents and docstrings, --check compares, --out writes v0's Markdown there."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, help="write the Markdown reference to this file")
+    ap.add_argument("--out", type=Path, help="write v0's Markdown reference to this file")
+    ap.add_argument("--write", action="store_true", help="rewrite docs/env.md, docs/env_v1.md and the class docstrings")
     ap.add_argument(
-        "--write", action="store_true", help=f"rewrite {DOC_PATH.relative_to(ROOT)} and the class docstring"
-    )
-    ap.add_argument(
-        "--check", action="store_true", help="exit 1 if docs/env.md or the class docstring differ from the code"
+        "--check", action="store_true", help="exit 1 if a document or class docstring differs from the code"
     )
     args = ap.parse_args(argv)
     if args.check:
-        from envs.picking import DragonFruitPickEnv
-
-        stale = [str(DOC_PATH)] if not DOC_PATH.exists() or DOC_PATH.read_text() != markdown() else []
-        if inspect.cleandoc(DragonFruitPickEnv.__doc__ or "") != reference():
-            stale.append(f"{ENV_SOURCE} (DragonFruitPickEnv docstring)")
-        for s in stale:
+        for s in stale():
             print(f"stale: {s} (run python -m envs.reference --write)")
-        return 1 if stale else 0
+        return 1 if stale() else 0
     if args.write:
-        DOC_PATH.write_text(markdown())
-        changed = write_docstring()
-        print(f"wrote {DOC_PATH}" + (f"; rewrote the docstring in {ENV_SOURCE}" if changed else ""))
+        for version, path in DOC_PATHS.items():
+            path.write_text(markdown(version))
+            changed = write_docstring(version=version)
+            print(f"wrote {path}" + (f"; rewrote the {CLASSES[version]} docstring in {ENV_SOURCE}" if changed else ""))
     if args.out:
         args.out.write_text(markdown())
         print(f"wrote {args.out}")

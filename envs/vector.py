@@ -20,7 +20,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from envs.config import PickConfig
-from envs.picking import DragonFruitPickEnv
+from envs.picking import DragonFruitPickEnv, DragonFruitPickV1Env
 from envs.robot import params as P
 from envs.robot.controller import LowerController, Period
 
@@ -123,6 +123,8 @@ class DragonFruitPickVectorEnv(VectorEnv):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    #: the sub-environments' class (its version)
+    env_class: type[DragonFruitPickEnv] = DragonFruitPickEnv
 
     def __init__(
         self,
@@ -145,7 +147,7 @@ class DragonFruitPickVectorEnv(VectorEnv):
         if not isinstance(num_threads, (int, np.integer)) or isinstance(num_threads, bool) or num_threads < 1:
             raise ValueError(f"num_threads = {num_threads!r}, expected an integer >= 1")
         self.num_envs = int(num_envs)
-        self.envs = [DragonFruitPickEnv(config, render_mode=render_mode) for _ in range(self.num_envs)]
+        self.envs = [self.env_class(config, render_mode=render_mode) for _ in range(self.num_envs)]
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
@@ -255,3 +257,9 @@ class DragonFruitPickVectorEnv(VectorEnv):
                 "expected a finite number in [-1, 1]; no sub-environment was stepped"
             )
         return a
+
+
+class DragonFruitPickV1VectorEnv(DragonFruitPickVectorEnv):
+    """DragonFruitPick-v1 batched: DragonFruitPickVectorEnv over DragonFruitPickV1Env."""
+
+    env_class = DragonFruitPickV1Env

@@ -93,6 +93,9 @@ def measure(steps: int = 2000) -> dict[str, float]:
         out[f"{name}_mj_step_us"] = raw * 1e6
         out[f"{name}_substeps"] = substeps
         out[f"{name}_ratio"] = step / (raw * substeps)
+    v1 = gym.make("DragonFruitPick-v1")
+    out["v1_steps_per_s"] = 1.0 / _best(lambda: _env_step_time(v1, steps))
+    out["v1_time_over_v0"] = out["ours_steps_per_s"] / out["v1_steps_per_s"]
     out.update(_breakdown(ours.unwrapped, steps))
     n = 300
     t = time.perf_counter()
@@ -130,6 +133,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(
             f"  goal (issue 14): >= 4500 steps/s ({r['ours_steps_per_s'] / 4500:.2f} of it), "
             f"within 1.5 x physics (now {r['ours_ratio']:.2f} x)"
+        )
+        print(
+            f"  v1 (the camera's detections in the observation): {r['v1_steps_per_s']:.0f} steps/s, "
+            f"a step {r['v1_time_over_v0']:.2f} x v0's (issue 15's goal: within 1.3 x)"
         )
         print(
             f"  one step, {r['ours_step_us']:.0f} us: rollout (C) {r['ours_rollout_us']:.0f}, "

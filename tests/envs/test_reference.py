@@ -23,7 +23,19 @@ def test_class_docstring_is_the_reference():
     assert inspect.cleandoc(DragonFruitPickEnv.__doc__) == R.reference(), (
         "stale docstring: python -m envs.reference --write"
     )
-    assert R.main(["--check"]) == 0
+    assert R.stale() == [] and R.main(["--check"]) == 0
+
+
+def test_v1_reference_documents_its_observation():
+    from envs.detections import N_NEAREST
+    from envs.observation import OBS_DIM_V1, OBS_LAYOUT_V1
+    from envs.picking import DragonFruitPickV1Env
+
+    text = R.reference("v1")
+    assert inspect.cleandoc(DragonFruitPickV1Env.__doc__) == text
+    assert R.DOC_PATHS["v1"].read_text() == R.markdown("v1")
+    assert f"({OBS_DIM_V1},), float32" in text and "| 55-62 | `fruit` |" in text
+    assert f"| `branch{N_NEAREST - 1}` |" in text and len(OBS_LAYOUT_V1) == len(OBS_LAYOUT) + 1 + N_NEAREST
 
 
 def test_every_config_field_is_in_the_reference_with_its_default():
