@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from envs import ENV_IDS
+from envs.observation import LAYOUTS
 from policies.base import RobotView
 
 FORMAT = "dragonpick-policy/1"
@@ -107,6 +109,27 @@ def _read(path: Path) -> tuple[dict[str, Any], MLP]:
     return meta, mlp
 
 
+def layout_meta(version: str) -> list[list]:
+    """The header's record of an observation layout: [name, size] per part (envs.observation.LAYOUTS)."""
+    return [[name, size] for name, size, *_ in LAYOUTS[version]]
+
+
+def _env_of(path: Path, meta: dict[str, Any]) -> tuple[str, str, int]:
+    """(env id, version, observation length) a policy file was trained on; files from before the
+    header recorded them were trained on DragonFruitPick-v0."""
+    env_id = meta.get("env_id", ENV_IDS["v0"])
+    version = next((v for v, i in ENV_IDS.items() if i == env_id), None)
+    if version is None:
+        raise PolicyFileError(f"{path}: trained on {env_id!r}, expected one of {list(ENV_IDS.values())}")
+    layout = meta.get("obs_layout")
+    if layout is not None and layout != layout_meta(version):
+        raise PolicyFileError(
+            f"{path}: its observation layout is not {env_id}'s in this code "
+            f"({len(layout)} parts, expected {len(LAYOUTS[version])}): retrain it, or use the code it was trained with"
+        )
+    return env_id, version, sum(size for _, size, *_ in LAYOUTS[version])
+
+
 class LearnedPolicy:
     """A trained policy; `kind` "direct" maps observations to actions, "residual" corrects the
     RRT-Connect follower (policies.residual)."""
@@ -116,6 +139,7 @@ class LearnedPolicy:
         self.meta, self.mlp = _read(self.path)
         self.name = self.meta.get("name", self.path.stem)
         self.kind = self.meta.get("kind", "direct")
+        self.env_id, self.env_version, self.obs_dim = _env_of(self.path, self.meta)
         self.composer = None
         if self.kind == "residual":
             from policies.residual import ResidualComposer, ResidualSpec
@@ -134,13 +158,25 @@ class LearnedPolicy:
             self.composer.planner.set_episode_seed(seed)
 
     def reset(self, view: RobotView) -> None:
-        """Plan the residual's path for the new detection (a direct policy keeps no state)."""
+        """Plan the residual's path for the new detection (a direct policy keeps no state).
+        PolicyFileError if `view` is an environment of another version than the policy's."""
+        version = getattr(view, "version", None)
+        if version is not None and version != self.env_version:
+            raise PolicyFileError(
+                f"{self.path}: trained on {self.env_id}, not {ENV_IDS.get(version, version)}: "
+                f"make the policy's environment (gym.make({self.env_id!r}))"
+            )
         if self.composer is not None:
             self.composer.reset(view)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The network's output clipped to [-1, 1] (direct), or its correction composed with the
         planner's step (residual)."""
+        if np.shape(obs) != (self.obs_dim,):
+            raise PolicyFileError(
+                f"{self.path}: an observation of shape {np.shape(obs)}, expected ({self.obs_dim},): "
+                f"the policy was trained on {self.env_id}"
+            )
         if self.composer is None:
             return np.clip(self.mlp(obs), -1.0, 1.0)
         return self.composer.compose(self.mlp(self.composer.augment(obs)))

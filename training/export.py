@@ -9,7 +9,8 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
-from policies.learned import save_policy
+from envs import ENV_IDS
+from policies.learned import layout_meta, save_policy
 
 
 def actor_layers(model: PPO) -> list[tuple]:
@@ -20,7 +21,10 @@ def actor_layers(model: PPO) -> list[tuple]:
 
 
 def export_ppo(model: PPO, vecnorm: VecNormalize, path: str | Path, meta: dict[str, Any]) -> Path:
-    """Write `path` (.npz) with the deterministic actor and the observation normalization."""
+    """Write `path` (.npz) with the deterministic actor and the observation normalization; the header
+    records the env it was trained on (meta's `env_version`, default v0) and that env's observation layout."""
+    meta = dict(meta)
+    version = meta.pop("env_version", "v0")
     acts = {torch.nn.Tanh: "tanh", torch.nn.ReLU: "relu"}
     activation = acts[model.policy.activation_fn]
     layers = actor_layers(model)
@@ -32,6 +36,8 @@ def export_ppo(model: PPO, vecnorm: VecNormalize, path: str | Path, meta: dict[s
         rms.var,
         {
             **meta,
+            "env_id": ENV_IDS[version],
+            "obs_layout": layout_meta(version),
             "n_layers": len(layers),
             "obs_dim": int(layers[0][0].shape[1]),
             "activation": activation,

@@ -29,7 +29,8 @@ def test_round_trip_matches_a_plain_forward_pass(tmp_path):
     out = layers[1][0].astype(np.float32) @ h + layers[1][1].astype(np.float32)
     assert pol.name == "tiny"
     assert np.allclose(pol.mlp(x), out, atol=1e-5)
-    assert np.all(np.abs(pol.act(x)) <= 1)
+    with pytest.raises(PolicyFileError, match=r"observation of shape \(5,\), expected \(55,\).*DragonFruitPick-v0"):
+        pol.act(x)  # a header without env_id: trained on v0, whose observation has 55 values
 
 
 def test_missing_file(tmp_path):
@@ -58,3 +59,35 @@ def test_shape_mismatch_is_refused(tmp_path):
     np.savez(tmp_path / "q.npz", **arrays)
     with pytest.raises(PolicyFileError, match="obs_dim"):
         load_policy(tmp_path / "q.npz")
+
+
+def _v1_policy(tmp_path, **meta):
+    from envs.observation import OBS_DIM_V1
+    from policies.learned import layout_meta
+
+    meta = {"env_id": "DragonFruitPick-v1", "obs_layout": layout_meta("v1"), **meta}
+    write(tmp_path / "v1.npz", dim=OBS_DIM_V1, **meta)
+    return load_policy(tmp_path / "v1.npz")
+
+
+def test_the_file_records_its_env_and_refuses_another(tmp_path):
+    from envs.picking import DragonFruitPickEnv, DragonFruitPickV1Env
+
+    pol = _v1_policy(tmp_path)
+    assert (pol.env_id, pol.env_version, pol.obs_dim) == ("DragonFruitPick-v1", "v1", 171)
+    env = DragonFruitPickV1Env()
+    obs, _ = env.reset(seed=0)
+    pol.reset(env)
+    assert np.all(np.abs(pol.act(obs)) <= 1)
+    v0 = DragonFruitPickEnv()
+    v0.reset(seed=0)
+    with pytest.raises(PolicyFileError, match=r"trained on DragonFruitPick-v1, not DragonFruitPick-v0"):
+        pol.reset(v0)
+
+
+def test_an_unknown_env_or_layout_is_refused(tmp_path):
+    write(tmp_path / "x.npz", env_id="CartPole-v1")
+    with pytest.raises(PolicyFileError, match=r"trained on 'CartPole-v1', expected one of"):
+        load_policy(tmp_path / "x.npz")
+    with pytest.raises(PolicyFileError, match=r"observation layout is not DragonFruitPick-v1's"):
+        _v1_policy(tmp_path, obs_layout=[["q", 6]])

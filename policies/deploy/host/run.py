@@ -99,6 +99,11 @@ class Adapter:
 
     # --- RobotView -------------------------------------------------------------------------------
     @property
+    def version(self) -> str:
+        """The observation version the policy was trained on (its env_version; v0 for the baselines)."""
+        return getattr(self.policy, "env_version", "v0")
+
+    @property
     def camera_target(self) -> Target:
         """The camera's cut pose of this run (RobotView); AdapterError before the run starts."""
         if self.info is None:
@@ -216,7 +221,7 @@ class Adapter:
             self._model, self._data = model, mujoco.MjData(model)
             self._handles = SceneHandles(model)
             self._qadr, _ = joint_ids(model)
-            self._observer = Observer(model, self._data, self._handles)
+            self._observer = Observer(model, self._data, self._handles, self.version)
         handles = self._handles
         if len(layout.branches) > len(handles.branch_mocap):
             raise TargetError(
@@ -232,7 +237,9 @@ class Adapter:
         mujoco.mj_kinematics(self._model, self._data)
         time_left = max(0.0, 1.0 - self.steps / self.pick.max_steps)
         i = self.info
-        return self._observer.build(self._q, self._qd, self._q_cmd, i.target, i.valid, i.age, self._visible, time_left)
+        return self._observer.build(
+            self._q, self._qd, self._q_cmd, i.target, i.valid, i.age, self._visible, time_left, seen=i.layout
+        )
 
     def run(self, until: Callable[[], bool] | None = None) -> dict[str, Any]:
         """Connect, read the target, then one policy step per control period until max_time, until()

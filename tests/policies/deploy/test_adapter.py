@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from envs.config import PickConfig, VisionConfig
-from envs.picking import DragonFruitPickEnv
+from envs.picking import DragonFruitPickEnv, DragonFruitPickV1Env
 from envs.robot import params as P
 from policies.deploy import protocol as p
 from policies.deploy.emulator import Emulator, EmulatorConfig
@@ -115,12 +115,13 @@ def _target_at(q: np.ndarray) -> DictTarget:
 
 
 # --- observation --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("vision", ["env", "perfect"])
-def test_observation_is_the_environments(vision: str) -> None:
-    """Same scene, state and camera report: the adapter's vector equals DragonFruitPickEnv's."""
+@pytest.mark.parametrize("vision, version", [("env", "v0"), ("perfect", "v0"), ("env", "v1"), ("perfect", "v1")])
+def test_observation_is_the_environments(vision: str, version: str) -> None:
+    """Same scene, state and camera report: the adapter's vector equals DragonFruitPickEnv's (v1:
+    DragonFruitPickV1Env's, the camera's detections built from the reported layout)."""
     seed, mix = 4, "heavy"
     pick = PickConfig(mix=mix, vision=VisionConfig.perfect() if vision == "perfect" else VisionConfig())
-    env = DragonFruitPickEnv(pick)
+    env = (DragonFruitPickEnv if version == "v0" else DragonFruitPickV1Env)(pick)
     obs, _ = env.reset(seed=seed)
     em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, vision=vision))
     try:
@@ -129,8 +130,11 @@ def test_observation_is_the_environments(vision: str) -> None:
         em.stop()
     assert twin["layout"]["branches"], "a heavy scene whose camera sees branches"
     link = FakeLink()
-    ad = Adapter(link, Scripted([]), DictTarget(twin), AdapterConfig(pick=pick))
+    policy = Scripted([])
+    policy.env_version = version
+    ad = Adapter(link, policy, DictTarget(twin), AdapterConfig(pick=pick))
     ad.begin(sample(env.q, env.qd))
+    assert ad.observe().shape == env.observation_space.shape
     ad._q_cmd = env.q_cmd.copy()
     np.testing.assert_allclose(ad.observe(), obs, atol=2e-5)
     if vision == "perfect":  # the camera does not move: compare along a trajectory too
