@@ -3,17 +3,20 @@
     python -m eval --policy scripted --episodes 200 --seed 0 --out runs/eval/scripted
     python -m eval --compare scripted,rrt_connect,policies/zoo/ppo_best4/policy.npz --episodes 200 --out runs/eval/cmp
     python -m eval --policy scripted --episodes 40 --cycle --out runs/eval/cycle
+    python -m eval --policy rrt_connect --episodes 2000 --ray auto --out runs/eval/rrt   # on a Ray cluster
 
 Writes DIR/results.json, DIR/summary.md and DIR/success_vs_occlusion.png (with --compare: one such
 directory per policy, DIR/<policy>/, plus DIR/compare.json, compare.md and one plot). Episode i uses
 the environment seed S * 100003 + i, so every policy sees the same scenes (eval/episodes.py).
-Bad input (unknown policy, missing or corrupt policy file, episodes < 1, unknown mix) exits with
+With --ray each episode is a task on a Ray actor (the `ray` extra), with the same results as a local
+run of the same seeds. Bad input (unknown policy, missing or corrupt policy file, episodes < 1, unknown mix) exits with
 status 2 and a one-line message on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -74,7 +77,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=_positive_int("workers"),
         default=None,
-        help=f"processes (default: all cores, {os.cpu_count()}); 1 runs in this process",
+        help=f"processes (default: all cores, {os.cpu_count()}); 1 runs in this process; with --ray: actors "
+        "(default: one per CPU of the cluster)",
+    )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run the episodes on Ray: alone, a local instance; with an address, that cluster's "
+        "(auto, ray://head:10001); needs the ray extra",
     )
     p.add_argument(
         "--cycle",
@@ -121,22 +134,47 @@ def main(argv: list[str] | None = None) -> int:
             msg = _one_line(e)
             parser.error(msg if repr(spec) in msg or spec in msg else f"policy {spec!r}: {msg}")
 
+    with contextlib.ExitStack() as stack:
+        if args.ray is not None:
+            _connect_ray(parser, stack, args.ray)
+        _run(args, specs)
+    return 0
+
+
+def _connect_ray(parser: argparse.ArgumentParser, stack: contextlib.ExitStack, address: str) -> None:
+    """Initialize Ray for the rest of the run (eval/ray_pool.py), or a one-line error: no Ray
+    installed, or no cluster at `address`."""
+    from eval import ray_pool
+
+    try:
+        ray_pool.require_ray()
+    except ray_pool.RayUnavailableError as e:
+        parser.error(str(e))
+    try:
+        stack.enter_context(ray_pool.connected(address))
+    except (ConnectionError, ValueError, RuntimeError) as e:
+        parser.error(f"--ray {address}: could not connect to Ray ({_one_line(e)})")
+
+
+def _run(args: argparse.Namespace, specs: list[str]) -> None:
+    """The evaluation (or comparison) itself and its summary on stdout."""
     from eval import runner
     from eval.report import print_summary
 
-    progress = not args.no_progress
+    progress, ray = not args.no_progress, args.ray is not None
     if args.compare is not None:
-        cmp = runner.compare(specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress)
+        cmp = runner.compare(
+            specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray
+        )
         for lab in cmp["policies"]:
             print_summary(json.loads((args.out / lab / "results.json").read_text()))
         print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'} and one directory per policy")
     else:
         res = runner.evaluate(
-            specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress
+            specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray
         )
         print_summary(res)
         print(f"wrote {args.out / 'results.json'}, {args.out / 'summary.md'}, {args.out / 'success_vs_occlusion.png'}")
-    return 0
 
 
 def _one_line(e: BaseException) -> str:

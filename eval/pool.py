@@ -1,5 +1,6 @@
 """Episodes of one policy in this process or in a pool of spawned workers, each of which builds its
-environment and policy once; the records do not depend on how many workers ran them (eval/episodes.py)."""
+environment and policy once; the records do not depend on how many workers ran them (eval/episodes.py).
+`ray=True` runs the same tasks on Ray actors instead (eval/ray_pool.py)."""
 
 from __future__ import annotations
 
@@ -57,13 +58,15 @@ def run_episodes(
     cycle: bool = False,
     progress: bool = True,
     desc: str | None = None,
+    ray: bool = False,
 ) -> list[EpisodeRecord]:
     """Run `episodes` episodes of policy `spec`; records in episode order. workers=None: all cores;
-    1: in this process; more: a 'spawn' Pool whose workers each build one env and policy."""
+    1: in this process; more: a 'spawn' Pool whose workers each build one env and policy. ray: on
+    Ray actors instead (workers of them; None: one per CPU of the cluster), Ray already initialized."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     tasks = [(i, episode_seed(seed, i)) for i in range(episodes)]
-    out = run_tasks(spec, tasks, mix, workers, cycle, progress, desc)
+    out = run_tasks(spec, tasks, mix, workers, cycle, progress, desc, ray)
     out.sort(key=lambda r: r.index)
     return out
 
@@ -76,10 +79,16 @@ def run_tasks(
     cycle: bool = False,
     progress: bool = True,
     desc: str | None = None,
+    ray: bool = False,
 ) -> list[EpisodeRecord]:
     """Run each task, the arguments of `EpisodeRunner.run`, and return the records in the order they
-    finished (workers as in `run_episodes`)."""
+    finished (workers and ray as in `run_episodes`; on Ray in task order)."""
     from tqdm import tqdm
+
+    if ray:
+        from eval import ray_pool
+
+        return ray_pool.run_tasks(spec, tasks, mix, workers, cycle, progress, desc)
 
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:

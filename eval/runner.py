@@ -2,7 +2,8 @@
 (`compare`), each into its own directory of results.json, summary.md and a plot (`python -m eval`).
 
 The pieces: one episode and its picking cycle, the seed rule and the failure reasons in
-eval/episodes.py; the episode record in eval/records.py; the worker pool in eval/pool.py; success
+eval/episodes.py; the episode record in eval/records.py; the worker pool in eval/pool.py (on Ray:
+eval/ray_pool.py); success
 rates with Wilson intervals in eval/aggregate.py; the files in eval/report.py.
 """
 
@@ -28,14 +29,21 @@ def evaluate(
     cycle: bool = False,
     progress: bool = True,
     label: str | None = None,
+    ray: bool = False,
 ) -> dict:
-    """Run one policy, write DIR/results.json, summary.md and success_vs_occlusion.png; return the results."""
+    """Run one policy, write DIR/results.json, summary.md and success_vs_occlusion.png; return the
+    results. ray: the episodes run on Ray actors (Ray initialized; workers=None: one per cluster CPU)."""
     from policies.registry import policy_label
 
     label = label or policy_label(spec)
-    n_workers = min((os.cpu_count() or 1) if workers is None else int(workers), episodes)
+    if ray:
+        from eval.ray_pool import actor_count
+
+        n_workers = actor_count(workers, episodes)
+    else:
+        n_workers = min((os.cpu_count() or 1) if workers is None else int(workers), episodes)
     t0 = time.perf_counter()
-    records = run_episodes(spec, episodes, seed, mix, n_workers, cycle, progress, desc=label)
+    records = run_episodes(spec, episodes, seed, mix, n_workers, cycle, progress, desc=label, ray=ray)
     wall_s = time.perf_counter() - t0
     res = summarize(records, policy=label, spec=spec, seed=seed, mix=mix, workers=n_workers, wall_s=wall_s, cycle=cycle)
     write_results(res, Path(out))
@@ -64,13 +72,14 @@ def compare(
     workers: int | None = None,
     cycle: bool = False,
     progress: bool = True,
+    ray: bool = False,
 ) -> dict:
     """Each policy on the same seeds into DIR/<policy>/, then DIR/compare.json, compare.md and
-    success_vs_occlusion.png with every policy's curve."""
+    success_vs_occlusion.png with every policy's curve (ray as in `evaluate`)."""
     out = Path(out)
     labels = unique_labels(specs)
     results = {
-        lab: evaluate(s, episodes, seed, out / lab, mix, workers, cycle, progress, label=lab)
+        lab: evaluate(s, episodes, seed, out / lab, mix, workers, cycle, progress, label=lab, ray=ray)
         for s, lab in zip(specs, labels)
     }
     cmp = compare_summary(results, specs, episodes, seed, mix)
