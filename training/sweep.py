@@ -104,7 +104,8 @@ def unpack(summary: dict, src: str, archive: bytes, out: Path) -> dict:
     paths under `out` (also rewritten in out/summary.json)."""
     out.mkdir(parents=True, exist_ok=True)
     with tarfile.open(fileobj=io.BytesIO(archive), mode="r") as tar:
-        tar.extractall(out, filter="data")
+        # the "data" filter (no links out, no devices) where Python has it (3.11.4 on)
+        tar.extractall(out, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
     summary = dict(summary)
     for k in PATH_KEYS:
         if isinstance(summary.get(k), str) and summary[k].startswith(src):
