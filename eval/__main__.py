@@ -9,8 +9,8 @@ Writes DIR/results.json, DIR/summary.md and DIR/success_vs_occlusion.png (with -
 directory per policy, DIR/<policy>/, plus DIR/compare.json, compare.md and one plot). Episode i uses
 the environment seed S * 100003 + i, so every policy sees the same scenes (eval/episodes.py).
 With --ray each episode is a task on a Ray actor (the `ray` extra), with the same results as a local
-run of the same seeds. Bad input (unknown policy, missing or corrupt policy file, episodes < 1, unknown mix) exits with
-status 2 and a one-line message on stderr.
+run of the same seeds. Bad input (unknown policy, missing or corrupt policy file, episodes < 1,
+unknown mix, --ray without Ray installed) exits with status 2 and a one-line message on stderr.
 """
 
 from __future__ import annotations
