@@ -222,6 +222,19 @@ class DragonFruitPickVectorEnv(VectorEnv):
             out.update(_stack_infos(finals))
         return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), out
 
+    def step_envs(self, indices: list[int], actions: np.ndarray) -> list[tuple]:
+        """Step only the sub-environments `indices` (one action row each), with no autoreset: each
+        one's (obs, reward, terminated, truncated, info) as its own step() returns them. For callers
+        that run their own episodes per sub-environment (the evaluation's batch, eval/batch.py)."""
+        self._check_open()
+        a = np.asarray(actions, dtype=float)
+        if a.shape != (len(indices), P.N_JOINTS) or not np.isfinite(a).all():
+            raise ValueError(f"actions {a.shape}, expected ({len(indices)}, {P.N_JOINTS}) finite values")
+        envs = [self.envs[i] for i in indices]
+        periods = [env._begin_step(x) for env, x in zip(envs, a)]
+        self._threads.run([(env.controller, p) for env, p in zip(envs, periods) if p is not None])
+        return [env._end_step(p) for env, p in zip(envs, periods)]
+
     def render(self) -> tuple[np.ndarray, ...] | None:
         """Every sub-environment's frame (rgb_array)."""
         if self.render_mode is None:

@@ -55,6 +55,7 @@ _seed = _int_at_least("seed", 0)
 def build_parser() -> argparse.ArgumentParser:
     """The `python -m eval` command line; the module docstring is its description and epilog."""
     from envs.scene.sampler import MIXES
+    from eval.batch import DEFAULT_BATCH
 
     p = _Parser(
         prog=PROG,
@@ -79,6 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"processes (default: all cores, {os.cpu_count()}); 1 runs in this process; with --ray: actors "
         "(default: one per CPU of the cluster)",
+    )
+    p.add_argument(
+        "--batch",
+        type=_positive_int("batch"),
+        default=DEFAULT_BATCH,
+        help=f"episodes at a time per process on the batched env, its physics on threads (default {DEFAULT_BATCH}; "
+        "1: one by one; the records are the same)",
     )
     p.add_argument(
         "--ray",
@@ -164,15 +172,17 @@ def _run(args: argparse.Namespace, specs: list[str]) -> None:
     progress, ray = not args.no_progress, args.ray is not None
     if args.compare is not None:
         cmp = runner.compare(
-            specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray
-        )
+            specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray,
+            batch=args.batch,
+        )  # fmt: skip
         for lab in cmp["policies"]:
             print_summary(json.loads((args.out / lab / "results.json").read_text()))
         print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'} and one directory per policy")
     else:
         res = runner.evaluate(
-            specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray
-        )
+            specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray,
+            batch=args.batch,
+        )  # fmt: skip
         print_summary(res)
         print(f"wrote {args.out / 'results.json'}, {args.out / 'summary.md'}, {args.out / 'success_vs_occlusion.png'}")
 

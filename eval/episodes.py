@@ -71,34 +71,62 @@ def failure_reason(
 
 
 class EpisodeRunner:
-    """Runs episodes of one policy in one environment (both built once, reused for every episode)."""
+    """Runs episodes of one policy in one environment (both built once, reused for every episode);
+    `env`: run on this one (a sub-environment of a batch, eval/batch.py) instead of building one.
+    run() is begin(), then act() and observe() per step, then finish()."""
 
-    def __init__(self, spec: str, mix: str = "default", cycle: bool = False):
+    def __init__(self, spec: str, mix: str = "default", cycle: bool = False, env=None):
         import envs  # noqa: F401  (registers the id)
         from envs.config import PickConfig
         from envs.picking import DragonFruitPickEnv
         from policies.registry import make_policy
 
-        self.env = DragonFruitPickEnv(PickConfig(mix=mix))
+        self.env = DragonFruitPickEnv(PickConfig(mix=mix)) if env is None else env
         self.policy = make_policy(spec)
         self.cycle = cycle
 
     def run(self, index: int, seed: int, options: dict | None = None, policy_seed: int | None = None) -> EpisodeRecord:
         """One episode on env seed `seed`. options: the env's reset options; policy_seed: seed the
         policy with this instead of `seed` (failure analysis replays a scene with other planner draws)."""
+        obs = self.begin(index, seed, options, policy_seed)
+        while not self.done:
+            obs = self.observe(*self.env.step(self.act(obs)))
+        return self.finish()
+
+    def begin(self, index: int, seed: int, options: dict | None = None, policy_seed: int | None = None) -> np.ndarray:
+        """Reset the env and the policy for episode `index` (run()'s arguments); the first observation."""
         env, policy = self.env, self.policy
-        t0 = time.perf_counter()
+        self._t0 = time.perf_counter()
+        self._index, self._seed = index, seed
         env.controller.recording = self.cycle  # per-joint energy of p1 for the cycle report
-        obs, info = env.reset(seed=seed, options=options)
-        scene = env.scene
+        obs, self._info = env.reset(seed=seed, options=options)
+        self._scene = env.scene
         seed_episode(policy, seed if policy_seed is None else policy_seed)
         policy.reset(env)
-        terminated = truncated = hard = False
-        while not (terminated or truncated):
-            obs, _, terminated, truncated, info = env.step(policy.act(obs))
-            hard |= bool(info["hard_collision"])
+        self._terminated = self._truncated = self._hard = False
+        return obs
+
+    @property
+    def done(self) -> bool:
+        """The episode has ended (terminated or truncated)."""
+        return self._terminated or self._truncated
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's action for an observation of this episode."""
+        return self.policy.act(obs)
+
+    def observe(self, obs: np.ndarray, reward: float, terminated: bool, truncated: bool, info: dict) -> np.ndarray:
+        """Take one env step's result (env.step's tuple); returns the observation."""
+        self._terminated, self._truncated, self._info = bool(terminated), bool(truncated), info
+        self._hard |= bool(info["hard_collision"])
+        return obs
+
+    def finish(self) -> EpisodeRecord:
+        """The ended episode's record (and the rest of its picking cycle, with cycle=True)."""
+        env, info, scene, hard = self.env, self._info, self._scene, self._hard
+        terminated, truncated = self._terminated, self._truncated
         env.controller.recording = False
-        stats = jsonable(dict(policy.stats() or {}))
+        stats = jsonable(dict(self.policy.stats() or {}))
         success = bool(info["is_success"])
         contact = int(info["contact_steps"]) > 0
         stem_hidden = bool(getattr(env, "stem_hidden", getattr(scene, "stem_hidden", False)))
@@ -107,8 +135,8 @@ class EpisodeRunner:
         time_s = float(env.steps * env.config.control_dt)
         cycle = self._cycle(time_s, contact) if self.cycle and success else None
         return EpisodeRecord(
-            index=int(index),
-            seed=int(seed),
+            index=int(self._index),
+            seed=int(self._seed),
             success=success,
             bucket=info["occlusion_bucket"],
             requested_bucket=scene.requested,
@@ -132,7 +160,7 @@ class EpisodeRunner:
             failure=failure_reason(success, hard, contact, unreachable, target_lost, truncated),
             policy_stats=stats,
             cycle=cycle,
-            wall_s=time.perf_counter() - t0,
+            wall_s=time.perf_counter() - self._t0,
             cycle_run=self.cycle,
         )
 

@@ -1,6 +1,7 @@
 """Episodes of one policy in this process or in a pool of spawned workers, each of which builds its
-environment and policy once; the records do not depend on how many workers ran them (eval/episodes.py).
-`ray=True` runs the same tasks on Ray actors instead (eval/ray_pool.py)."""
+environments and policies once and runs `batch` episodes at a time on the batched env (eval/batch.py;
+batch 1: one by one); the records do not depend on how many workers ran them or on the batch
+(eval/episodes.py). `ray=True` runs the same tasks on Ray actors instead (eval/ray_pool.py)."""
 
 from __future__ import annotations
 
@@ -10,26 +11,44 @@ import os
 import sys
 from collections.abc import Iterator
 
+from eval.batch import DEFAULT_BATCH, BatchRunner
 from eval.episodes import EpisodeRunner, episode_seed
 from eval.records import EpisodeRecord
 
-_WORKER: EpisodeRunner | BaseException | None = None
+_WORKER: EpisodeRunner | BatchRunner | BaseException | None = None
 
 
-def _init_worker(spec: str, mix: str, cycle: bool) -> None:
-    """Pool initializer: build this process's env and policy once. An error is kept and raised by the
-    first task (an initializer that raises makes the Pool respawn workers forever)."""
+def _runner(spec: str, mix: str, cycle: bool, batch: int, threads: int | None) -> EpisodeRunner | BatchRunner:
+    return EpisodeRunner(spec, mix, cycle) if batch == 1 else BatchRunner(spec, mix, cycle, batch, threads)
+
+
+def _init_worker(spec: str, mix: str, cycle: bool, batch: int) -> None:
+    """Pool initializer: build this process's envs and policies once (physics on one thread: the
+    pool has a process per core). An error is kept and raised by the first task (an initializer that
+    raises makes the Pool respawn workers forever)."""
     global _WORKER
     try:
-        _WORKER = EpisodeRunner(spec, mix, cycle)
+        _WORKER = _runner(spec, mix, cycle, batch, 1)
     except BaseException as e:  # noqa: BLE001
         _WORKER = e
 
 
-def _work(task: tuple) -> EpisodeRecord:
+def _work(chunk: list[tuple]) -> list[EpisodeRecord]:
     if isinstance(_WORKER, BaseException):
         raise RuntimeError(f"worker could not build its environment and policy: {_WORKER!r}") from _WORKER
-    return _WORKER.run(*task)
+    return _run(_WORKER, chunk)
+
+
+def _run(runner: EpisodeRunner | BatchRunner, tasks: list[tuple], done=None) -> list[EpisodeRecord]:
+    """The records of `tasks`, in task order."""
+    if isinstance(runner, BatchRunner):
+        return [rec for _, rec in sorted(runner.run(tasks, done), key=lambda pr: pr[0])]
+    out = []
+    for t in tasks:
+        out.append(runner.run(*t))
+        if done is not None:
+            done(out[-1])
+    return out
 
 
 @contextlib.contextmanager
@@ -59,14 +78,17 @@ def run_episodes(
     progress: bool = True,
     desc: str | None = None,
     ray: bool = False,
+    batch: int = DEFAULT_BATCH,
 ) -> list[EpisodeRecord]:
     """Run `episodes` episodes of policy `spec`; records in episode order. workers=None: all cores;
-    1: in this process; more: a 'spawn' Pool whose workers each build one env and policy. ray: on
-    Ray actors instead (workers of them; None: one per CPU of the cluster), Ray already initialized."""
+    1: in this process; more: a 'spawn' Pool whose workers each build their envs and policies once.
+    batch: episodes at a time per process on the batched env (1: one by one). ray: on Ray actors
+    instead (workers of them; None: one per CPU of the cluster; one episode per task), Ray already
+    initialized."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     tasks = [(i, episode_seed(seed, i)) for i in range(episodes)]
-    out = run_tasks(spec, tasks, mix, workers, cycle, progress, desc, ray)
+    out = run_tasks(spec, tasks, mix, workers, cycle, progress, desc, ray, batch)
     out.sort(key=lambda r: r.index)
     return out
 
@@ -80,9 +102,10 @@ def run_tasks(
     progress: bool = True,
     desc: str | None = None,
     ray: bool = False,
+    batch: int = DEFAULT_BATCH,
 ) -> list[EpisodeRecord]:
-    """Run each task, the arguments of `EpisodeRunner.run`, and return the records in the order they
-    finished (workers and ray as in `run_episodes`; on Ray in task order)."""
+    """Run each task, the arguments of `EpisodeRunner.run`, and return the records in task order
+    (workers, ray and batch as in `run_episodes`)."""
     from tqdm import tqdm
 
     if ray:
@@ -93,6 +116,8 @@ def run_tasks(
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
     if not tasks:
         return []
     workers = min(workers, len(tasks))
@@ -102,19 +127,22 @@ def run_tasks(
     out: list[EpisodeRecord] = []
     try:
         if workers == 1:
-            runner = EpisodeRunner(spec, mix, cycle)
-            for t in tasks:
-                out.append(runner.run(*t))
-                bar.update()
+            runner = _runner(spec, mix, cycle, min(batch, len(tasks)), None)
+            try:
+                out = _run(runner, tasks, lambda _: bar.update())
+            finally:
+                if isinstance(runner, BatchRunner):
+                    runner.close()
         else:
             ctx = mp.get_context("spawn")
-            chunk = max(1, min(8, len(tasks) // (workers * 8)))
+            per = batch * max(1, min(4, len(tasks) // (workers * batch * 4)))  # episodes per task of a worker
+            chunks = [tasks[i : i + per] for i in range(0, len(tasks), per)]
             with _single_threaded_children():
-                pool = ctx.Pool(workers, initializer=_init_worker, initargs=(spec, mix, cycle))
+                pool = ctx.Pool(workers, initializer=_init_worker, initargs=(spec, mix, cycle, batch))
             with pool:
-                for rec in pool.imap_unordered(_work, tasks, chunksize=chunk):
-                    out.append(rec)
-                    bar.update()
+                for recs in pool.imap(_work, chunks):  # chunks in task order
+                    out.extend(recs)
+                    bar.update(len(recs))
     finally:
         bar.close()
     return out

@@ -15,6 +15,7 @@ from collections import Counter
 from pathlib import Path
 
 from eval.aggregate import compare_summary, summarize
+from eval.batch import DEFAULT_BATCH
 from eval.pool import run_episodes
 from eval.report import write_compare, write_results
 
@@ -30,9 +31,11 @@ def evaluate(
     progress: bool = True,
     label: str | None = None,
     ray: bool = False,
+    batch: int = DEFAULT_BATCH,
 ) -> dict:
     """Run one policy, write DIR/results.json, summary.md and success_vs_occlusion.png; return the
-    results. ray: the episodes run on Ray actors (Ray initialized; workers=None: one per cluster CPU)."""
+    results. ray: the episodes run on Ray actors (Ray initialized; workers=None: one per cluster CPU);
+    batch: episodes at a time per process on the batched env (eval/batch.py)."""
     from policies.registry import policy_label
 
     label = label or policy_label(spec)
@@ -43,7 +46,7 @@ def evaluate(
     else:
         n_workers = min((os.cpu_count() or 1) if workers is None else int(workers), episodes)
     t0 = time.perf_counter()
-    records = run_episodes(spec, episodes, seed, mix, n_workers, cycle, progress, desc=label, ray=ray)
+    records = run_episodes(spec, episodes, seed, mix, n_workers, cycle, progress, desc=label, ray=ray, batch=batch)
     wall_s = time.perf_counter() - t0
     res = summarize(records, policy=label, spec=spec, seed=seed, mix=mix, workers=n_workers, wall_s=wall_s, cycle=cycle)
     write_results(res, Path(out))
@@ -73,13 +76,14 @@ def compare(
     cycle: bool = False,
     progress: bool = True,
     ray: bool = False,
+    batch: int = DEFAULT_BATCH,
 ) -> dict:
     """Each policy on the same seeds into DIR/<policy>/, then DIR/compare.json, compare.md and
-    success_vs_occlusion.png with every policy's curve (ray as in `evaluate`)."""
+    success_vs_occlusion.png with every policy's curve (ray and batch as in `evaluate`)."""
     out = Path(out)
     labels = unique_labels(specs)
     results = {
-        lab: evaluate(s, episodes, seed, out / lab, mix, workers, cycle, progress, label=lab, ray=ray)
+        lab: evaluate(s, episodes, seed, out / lab, mix, workers, cycle, progress, label=lab, ray=ray, batch=batch)
         for s, lab in zip(specs, labels)
     }
     cmp = compare_summary(results, specs, episodes, seed, mix)

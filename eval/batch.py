@@ -1,0 +1,67 @@
+"""Episodes of one policy run several at a time on the batched environment (envs.vector): each
+sub-environment has its own EpisodeRunner and policy, the sub-environments' physics runs on threads.
+The records are those of EpisodeRunner.run one by one, since a sub-environment gives exactly the
+single environment's episodes (tests/eval/test_batch.py)."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from eval.episodes import EpisodeRunner
+from eval.records import EpisodeRecord
+
+#: Episodes in flight per process (python -m eval's default): physics threads have work to share.
+DEFAULT_BATCH = 4
+
+
+class BatchRunner:
+    """`num_envs` episodes of policy `spec` at a time (a DragonFruitPickVectorEnv, `num_threads` for
+    its physics; default one per core)."""
+
+    def __init__(
+        self, spec: str, mix: str = "default", cycle: bool = False, num_envs: int = DEFAULT_BATCH, num_threads=None
+    ):
+        from envs.config import PickConfig
+        from envs.vector import DragonFruitPickVectorEnv
+
+        self.vec = DragonFruitPickVectorEnv(num_envs, PickConfig(mix=mix), num_threads=num_threads)
+        self.runners = [EpisodeRunner(spec, mix, cycle, env=env) for env in self.vec.envs]
+
+    def run(
+        self, tasks: list[tuple], done: Callable[[EpisodeRecord], None] | None = None
+    ) -> Iterator[tuple[int, EpisodeRecord]]:
+        """(position in `tasks`, record) of each task (EpisodeRunner.run's arguments) as its episode
+        ends; `done` is called with each record as well (a progress bar)."""
+        queue = deque(enumerate(tasks))
+        obs: dict[int, np.ndarray] = {}
+        position: dict[int, int] = {}
+
+        def start(slot: int) -> None:
+            position[slot], task = queue.popleft()
+            obs[slot] = self.runners[slot].begin(*task)
+
+        for slot in range(len(self.runners)):
+            if queue:
+                start(slot)
+        while obs:
+            slots = list(obs)
+            actions = np.array([self.runners[k].act(obs[k]) for k in slots], dtype=float)
+            for k, result in zip(slots, self.vec.step_envs(slots, actions)):
+                runner = self.runners[k]
+                obs[k] = runner.observe(*result)
+                if runner.done:
+                    rec = runner.finish()
+                    if done is not None:
+                        done(rec)
+                    yield position[k], rec
+                    if queue:
+                        start(k)
+                    else:
+                        del obs[k]
+
+    def close(self) -> None:
+        """Stop the physics threads."""
+        self.vec.close()
