@@ -23,52 +23,97 @@ def path_to_go(path: np.ndarray, q: np.ndarray) -> float:
     return float(np.linalg.norm(x - foot[k]) + (1.0 - t[k]) * seg[k] + seg[k + 1 :].sum())
 
 
-class ResidualWrapper(gym.Wrapper):
-    """The agent's action is a correction added to the RRT-Connect follower's (policies.residual).
+class ResidualStep:
+    """The residual's per-environment logic, written once for the single-env ResidualWrapper and the
+    batched training env (training.sb3_vec): the agent's action is a correction added to the
+    RRT-Connect follower's (policies.residual), planned once per episode at reset.
 
     With `path_shaping`, the environment's straight-line progress term is replaced by progress along
     the planner's path (same weight), so the shaping no longer pulls the correction toward branches.
-    `penalty` adds a reward term -penalty * |correction|^2 per step."""
+    `penalty` adds a reward term -penalty * |correction|^2 per step. Per step: `action()` before the
+    environment's step, `reward()` then `augment()` after it; `reset()` after the environment's."""
+
+    def __init__(self, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0):
+        self.composer = ResidualComposer(spec, seed=seed)
+        self.path_shaping, self.penalty = path_shaping, float(penalty)
+        self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (spec.obs_dim,), np.float32)
+        self._left: float | None = None
+        self._residual = np.zeros(6)
+
+    @property
+    def changes_reward(self) -> bool:
+        """Whether reward() can change the environment's reward (path shaping or a penalty)."""
+        return self.path_shaping or bool(self.penalty)
+
+    def _to_go(self, env: DragonFruitPickEnv) -> float | None:
+        path = self.composer.planner.path
+        return path_to_go(np.array(path), env.q) if self.path_shaping and len(path) > 1 else None
+
+    def reset(self, env: DragonFruitPickEnv, obs: np.ndarray, seed: int | None = None) -> np.ndarray:
+        """After env.reset(seed=seed): plan the follower's path (a seeded episode plans the same one);
+        the observation with the planner's features."""
+        if seed is not None:  # a seeded episode (evaluation) plans the same path every time
+            self.composer.planner.set_episode_seed(seed)
+        self.composer.reset(env)
+        self._left = self._to_go(env)
+        return self.composer.augment(obs)
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        """The environment's action: the correction (clipped to [-1, 1]) over the follower's."""
+        self._residual = np.clip(np.asarray(action, float), -1.0, 1.0)
+        return self.composer.compose(self._residual)
+
+    def reward(self, env: DragonFruitPickEnv, reward: float, terms: dict[str, float]) -> tuple[float, dict]:
+        """After env.step: the reward and its terms, with path_shaping's progress along the planned
+        path and minus the penalty (the environment's own when neither changes them)."""
+        new = dict(terms)
+        left = self._to_go(env)
+        if left is not None and self._left is not None:
+            new["progress"] = env.config.reward.progress * (self._left - left)
+        if self.penalty:
+            r = self._residual
+            new["residual"] = -self.penalty * float(r @ r)
+        self._left = left
+        if new != terms:
+            return float(sum(new.values())), new
+        return reward, terms
+
+    def augment(self, obs: np.ndarray) -> np.ndarray:
+        """The observation with the planner's features (also fixes the next step's base action)."""
+        return self.composer.augment(obs)
+
+    def planned(self) -> bool:
+        """Whether this episode's planning found a path."""
+        return self.composer.stats().get("planned", False)
+
+
+class ResidualWrapper(gym.Wrapper):
+    """The agent's action is a correction added to the RRT-Connect follower's (policies.residual):
+    ResidualStep over one environment. `path_shaping`, `penalty`: as there."""
 
     def __init__(
         self, env: gym.Env, spec: ResidualSpec, seed: int = 0, path_shaping: bool = False, penalty: float = 0.0
     ):
         super().__init__(env)
-        self.composer = ResidualComposer(spec, seed=seed)
+        self.residual = ResidualStep(spec, seed=seed, path_shaping=path_shaping, penalty=penalty)
+        self.composer = self.residual.composer
         self.path_shaping, self.penalty = path_shaping, float(penalty)
-        self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (spec.obs_dim,), np.float32)
-
-    def _to_go(self) -> float | None:
-        path = self.composer.planner.path
-        return path_to_go(np.array(path), self.env.unwrapped.q) if self.path_shaping and len(path) > 1 else None
+        self.observation_space = self.residual.observation_space
 
     def reset(self, **kwargs):
         """Reset the env and plan the follower's path (a seeded episode plans the same one); the
         observation gets the planner's features."""
         obs, info = self.env.reset(**kwargs)
-        if kwargs.get("seed") is not None:  # a seeded episode (evaluation) plans the same path every time
-            self.composer.planner.set_episode_seed(kwargs["seed"])
-        self.composer.reset(self.env.unwrapped)
-        self._left = self._to_go()
-        return self.composer.augment(obs), info
+        return self.residual.reset(self.env.unwrapped, obs, kwargs.get("seed")), info
 
     def step(self, action):
         """Apply the correction over the follower's action; with path_shaping, progress is measured
         along the planned path; minus the penalty."""
-        residual = np.clip(np.asarray(action, float), -1.0, 1.0)
-        obs, reward, terminated, truncated, info = self.env.step(self.composer.compose(residual))
-        info = {**info, "planned": self.composer.stats().get("planned", False)}
-        terms = dict(info["reward_terms"])
-        left = self._to_go()
-        if left is not None and self._left is not None:
-            terms["progress"] = self.env.unwrapped.config.reward.progress * (self._left - left)
-        if self.penalty:
-            terms["residual"] = -self.penalty * float(residual @ residual)
-        if terms != info["reward_terms"]:
-            reward = float(sum(terms.values()))
-            info["reward_terms"] = terms
-        self._left = left
-        return self.composer.augment(obs), reward, terminated, truncated, info
+        res = self.residual
+        obs, reward, terminated, truncated, info = self.env.step(res.action(action))
+        info = {**info, "planned": res.planned()}
+        reward, info["reward_terms"] = res.reward(self.env.unwrapped, reward, info["reward_terms"])
+        return res.augment(obs), reward, terminated, truncated, info
 
 
 def make_env(
