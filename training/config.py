@@ -12,6 +12,9 @@ from envs.config import PickConfig, dataclass_from_dict
 from policies.planner import CORNER_RULES, MAX_PLANS
 from policies.residual import ResidualSpec
 
+#: The vector envs training can run on (TrainConfig.vec_env).
+VEC_ENVS = ("batched", "dummy", "subproc")
+
 
 def _num(name: str, v: Any, lo: float, hi: float, integer: bool = False) -> None:
     ok = isinstance(v, (int, float)) and not isinstance(v, bool) and lo <= v <= hi
@@ -88,7 +91,12 @@ class TrainConfig:
     total_steps: int = 600_000
     seed: int = 0
     n_envs: int = 2
-    vec_env: str = "dummy"  # measured 1.8x faster than subproc on 2 cores (docs/reports/bench.txt)
+    #: "batched": training.sb3_vec over envs.vector (one process, the physics on `threads` threads);
+    #: "dummy" / "subproc": SB3's DummyVecEnv / SubprocVecEnv of single envs (eval.benchmarks.vecenv
+    #: measures the three). A batched and a dummy run with the same seed train the same policy.
+    vec_env: str = "batched"
+    #: physics threads of the batched env (null: the machine's cores, at most n_envs)
+    threads: int | None = None
     residual: bool = True
     residual_scale: float = 0.5
     #: corner rule of the planner under the residual (policies/residual.py): "loose" (passed nearby,
@@ -120,8 +128,10 @@ class TrainConfig:
         _num("total_steps", self.total_steps, 1, 1e9, True)
         _num("seed", self.seed, 0, 2**31 - 1, True)
         _num("n_envs", self.n_envs, 1, 64, True)
-        if self.vec_env not in ("dummy", "subproc"):
-            raise ValueError(f"training config field 'vec_env' = {self.vec_env!r}, expected 'dummy' or 'subproc'")
+        if self.vec_env not in VEC_ENVS:
+            raise ValueError(f"training config field 'vec_env' = {self.vec_env!r}, expected one of {list(VEC_ENVS)}")
+        if self.threads is not None:
+            _num("threads", self.threads, 1, 64, True)
         if not isinstance(self.residual, bool):
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)

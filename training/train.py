@@ -23,11 +23,12 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor, VecNormalize
 
 from training.callbacks import BucketEvalCallback, CheckpointCallback, CurriculumCallback, ProgressCallback
 from training.config import TrainConfig
 from training.export import export_ppo
+from training.sb3_vec import INFO_KEYS, BatchedVecEnv
 from training.wrappers import make_env
 
 
@@ -47,14 +48,29 @@ def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
     return f
 
 
+def make_vec_env(cfg: TrainConfig) -> VecEnv:
+    """The training envs of cfg.vec_env, monitored: the batched env (training.sb3_vec, VecMonitor),
+    or a DummyVecEnv / SubprocVecEnv of make_env's; sub-env i is seeded cfg.seed * 1000 + i either way."""
+    if cfg.vec_env == "batched":
+        vec = BatchedVecEnv(
+            cfg.n_envs,
+            cfg.env_config(),
+            num_threads=cfg.threads,
+            residual=cfg.residual_spec() if cfg.residual else None,
+            seeds=[cfg.seed * 1000 + i for i in range(cfg.n_envs)],
+            path_shaping=cfg.path_shaping,
+            penalty=cfg.residual_penalty,
+        )
+        return VecMonitor(vec, info_keywords=INFO_KEYS)
+    fns = [_env_fn(cfg, i) for i in range(cfg.n_envs)]
+    if cfg.vec_env == "subproc" and cfg.n_envs > 1:
+        return SubprocVecEnv(fns, start_method="forkserver")
+    return DummyVecEnv(fns)
+
+
 def build(cfg: TrainConfig, out: Path, resume: bool) -> tuple[PPO, VecNormalize]:
     """The vectorized env, its normalization, and PPO (fresh, or from the latest checkpoint)."""
-    fns = [_env_fn(cfg, i) for i in range(cfg.n_envs)]
-    vec = (
-        SubprocVecEnv(fns, start_method="forkserver")
-        if cfg.vec_env == "subproc" and cfg.n_envs > 1
-        else DummyVecEnv(fns)
-    )
+    vec = make_vec_env(cfg)
     ckpt = out / "checkpoints"
     if resume:
         if not (ckpt / "latest.zip").exists():

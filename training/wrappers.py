@@ -10,6 +10,9 @@ from envs.picking import JOINT_WEIGHT, DragonFruitPickEnv
 from envs.task import OBS_BOUND
 from policies.residual import ResidualComposer, ResidualSpec
 
+#: The episode facts Monitor records (its info keywords), and what training reads from infos.
+MONITOR_KEYS = ("is_success", "occlusion_bucket", "collision")
+
 
 def path_to_go(path: np.ndarray, q: np.ndarray) -> float:
     """Weighted joint-space length of `path` still ahead of q (q projected onto its nearest piece)."""
@@ -130,7 +133,7 @@ def make_env(
     if spec is not None:
         env = ResidualWrapper(env, spec, seed=seed, path_shaping=path_shaping, penalty=penalty)
     if monitor:
-        env = Monitor(env, info_keywords=("is_success", "occlusion_bucket", "collision"))
+        env = Monitor(env, info_keywords=MONITOR_KEYS)
     env.reset(seed=seed)
     env.action_space.seed(seed)
     return env
