@@ -95,6 +95,8 @@ def test_resume_continues_the_step_count(run_dir, tmp_path):
         ({"residual_shield": 0.5}, "residual_shield"),
         ({"residual_lookahead": "yes"}, "residual_lookahead"),
         ({"residual_plans": 0}, "residual_plans"),
+        ({"vec_env": "ray"}, "vec_env"),
+        ({"threads": 0}, "threads"),
     ],
 )
 def test_bad_config_fails_before_training_naming_the_field(tmp_path, capsys, patch, match):
