@@ -1,65 +1,156 @@
-"""PPO throughput with DummyVecEnv against SubprocVecEnv on this machine (same run), for the
-training setup (residual over the planner). `python -m eval.benchmarks.vecenv [--steps N]`"""
+"""PPO throughput on this machine, in one run beside SB3 PPO on Reacher-v5 as the reference: plain
+PPO (training/configs/ppo_plain.yaml) on the batched env and on DummyVecEnv, the residual ppo_best4
+on both, and the batched vector env alone with 1 and 2 physics threads.
+`python -m eval.benchmarks.vecenv [--steps N]`
+
+Every PPO is built as training builds it (training.train.make_vec_env, VecNormalize, the config's
+PPO settings; Reacher gets ppo_plain's settings and n_envs on a DummyVecEnv), warmed up for one
+rollout, then timed over whole rollouts of at least `--steps` env steps. torch runs on 1 thread, as
+in training: on 2 cores a second torch thread gained ~8 % on Reacher-v5 and nothing on ppo_plain
+batched (1040-1450 against 1450-1520 steps/s, 8 x 256 steps), whose physics threads want both
+cores during a rollout.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
+from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import torch
+from gymnasium.vector import AutoresetMode
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
-from envs.config import PickConfig
-from policies.residual import ResidualSpec
-from training.wrappers import make_env
+from envs.picking import DragonFruitPickEnv
+from envs.vector import DragonFruitPickVectorEnv
+from training.config import TrainConfig
+from training.train import make_vec_env
 
-
-def _fn(rank: int):
-    def f():
-        torch.set_num_threads(1)
-        return make_env(PickConfig(), ResidualSpec(scale=0.3), seed=rank)
-
-    return f
+CONFIGS = Path(__file__).resolve().parents[2] / "training" / "configs"
 
 
-def measure(steps: int = 4096, n_envs: int = 2) -> dict[str, float]:
-    """PPO throughput [env steps/s] with DummyVecEnv and with SubprocVecEnv after a 1024-step warm-up,
-    and their ratio (the basis of training's vec_env default)."""
-    torch.set_num_threads(1)
-    out = {}
-    for name, cls in (("dummy", DummyVecEnv), ("subproc", SubprocVecEnv)):
-        vec = VecNormalize(cls([_fn(i) for i in range(n_envs)]), norm_reward=False)
-        model = PPO(
-            "MlpPolicy",
-            vec,
-            n_steps=1024,
-            batch_size=256,
-            n_epochs=5,
-            policy_kwargs={"net_arch": [256, 256]},
-            device="cpu",
-            seed=0,
-        )
-        model.learn(1024)  # warm up (imports, first planning)
+def _ppo(cfg: TrainConfig, vec: VecEnv) -> PPO:
+    p = cfg.ppo
+    return PPO(
+        "MlpPolicy",
+        VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0),
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        learning_rate=p.learning_rate,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def ppo_steps_per_s(cfg: TrainConfig, vec: VecEnv, steps: int) -> float:
+    """PPO's env steps per second (collection and updates) over whole rollouts of at least `steps`
+    steps, after one rollout of warm-up (imports, first planning)."""
+    model = _ppo(cfg, vec)
+    try:
+        rollout = cfg.ppo.n_steps * cfg.n_envs
+        model.learn(rollout)
+        start = model.num_timesteps
         t = time.perf_counter()
         model.learn(steps, reset_num_timesteps=False)
-        out[f"{name}_steps_per_s"] = steps / (time.perf_counter() - t)
+        return (model.num_timesteps - start) / (time.perf_counter() - t)
+    finally:
+        model.env.close()
+
+
+def vector_steps_per_s(n_envs: int, threads: int, actions: np.ndarray) -> float:
+    """DragonFruitPickVectorEnv alone (same-step autoreset), the same seeded actions: env steps/s."""
+    vec = DragonFruitPickVectorEnv(n_envs, num_threads=threads, autoreset_mode=AutoresetMode.SAME_STEP)
+    try:
+        vec.reset(seed=0)
+        for a in actions[:20]:  # warm-up
+            vec.step(a)
+        vec.reset(seed=0)
+        t = time.perf_counter()
+        for a in actions:
+            vec.step(a)
+        return actions.size // 6 / (time.perf_counter() - t)
+    finally:
         vec.close()
-    out["subproc_over_dummy"] = out["subproc_steps_per_s"] / out["dummy_steps_per_s"]
+
+
+def singles_steps_per_s(n_envs: int, actions: np.ndarray) -> float:
+    """The same steps on n_envs single DragonFruitPickEnv stepped in turn (what DummyVecEnv runs)."""
+    envs = [DragonFruitPickEnv() for _ in range(n_envs)]
+    for i, env in enumerate(envs):
+        env.reset(seed=i)
+    t = time.perf_counter()
+    for a in actions:
+        for env, ai in zip(envs, a):
+            _, _, te, tr, _ = env.step(ai)
+            if te or tr:
+                env.reset()
+    return actions.size // 6 / (time.perf_counter() - t)
+
+
+def measure(steps: int = 8192, repeats: int = 3) -> dict[str, float]:
+    """Every throughput [env steps/s] and the ratios (module docstring); the vector env alone is
+    timed `repeats` times alternating 1 and 2 threads, the median kept."""
+    torch.set_num_threads(1)
+    plain = TrainConfig.from_yaml(CONFIGS / "ppo_plain.yaml")
+    best4 = TrainConfig.from_yaml(CONFIGS / "ppo_best4.yaml")
+    n = plain.n_envs
+    out: dict[str, float] = {}
+    reacher = DummyVecEnv([lambda: gym.make("Reacher-v5") for _ in range(n)])
+    reacher.seed(plain.seed)
+    out["reacher"] = ppo_steps_per_s(plain, reacher, steps)
+    out["plain_batched"] = ppo_steps_per_s(plain, make_vec_env(plain), steps)
+    dummy = dataclasses.replace(plain, vec_env="dummy")
+    out["plain_dummy"] = ppo_steps_per_s(dummy, make_vec_env(dummy), steps)
+    for vec_env in ("batched", "dummy"):
+        cfg = dataclasses.replace(best4, vec_env=vec_env)
+        out[f"best4_{vec_env}"] = ppo_steps_per_s(cfg, make_vec_env(cfg), steps)
+    actions = np.random.default_rng(0).uniform(-1, 1, (max(steps // n, 50), n, 6))
+    runs: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(repeats):
+        for threads in (1, 2):
+            runs[threads].append(vector_steps_per_s(n, threads, actions))
+    out["vector_1_thread"] = float(np.median(runs[1]))
+    out["vector_2_threads"] = float(np.median(runs[2]))
+    out["singles_in_turn"] = singles_steps_per_s(n, actions)
     return out
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
-    """Print measure()'s steps/s for both vector envs and return them."""
+    """Print measure()'s throughputs with their ratios to Reacher (PPO) and 1 thread (vector env)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=4096)
-    ap.add_argument("--envs", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=8192, help="env steps timed per PPO setup (whole rollouts)")
     args = ap.parse_args(argv)
-    r = measure(args.steps, args.envs)
-    print(
-        f"PPO with {args.envs} envs: DummyVecEnv {r['dummy_steps_per_s']:.0f} steps/s, "
-        f"SubprocVecEnv {r['subproc_steps_per_s']:.0f} steps/s, ratio subproc/dummy {r['subproc_over_dummy']:.2f}"
-    )
+    r = measure(args.steps)
+    plain = TrainConfig.from_yaml(CONFIGS / "ppo_plain.yaml")
+    best4 = TrainConfig.from_yaml(CONFIGS / "ppo_best4.yaml")
+    ref = r["reacher"]
+    rows = [
+        ("reacher", f"SB3 PPO, Reacher-v5, DummyVecEnv x{plain.n_envs} (ppo_plain's PPO settings)"),
+        ("plain_batched", f"ppo_plain, batched x{plain.n_envs}, {plain.threads} threads"),
+        ("plain_dummy", f"ppo_plain, DummyVecEnv x{plain.n_envs}"),
+        ("best4_batched", f"ppo_best4 (residual), batched x{best4.n_envs}"),
+        ("best4_dummy", f"ppo_best4 (residual), DummyVecEnv x{best4.n_envs}"),
+    ]
+    print(f"PPO env steps/s, {args.steps} steps each, torch 1 thread; ratio to Reacher-v5 in this run")
+    for key, label in rows:
+        print(f"  {label:<62} {r[key]:7.0f} steps/s  x{r[key] / ref:.2f}")
+    print(f"  batched / dummy: ppo_plain x{r['plain_batched'] / r['plain_dummy']:.2f}, "
+          f"ppo_best4 x{r['best4_batched'] / r['best4_dummy']:.2f}")  # fmt: skip
+    one, two = r["vector_1_thread"], r["vector_2_threads"]
+    print(f"DragonFruitPickVectorEnv x{plain.n_envs} alone, same actions (median of 3): 1 thread {one:.0f} "
+          f"steps/s, 2 threads {two:.0f} steps/s, ratio 2/1 x{two / one:.2f}; "
+          f"{plain.n_envs} single envs in turn {r['singles_in_turn']:.0f} steps/s")  # fmt: skip
     return r
 
 

@@ -5,7 +5,7 @@ name: ppo_residual
 total_steps: 400000
 seed: 0
 n_envs: 2
-vec_env: dummy  # measured faster on 2 cores: docs/reports/bench.txt (eval.benchmarks.vecenv)
+vec_env: dummy  # as its run; batched trains the same policy (tests/training/test_sb3_vec.py)
 residual: true
 residual_scale: 0.3
 eval_every: 50000

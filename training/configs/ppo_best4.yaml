@@ -7,7 +7,8 @@ name: ppo_best4
 total_steps: 400000
 seed: 0
 n_envs: 2
-vec_env: dummy  # measured faster on 2 cores: docs/reports/bench.txt (eval.benchmarks.vecenv)
+vec_env: batched  # trains the same policy as dummy (the same episode streams: tests/training/test_sb3_vec.py);
+# as fast as dummy here: the planning at each reset dominates (eval.benchmarks.vecenv)
 residual: true
 residual_scale: 0.3
 residual_corners: checked

@@ -7,7 +7,7 @@ name: ppo_shielded
 total_steps: 400000
 seed: 0
 n_envs: 2
-vec_env: dummy  # measured faster on 2 cores: docs/reports/bench.txt (eval.benchmarks.vecenv)
+vec_env: dummy  # as its run; batched trains the same policy (tests/training/test_sb3_vec.py)
 residual: true
 residual_scale: 0.3
 residual_corners: checked
