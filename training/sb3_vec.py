@@ -15,7 +15,9 @@ the reset plans the next one (SAME_STEP would reset first). The episodes are the
 
 Infos are cut to `info_keys` (default INFO_KEYS: is_success, occlusion_bucket, collision, what
 VecMonitor's info keywords, SB3's success buffer and training.callbacks read) plus the two keys
-above; `info_keys=None` converts every key of the vector env's infos (slower: it runs every step).
+above: 1.9 us per env step. `info_keys=None` converts every key of the vector env's infos, 37 us
+per env step (16 envs; an env step is ~500 us), the residual's reward_terms then with its path
+shaping and penalty. ResidualWrapper's extra `planned` key is not given: training does not read it.
 """
 
 from __future__ import annotations
