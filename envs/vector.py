@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -25,65 +26,98 @@ from envs.robot import params as P
 from envs.robot.controller import LowerController, Period
 
 
+class _Job:
+    """One controller's period to run; `done` is set once it has run (`error` if it raised)."""
+
+    __slots__ = ("ctrl", "period", "taken", "done", "error")
+
+    def __init__(self, ctrl: LowerController, period: Period):
+        self.ctrl, self.period, self.taken = ctrl, period, False
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            self.ctrl.run(self.period)
+        except BaseException as e:  # noqa: BLE001 -- re-raised by the thread that waits for it
+            self.error = e
+        self.done.set()
+
+
 class PhysicsThreads:
-    """Worker threads that run controllers' rollout periods; the caller takes the first share."""
+    """`num_threads - 1` worker threads that run controllers' rollout periods as they are submitted,
+    while the calling thread goes on with the Python part of the other sub-environments (a rollout
+    releases the GIL). The caller runs a job itself if no worker has taken it when it waits for it,
+    so one thread (no workers) runs everything in turn."""
 
     def __init__(self, num_threads: int):
         if num_threads < 1:
             raise ValueError(f"num_threads = {num_threads}, expected >= 1")
         self.num_threads = num_threads
-        self._jobs: list[list[tuple[LowerController, Period]]] = [[] for _ in range(num_threads)]
-        self._start = [threading.Event() for _ in range(num_threads - 1)]
-        self._done = [threading.Event() for _ in range(num_threads - 1)]
-        self._errors: list[BaseException | None] = [None] * num_threads
+        self._queue: deque[_Job] = deque()
+        self._cond = threading.Condition()
         self._closed = False
         self._threads = [
-            threading.Thread(target=self._worker, args=(k,), daemon=True, name=f"dragonpick-physics-{k + 1}")
+            threading.Thread(target=self._worker, daemon=True, name=f"dragonpick-physics-{k + 1}")
             for k in range(num_threads - 1)
         ]
         for t in self._threads:
             t.start()
 
-    def _worker(self, k: int) -> None:
+    def _take(self) -> _Job | None:
+        """The oldest job nobody has taken (under the lock)."""
+        while self._queue:
+            job = self._queue.popleft()
+            if not job.taken:
+                job.taken = True
+                return job
+        return None
+
+    def _worker(self) -> None:
         while True:
-            self._start[k].wait()
-            self._start[k].clear()
-            if self._closed:
+            with self._cond:
+                job = self._take()
+                while job is None and not self._closed:
+                    self._cond.wait()
+                    job = self._take()
+            if job is None:
                 return
-            try:
-                for ctrl, period in self._jobs[k + 1]:
-                    ctrl.run(period)
-            except BaseException as e:  # noqa: BLE001 -- raised in the caller's thread
-                self._errors[k + 1] = e
-            self._done[k].set()
+            job.run()
+
+    def submit(self, ctrl: LowerController, period: Period) -> _Job:
+        """Queue one period's rollout; a worker starts it at once if one is free."""
+        if self._closed:
+            raise RuntimeError("PhysicsThreads.submit after close()")
+        job = _Job(ctrl, period)
+        if self._threads:
+            with self._cond:
+                self._queue.append(job)
+                self._cond.notify()
+        return job
+
+    def wait(self, job: _Job) -> None:
+        """Return once `job` has run (running it here if no worker took it); re-raise its error."""
+        if not job.taken:
+            with self._cond:
+                mine = not job.taken
+                job.taken = True
+            if mine:
+                job.run()
+        job.done.wait()
+        if job.error is not None:
+            raise job.error
 
     def run(self, jobs: list[tuple[LowerController, Period]]) -> None:
-        """Run every (controller, period) job; returns when all have run (re-raises a worker's error)."""
-        if self._closed:
-            raise RuntimeError("PhysicsThreads.run after close()")
-        share = [jobs[k :: self.num_threads] for k in range(self.num_threads)]
-        busy = [k for k in range(1, self.num_threads) if share[k]]
-        for k in busy:
-            self._jobs[k] = share[k]
-            self._start[k - 1].set()
-        try:
-            for ctrl, period in share[0]:
-                ctrl.run(period)
-        finally:
-            for k in busy:
-                self._done[k - 1].wait()
-                self._done[k - 1].clear()
-        for k, e in enumerate(self._errors):
-            if e is not None:
-                self._errors[k] = None
-                raise e
+        """Run every (controller, period) job; returns when all have run (re-raises the first error)."""
+        for job in [self.submit(c, p) for c, p in jobs]:
+            self.wait(job)
 
     def close(self) -> None:
         """Stop the worker threads."""
         if not self._closed:
-            self._closed = True
-            for ev in self._start:
-                ev.set()
+            with self._cond:
+                self._closed = True
+                self._cond.notify_all()
             for t in self._threads:
                 t.join()
 
@@ -199,10 +233,8 @@ class DragonFruitPickVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
             i = int(np.flatnonzero(self._autoreset)[0])
             raise RuntimeError(f"sub-environment {i} ended: reset it (options={{'reset_mask': ...}}) before step()")
-        periods: list[Period | None] = [None] * n
-        for i in np.flatnonzero(~resetting):
-            periods[i] = self.envs[i]._begin_step(actions[i])
-        self._threads.run([(self.envs[i].controller, p) for i, p in enumerate(periods) if p is not None])
+        stepping = [int(i) for i in np.flatnonzero(~resetting)]
+        results = dict(zip(stepping, self._step_some(stepping, actions[stepping])))
         infos: list[dict[str, Any]] = [{}] * n
         finals: list[dict[str, Any] | None] = [None] * n
         for i, env in enumerate(self.envs):
@@ -210,7 +242,7 @@ class DragonFruitPickVectorEnv(VectorEnv):
                 self._obs[i], infos[i] = env.reset()
                 self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
                 continue
-            obs, r, te, tr, info = env._end_step(periods[i])
+            obs, r, te, tr, info = results[i]
             self._rewards[i], self._terminated[i], self._truncated[i] = r, te, tr
             if self.autoreset_mode == AutoresetMode.SAME_STEP and (te or tr):
                 finals[i] = {"final_obs": obs, "final_info": info}
@@ -230,10 +262,23 @@ class DragonFruitPickVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=float)
         if a.shape != (len(indices), P.N_JOINTS) or not np.isfinite(a).all():
             raise ValueError(f"actions {a.shape}, expected ({len(indices)}, {P.N_JOINTS}) finite values")
+        return self._step_some(list(indices), a)
+
+    def _step_some(self, indices: list[int], actions: np.ndarray) -> list[tuple]:
+        """Step sub-environments `indices` (actions checked): each one's Python part in turn on this
+        thread, its physics submitted to the workers as soon as its setpoints are ready, so that the
+        rollouts run while this thread does the next sub-environment's Python."""
         envs = [self.envs[i] for i in indices]
-        periods = [env._begin_step(x) for env, x in zip(envs, a)]
-        self._threads.run([(env.controller, p) for env, p in zip(envs, periods) if p is not None])
-        return [env._end_step(p) for env, p in zip(envs, periods)]
+        jobs = []
+        for env, a in zip(envs, actions):
+            p = env._begin_step(a)
+            jobs.append((p, None if p is None else self._threads.submit(env.controller, p)))
+        out = []
+        for env, (p, job) in zip(envs, jobs):
+            if job is not None:
+                self._threads.wait(job)
+            out.append(env._end_step(p))
+        return out
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """Every sub-environment's frame (rgb_array)."""

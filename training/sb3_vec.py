@@ -13,10 +13,11 @@ The vector env runs in its DISABLED autoreset mode and the adapter resets done s
 itself: the residual must augment the terminal observation with the episode's last state before
 the reset plans the next one (SAME_STEP would reset first). The episodes are the same either way.
 
-Infos are cut to `info_keys` (default INFO_KEYS: is_success, occlusion_bucket, collision, what
-VecMonitor's info keywords, SB3's success buffer and training.callbacks read) plus the two keys
-above: 1.9 us per env step. `info_keys=None` converts every key of the vector env's infos, 37 us
-per env step (16 envs; an env step is ~500 us), the residual's reward_terms then with its path
+A step runs through the vector env's step_envs, which hands back each sub-environment's own
+results, so no Gymnasium vector infos are stacked only to be split again (that cost 46 us per env
+step). Infos are cut to `info_keys` (default INFO_KEYS: is_success, occlusion_bucket, collision,
+what VecMonitor's info keywords, SB3's success buffer and training.callbacks read) plus the two
+keys above; `info_keys=None` keeps every key, the residual's reward_terms then with its path
 shaping and penalty. ResidualWrapper's extra `planned` key is not given: training does not read it.
 """
 
@@ -98,6 +99,7 @@ class BatchedVecEnv(VecEnv):
         obs_space = self.vec.single_observation_space if residual is None else self.residual[0].observation_space
         super().__init__(num_envs, obs_space, self.vec.single_action_space)
         self._obs = np.zeros((num_envs, *obs_space.shape), np.float32)
+        self._all = list(range(num_envs))
         self._actions: np.ndarray | None = None
         if seeds is not None:
             self._reset([int(s) for s in seeds], [{}] * num_envs)
@@ -137,20 +139,23 @@ class BatchedVecEnv(VecEnv):
         actions, res = self._actions, self.residual
         if res is not None:
             actions = np.stack([r.action(a) for r, a in zip(res, actions)])
-        obs, rewards, terminated, truncated, vinfos = self.vec.step(actions)
+        steps = self.vec.step_envs(self._all, actions)  # per-env results: no vector infos to stack and split
+        rewards = np.array([st[1] for st in steps])
+        terminated = np.array([st[2] for st in steps])
+        truncated = np.array([st[3] for st in steps])
         dones = terminated | truncated
-        infos = per_env_infos(vinfos, range(self.num_envs), self.info_keys)
+        keys = self.info_keys
+        infos = [dict(st[4]) if keys is None else {k: st[4][k] for k in keys if k in st[4]} for st in steps]
         if res is None:
-            self._obs[:] = obs
+            for i, st in enumerate(steps):
+                self._obs[i] = st[0]
         else:
-            terms = vinfos["reward_terms"]
             for i, r in enumerate(res):
                 if r.changes_reward:
-                    env_terms = {k: float(v[i]) for k, v in terms.items() if k[0] != "_"}
-                    rewards[i], env_terms = r.reward(self.envs[i], rewards[i], env_terms)
+                    rewards[i], env_terms = r.reward(self.envs[i], rewards[i], dict(steps[i][4]["reward_terms"]))
                     if "reward_terms" in infos[i]:
                         infos[i]["reward_terms"] = env_terms
-                self._obs[i] = r.augment(obs[i])
+                self._obs[i] = r.augment(steps[i][0])
         for i, info in enumerate(infos):
             info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         if dones.any():
