@@ -11,7 +11,13 @@ if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+import warnings  # noqa: E402
+
 import gymnasium as gym  # noqa: E402
+
+# gym.make warns that a -v0 id is "out of date" once a -v1 is registered; v0 is not deprecated here:
+# it is the env of the shipped policies and reports, v1 another observation (docs/env_v1.md).
+warnings.filterwarnings("ignore", message=r".*DragonFruitPick-v0 is out of date.*")
 
 ENV_ID = "DragonFruitPick-v0"
 #: Each registered version: (env id, entry point). v1 adds the camera's detections to the observation.
