@@ -12,19 +12,39 @@ from envs.config import VisionConfig
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.scene.orchard import GROUP_BRANCH, Layout, SceneHandles
+from envs.scene.sampler import BASE
 from envs.target import Target
 
 #: Points along each branch (fractions of its length) that the camera casts a ray to.
 RAY_POINTS = (0.15, 0.5, 0.85)
 #: Oldest report age the observation distinguishes (control steps).
 MAX_AGE = 10
+#: v1's exact IK: the damping of the per-step first-order step (m^2, rad^2), and the smallest singular
+#: value of the TCP Jacobian below which every report is solved exactly instead.
+_IK_DAMPING = 1e-6
+_NEAR_SINGULAR = 0.05
 
 
 class Camera:
     """The camera pipeline of one compiled scene: detections at reset, the target report each step."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, config: VisionConfig):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        handles: SceneHandles,
+        config: VisionConfig,
+        exact_ik: bool = False,
+    ):
         self.model, self.data, self.handles, self.config = model, data, handles, config
+        #: v1: the report's joints are the exact IK of the episode's biased pose (Gauss-Newton on
+        #: MuJoCo's kinematics, once per episode), to first order only in the per-step jitter; v0: to
+        #: first order in the whole error around the true pose's IK, which lands up to tens of mm off
+        #: the reported point for larger biases
+        self.exact_ik = exact_ik
+        self.ik_fallbacks = 0  # v1 episodes whose biased pose has no exact IK within the joint ranges
+        self._ik = _ExactIK(model) if exact_ik else None
+        self._q0, self._err0 = np.zeros(6), np.zeros(6)  # the joints of the pose with error _err0
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "depth_camera")
         self.report: Target | None = None  # the latest report (held through dropouts)
         self.valid = 0.0  # 1.0 if this step's frame had a detection
@@ -64,8 +84,21 @@ class Camera:
         self.stem_hidden = bool(rng.random() < v.stem_hidden)
         if self.stem_hidden:  # the camera guesses the stem direction
             self._bias[5] += rng.uniform(-np.pi / 4, np.pi / 4)
-        self._jac_pinv = np.linalg.pinv(K.tcp_jacobian(truth.q, limits=False))
         self._frame = K.tool_rotation(truth.approach, 0.0)
+        self._q0, self._err0 = truth.q, np.zeros(6)
+        self._refine = False
+        if self._ik is None:
+            self._jac_pinv = np.linalg.pinv(K.tcp_jacobian(truth.q, limits=False))
+        else:
+            point, approach, roll_ref, _ = self._pose(self._bias)
+            q, exact = self._ik.solve(truth.q, point, approach, roll_ref)
+            self._q0, self._err0 = q, self._bias.copy()
+            self.ik_fallbacks += not exact
+            J = K.tcp_jacobian(q, limits=False)
+            # damped least squares: a bounded step where J is nearly singular; there (or without an
+            # exact IK) each report is solved exactly too, as first order is not good enough
+            self._jac_pinv = J.T @ np.linalg.inv(J @ J.T + _IK_DAMPING * np.eye(6))
+            self._refine = not exact or np.linalg.svd(J, compute_uv=False).min() < _NEAR_SINGULAR
         self.report = self._measure(rng)
         self.valid = 1.0
         self.age = 0
@@ -89,17 +122,81 @@ class Camera:
         err = self._bias.copy()
         if v.jitter > 0:
             err += rng.normal(0, 1, 6) * self._std * v.jitter
-        t = self._truth
-        R = self._frame
-        # axis error as small rotations about the tool x and y axes, roll about the tool axis
-        rotvec = R[:, 0] * err[3] + R[:, 1] * err[4] + t.approach * err[5]
-        Rerr = rodrigues(rotvec)
-        approach = Rerr @ t.approach
-        roll_ref = Rerr @ t.roll_ref
-        point = t.point + err[:3]
-        dq = self._jac_pinv @ np.concatenate([err[:3], rotvec])
-        q = np.minimum(np.maximum(t.q + dq, P.JOINT_LOWER), P.JOINT_UPPER)  # np.clip, cheaper to call
+        point, approach, roll_ref, rotvec = self._pose(err)
+        if self._ik is None:
+            dq = self._jac_pinv @ np.concatenate([err[:3], rotvec])
+        else:  # the jitter beyond the biased pose whose exact IK is _q0
+            d = err - self._err0
+            dq = self._jac_pinv @ np.concatenate([d[:3], self._rotvec(d)])
+        q = np.minimum(np.maximum(self._q0 + dq, P.JOINT_LOWER), P.JOINT_UPPER)  # np.clip, cheaper to call
+        if self._refine:  # from the episode's joints, which the nearest answer is never worse than
+            q = self._ik.solve(self._q0, point, approach, roll_ref)[0]
         return Target(point, approach, roll_ref, q)
+
+    def _rotvec(self, err: np.ndarray) -> np.ndarray:
+        """The axis error as small rotations about the tool x and y axes, roll about the tool axis."""
+        R = self._frame
+        return R[:, 0] * err[3] + R[:, 1] * err[4] + self._truth.approach * err[5]
+
+    def _pose(self, err: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(point, approach, roll reference, rotation vector) of the true cut pose with this error."""
+        t = self._truth
+        rotvec = self._rotvec(err)
+        Rerr = rodrigues(rotvec)
+        return t.point + err[:3], Rerr @ t.approach, Rerr @ t.roll_ref, rotvec
+
+
+class _ExactIK:
+    """Gauss-Newton on MuJoCo's kinematics of the arm (its own MjData): the joints that put the TCP
+    exactly on a cut pose, from an estimate nearby; the claws' roll to the claw-equivalent of the
+    reference nearest the estimate's, so J6 stays within 45 deg of it."""
+
+    ITERS = 12
+    TOL = 1e-9  # m and rad
+    DAMPING = 1e-6  # (m or rad)^2: negligible but where the Jacobian is nearly singular
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model, self.data = model, mujoco.MjData(model)
+        self.site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        self.qadr = slice(0, P.N_JOINTS)  # the arm's joints come first in every scene model
+        self._jacp, self._jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+
+    def _pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        d.qpos[self.qadr] = q
+        mujoco.mj_kinematics(self.model, d)
+        return d.site_xpos[self.site] - BASE, d.site_xmat[self.site].reshape(3, 3)
+
+    def solve(
+        self, q: np.ndarray, point: np.ndarray, approach: np.ndarray, roll_ref: np.ndarray
+    ) -> tuple[np.ndarray, bool]:
+        """(joints, exact) for the cut pose (point, approach, roll_ref) in the base frame, from estimate
+        q: the exact IK within the joint ranges (exact True), or, where none converges (a pose past
+        the workspace or the joint ranges), the reachable joints nearest it in pose error."""
+        p, R = self._pose(q)
+        psi = np.arctan2(roll_ref @ R[:, 1], roll_ref @ R[:, 0])
+        turn = -np.round(psi / (np.pi / 2)) * (np.pi / 2)  # the claw-equivalent reference nearest R's x
+        x = np.cos(turn) * roll_ref + np.sin(turn) * K.cross3(approach, roll_ref)
+        x = x - approach * (x @ approach)
+        x /= np.linalg.norm(x)
+        target = np.column_stack([x, K.cross3(approach, x), approach])
+        m, d = self.model, self.data
+        best, best_err = q, np.inf
+        for _ in range(self.ITERS):
+            e = np.concatenate([point - p, K.rotation_error(target, R)])
+            err = np.abs(e).max()
+            inside = bool(np.all(q >= P.JOINT_LOWER) and np.all(q <= P.JOINT_UPPER))
+            if err < self.TOL and inside:
+                return q, True
+            if inside and err < best_err:
+                best, best_err = q, err
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site)
+            J = np.vstack([self._jacp[:, self.qadr], self._jacr[:, self.qadr]])
+            # damped least squares (Levenberg-Marquardt): Newton's step away from singular poses
+            q = q + np.linalg.solve(J.T @ J + self.DAMPING * np.eye(P.N_JOINTS), J.T @ e)
+            p, R = self._pose(q)
+        return np.minimum(np.maximum(best, P.JOINT_LOWER), P.JOINT_UPPER), False
 
 
 def rodrigues(w: np.ndarray) -> np.ndarray:

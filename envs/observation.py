@@ -15,7 +15,7 @@ from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.scene.orchard import Layout, SceneHandles
 from envs.scene.sampler import BASE
-from envs.target import PoseErrors, Target, pose_errors, roll_error_signed
+from envs.target import PoseErrors, Target, nearest_claw_turn, pose_errors, roll_error_signed
 from envs.task import OBS_BOUND
 
 __all__ = [
@@ -106,7 +106,16 @@ def obs_slice(name: str, layout: tuple = OBS_LAYOUT) -> slice:
 
 
 #: DragonFruitPick-v1's observation: v0's, then the camera's detections (envs.detections).
-OBS_LAYOUT_V1 = OBS_LAYOUT + DETECTION_LAYOUT
+#: v1's goal_error: the exact IK of the camera's pose, J6 turned to the claw-equivalent nearest q's.
+_GOAL_ERROR_V1 = (
+    "goal_error",
+    6,
+    "the camera's IK joint goal minus q: the exact IK of its pose, J6 turned by a multiple of 90 deg to the "
+    "claw-equivalent nearest q's J6 (envs.target.nearest_claw_turn)",
+    "rad (J2: m)",
+    "-",
+)
+OBS_LAYOUT_V1 = tuple(_GOAL_ERROR_V1 if row[0] == "goal_error" else row for row in OBS_LAYOUT) + DETECTION_LAYOUT
 OBS_DIM_V1 = OBS_DIM + DETECTION_DIM
 #: The observation layout of each environment version.
 LAYOUTS = {"v0": OBS_LAYOUT, "v1": OBS_LAYOUT_V1}
@@ -178,7 +187,8 @@ class Observer:
         o[0:6] = q
         np.divide(qd, P.V_MAX, out=o[6:12])
         np.subtract(q_cmd, q, out=o[12:18])
-        np.subtract(cam.q, q, out=o[18:24])
+        goal = cam.q if self.version == "v0" else nearest_claw_turn(cam.q, q, P.JOINT_LOWER[5], P.JOINT_UPPER[5])
+        np.subtract(goal, q, out=o[18:24])
         np.subtract(cam.point, g[:3, 3], out=o[24:27])
         np.subtract(cam.approach, g[:3, 2], out=o[27:30])
         o[30:34] = (np.sin(4 * roll), np.cos(4 * roll), cam_valid, min(cam_age, MAX_AGE) / MAX_AGE)

@@ -227,7 +227,7 @@ class DragonFruitPickEnv(gym.Env):
     ## Version History
 
     * v0: first version: the observation of OBS_LAYOUT, the rewards and the success test above.
-    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); actions, rewards, success test and episodes as v0's.
+    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose (solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes as v0's.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -245,7 +245,7 @@ class DragonFruitPickEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}, expected one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
-        self.world = world = World(self.config)
+        self.world = world = World(self.config, exact_ik=self.version != "v0")
         self.model, self.data, self.handles = world.model, world.data, world.handles
         self.sampler, self.controller, self.camera, self.contacts = (
             world.sampler,
@@ -565,7 +565,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | 0-5 | `q` | joint positions J1-J6 (motor feedback) | rad (J2: m) | - |
     | 6-11 | `qd` | joint velocities J1-J6 (motor feedback) | rad/s (J2: m/s) | / V_MAX of the joint |
     | 12-17 | `target_lead` | joint target minus joint position, q_cmd - q | rad (J2: m) | - |
-    | 18-23 | `goal_error` | the camera's IK joint goal minus q | rad (J2: m) | - |
+    | 18-23 | `goal_error` | the camera's IK joint goal minus q: the exact IK of its pose, J6 turned by a multiple of 90 deg to the claw-equivalent nearest q's J6 (envs.target.nearest_claw_turn) | rad (J2: m) | - |
     | 24-26 | `point_error` | the camera's cut point minus the TCP position (x, y, z, base frame) | m | - |
     | 27-29 | `axis_error` | the camera's approach axis minus the tool axis (x, y, z) | unit vector | - |
     | 30-31 | `roll` | sin, cos of 4x the signed roll error to the camera's stem direction | - | 4x: the claws' 90 deg symmetry |
@@ -690,7 +690,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     ## Version History
 
     * v0: first version: the observation of OBS_LAYOUT, the rewards and the success test above.
-    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); actions, rewards, success test and episodes as v0's.
+    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose (solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes as v0's.
     """
 
     version = "v1"

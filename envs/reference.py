@@ -57,7 +57,10 @@ VERSIONS = (
     (
         "v1",
         f"v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the {N_NEAREST} detected cladodes "
-        "nearest to the arm as geometry (envs.detections); actions, rewards, success test and episodes as v0's.",
+        "nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose "
+        "(solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to "
+        "tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes "
+        "as v0's.",
     ),
 )
 _FIELD = re.compile(r"^    (\w+): [^=]+?=\s*(.+?)(?:\s+#\s*(.*))?$")

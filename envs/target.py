@@ -39,3 +39,16 @@ def roll_error_signed(g: np.ndarray, roll_ref: np.ndarray) -> float:
     """Signed roll [rad] of the claws about the tool axis from the roll reference, in [-45, 45) deg."""
     psi = np.arctan2(roll_ref @ g[:3, 1], roll_ref @ g[:3, 0])
     return float((psi + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+
+
+def nearest_claw_turn(q_goal: np.ndarray, q: np.ndarray, lower: float, upper: float) -> np.ndarray:
+    """q_goal with J6 turned by a multiple of 90 deg to the equivalent nearest q's J6 within
+    [lower, upper]: the four claws make those four J6 angles the same cut pose (the roll test is
+    modulo 90 deg), and the nearest is the one to steer to."""
+    out = np.array(q_goal, dtype=float)
+    k = np.arange(-4, 5)
+    cand = out[5] + k * (np.pi / 2)
+    cand = cand[(cand >= lower) & (cand <= upper)]
+    if len(cand):
+        out[5] = cand[np.argmin(np.abs(cand - q[5]))]
+    return out

@@ -239,16 +239,17 @@ class Episode:
 
 class World:
     """The compiled scene of a PickConfig with its handles, sampler, camera, lower controller and
-    contact classes; reset() draws an episode exactly as DragonFruitPickEnv.reset does."""
+    contact classes; reset() draws an episode exactly as DragonFruitPickEnv.reset does (`exact_ik`:
+    the camera's, True for DragonFruitPick-v1)."""
 
-    def __init__(self, config: PickConfig):
+    def __init__(self, config: PickConfig, exact_ik: bool = False):
         self.config = config
         self.model = load_scene_model(config.physics_dt)
         self.data = mujoco.MjData(self.model)
         self.handles = SceneHandles(self.model)
         self.sampler = SceneSampler(self.model, self.data, self.handles)
         self.controller = LowerController(self.model, self.data)
-        self.camera = Camera(self.model, self.data, self.handles, config.vision)
+        self.camera = Camera(self.model, self.data, self.handles, config.vision, exact_ik=exact_ik)
         self.contacts = ArmContacts(self.model, self.data, self.handles, config)
         self.episode: Episode | None = None
 

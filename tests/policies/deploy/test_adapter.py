@@ -129,6 +129,8 @@ def test_observation_is_the_environments(vision: str, version: str) -> None:
     finally:
         em.stop()
     assert twin["layout"]["branches"], "a heavy scene whose camera sees branches"
+    if version == "v1":  # the emulator's camera is v0's; a v1 camera pipeline reports the exact IK
+        twin["target"]["q"] = env.camera_target.q.tolist()
     link = FakeLink()
     policy = Scripted([])
     policy.env_version = version
