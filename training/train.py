@@ -79,8 +79,13 @@ def build(cfg: TrainConfig, out: Path, resume: bool) -> tuple[PPO, VecNormalize]
         model = PPO.load(ckpt / "latest.zip", env=vec, device="cpu")
         return model, vec
     vec = VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0)
+    return make_ppo(cfg, vec, str(out / "tb")), vec
+
+
+def make_ppo(cfg: TrainConfig, vec: VecEnv, tensorboard_log: str | None = None) -> PPO:
+    """A fresh SB3 PPO on `vec` (normalized already) with the config's hyperparameters, on the CPU."""
     p = cfg.ppo
-    model = PPO(
+    return PPO(
         "MlpPolicy",
         vec,
         n_steps=p.n_steps,
@@ -92,12 +97,11 @@ def build(cfg: TrainConfig, out: Path, resume: bool) -> tuple[PPO, VecNormalize]
         clip_range=p.clip_range,
         ent_coef=p.ent_coef,
         policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
-        tensorboard_log=str(out / "tb"),
+        tensorboard_log=tensorboard_log,
         seed=cfg.seed,
         device="cpu",
         verbose=0,
     )
-    return model, vec
 
 
 def _raise_interrupt(signum, frame):

@@ -28,29 +28,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 from envs.picking import DragonFruitPickEnv
 from envs.vector import DragonFruitPickVectorEnv
 from training.config import TrainConfig
-from training.train import make_vec_env
+from training.train import make_ppo, make_vec_env
 
 CONFIGS = Path(__file__).resolve().parents[2] / "training" / "configs"
 
 
 def _ppo(cfg: TrainConfig, vec: VecEnv) -> PPO:
-    p = cfg.ppo
-    return PPO(
-        "MlpPolicy",
-        VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0),
-        n_steps=p.n_steps,
-        batch_size=p.batch_size,
-        n_epochs=p.n_epochs,
-        learning_rate=p.learning_rate,
-        gamma=p.gamma,
-        gae_lambda=p.gae_lambda,
-        clip_range=p.clip_range,
-        ent_coef=p.ent_coef,
-        policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
-        seed=cfg.seed,
-        device="cpu",
-        verbose=0,
-    )
+    return make_ppo(cfg, VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0))
 
 
 def ppo_steps_per_s(cfg: TrainConfig, vec: VecEnv, steps: int) -> float:
