@@ -182,7 +182,7 @@ class _ExactIK:
         target = np.column_stack([x, K.cross3(approach, x), approach])
         m, d = self.model, self.data
         best, best_err = q, np.inf
-        for _ in range(self.ITERS):
+        for k in range(self.ITERS + 1):
             e = np.concatenate([point - p, K.rotation_error(target, R)])
             err = np.abs(e).max()
             inside = bool(np.all(q >= P.JOINT_LOWER) and np.all(q <= P.JOINT_UPPER))
@@ -190,6 +190,8 @@ class _ExactIK:
                 return q, True
             if inside and err < best_err:
                 best, best_err = q, err
+            if k == self.ITERS:
+                break
             mujoco.mj_comPos(m, d)
             mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site)
             J = np.vstack([self._jacp[:, self.qadr], self._jacr[:, self.qadr]])

@@ -35,7 +35,9 @@ __all__ = [
 #: Arm geoms whose clearance to the nearest seen branch is observed (link 3 to the cutter).
 CLEARANCE_GEOMS = ("link3", "upper_arm", "forearm", "motor6", "bucket")
 CLEARANCE_MAX = 0.3  # m: clearances are reported up to this distance
-_LOWER_BOUND_MARGIN = 1e-6  # m: far above mj_geomDistance's round-off, far below any clearance that matters
+#: m: ten times MuJoCo's convex-collision tolerance (opt.ccd_tolerance, 1e-6), which bounds
+#: mj_geomDistance's error for the cylinders; far below any clearance that matters
+_LOWER_BOUND_MARGIN = 1e-5
 
 #: The observation vector, in order: (name, size, meaning, unit, scaling). The class docstring of
 #: DragonFruitPickEnv and docs/env.md are generated from it (envs.reference).

@@ -694,3 +694,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     """
 
     version = "v1"
+
+
+#: The env class of each version (envs.ENV_IDS has their ids).
+ENV_CLASSES: dict[str, type[DragonFruitPickEnv]] = {"v0": DragonFruitPickEnv, "v1": DragonFruitPickV1Env}

@@ -107,6 +107,15 @@ class PhysicsThreads:
         if job.error is not None:
             raise job.error
 
+    def settle(self, job: _Job) -> None:
+        """After an error in the batch it belonged to: a job nobody took never runs, one that runs
+        is waited for (its own error dropped)."""
+        with self._cond:
+            untaken, job.taken = not job.taken, True
+        if untaken:
+            job.done.set()
+        job.done.wait()
+
     def run(self, jobs: list[tuple[LowerController, Period]]) -> None:
         """Run every (controller, period) job; returns when all have run (re-raises the first error)."""
         for job in [self.submit(c, p) for c, p in jobs]:
@@ -259,10 +268,16 @@ class DragonFruitPickVectorEnv(VectorEnv):
         one's (obs, reward, terminated, truncated, info) as its own step() returns them. For callers
         that run their own episodes per sub-environment (the evaluation's batch, eval/batch.py)."""
         self._check_open()
+        idx = [int(i) for i in indices]
+        if len(set(idx)) != len(idx) or any(not 0 <= i < self.num_envs for i in idx):
+            raise ValueError(f"indices {idx}: expected distinct sub-environments in 0..{self.num_envs - 1}")
         a = np.asarray(actions, dtype=float)
-        if a.shape != (len(indices), P.N_JOINTS) or not np.isfinite(a).all():
-            raise ValueError(f"actions {a.shape}, expected ({len(indices)}, {P.N_JOINTS}) finite values")
-        return self._step_some(list(indices), a)
+        if a.shape != (len(idx), P.N_JOINTS) or not np.isfinite(a).all():
+            raise ValueError(f"actions {a.shape}, expected ({len(idx)}, {P.N_JOINTS}) finite values")
+        not_reset = [i for i in idx if self.envs[i]._episode is None]
+        if not_reset:
+            raise RuntimeError(f"sub-environments {not_reset} were never reset: reset them before step_envs()")
+        return self._step_some(idx, a)
 
     def _step_some(self, indices: list[int], actions: np.ndarray) -> list[tuple]:
         """Step sub-environments `indices` (actions checked): each one's Python part in turn on this
@@ -270,14 +285,20 @@ class DragonFruitPickVectorEnv(VectorEnv):
         rollouts run while this thread does the next sub-environment's Python."""
         envs = [self.envs[i] for i in indices]
         jobs = []
-        for env, a in zip(envs, actions):
-            p = env._begin_step(a)
-            jobs.append((p, None if p is None else self._threads.submit(env.controller, p)))
-        out = []
-        for env, (p, job) in zip(envs, jobs):
-            if job is not None:
-                self._threads.wait(job)
-            out.append(env._end_step(p))
+        try:
+            for env, a in zip(envs, actions):
+                p = env._begin_step(a)
+                jobs.append((p, None if p is None else self._threads.submit(env.controller, p)))
+            out = []
+            for env, (p, job) in zip(envs, jobs):
+                if job is not None:
+                    self._threads.wait(job)
+                out.append(env._end_step(p))
+        except BaseException:
+            for _, job in jobs:  # no rollout may still run on a sub-environment once this returns
+                if job is not None:
+                    self._threads.settle(job)
+            raise
         return out
 
     def render(self) -> tuple[np.ndarray, ...] | None:
@@ -321,3 +342,10 @@ class DragonFruitPickV1VectorEnv(DragonFruitPickVectorEnv):
     """DragonFruitPick-v1 batched: DragonFruitPickVectorEnv over DragonFruitPickV1Env."""
 
     env_class = DragonFruitPickV1Env
+
+
+#: The batched env class of each version.
+VECTOR_CLASSES: dict[str, type[DragonFruitPickVectorEnv]] = {
+    "v0": DragonFruitPickVectorEnv,
+    "v1": DragonFruitPickV1VectorEnv,
+}

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from eval.episodes import EpisodeRunner
+from eval.episodes import EpisodeRunner, env_version
 from eval.records import EpisodeRecord
 
 #: Episodes in flight per process (python -m eval's default): physics threads have work to share.
@@ -25,9 +25,11 @@ class BatchRunner:
         self, spec: str, mix: str = "default", cycle: bool = False, num_envs: int = DEFAULT_BATCH, num_threads=None
     ):
         from envs.config import PickConfig
-        from envs.vector import DragonFruitPickVectorEnv
+        from envs.vector import VECTOR_CLASSES
+        from policies.registry import make_policy
 
-        self.vec = DragonFruitPickVectorEnv(num_envs, PickConfig(mix=mix), num_threads=num_threads)
+        version = env_version(make_policy(spec))
+        self.vec = VECTOR_CLASSES[version](num_envs, PickConfig(mix=mix), num_threads=num_threads)
         self.runners = [EpisodeRunner(spec, mix, cycle, env=env) for env in self.vec.envs]
 
     def run(

@@ -53,6 +53,11 @@ def episode_seed(seed: int, index: int) -> int:
     return int(seed) * SEED_STRIDE + int(index)
 
 
+def env_version(policy) -> str:
+    """The env version a policy acts in: a learned policy's file records it; the baselines act in v0."""
+    return getattr(policy, "env_version", "v0")
+
+
 def failure_reason(
     success: bool, hard: bool, contact: bool, unreachable: bool, target_lost: bool, truncated: bool
 ) -> str | None:
@@ -78,11 +83,12 @@ class EpisodeRunner:
     def __init__(self, spec: str, mix: str = "default", cycle: bool = False, env=None):
         import envs  # noqa: F401  (registers the id)
         from envs.config import PickConfig
-        from envs.picking import DragonFruitPickEnv
+        from envs.picking import ENV_CLASSES
         from policies.registry import make_policy
 
-        self.env = DragonFruitPickEnv(PickConfig(mix=mix)) if env is None else env
         self.policy = make_policy(spec)
+        # the env version the policy was trained on (a learned policy's file says; baselines: v0)
+        self.env = ENV_CLASSES[env_version(self.policy)](PickConfig(mix=mix)) if env is None else env
         self.cycle = cycle
 
     def run(self, index: int, seed: int, options: dict | None = None, policy_seed: int | None = None) -> EpisodeRecord:

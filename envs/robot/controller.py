@@ -104,6 +104,7 @@ class LowerController:
         self.queue.clear()
         self.segment, self.t_seg, self.hold, self.time = None, 0.0, q.copy(), 0.0
         self.record = Record()
+        self._saved = None
         mujoco.mj_forward(self.model, self.data)
 
     def setpoint(self) -> tuple[np.ndarray, np.ndarray]:
@@ -273,6 +274,7 @@ class LowerController:
 
     def _advance_loop(self, n: int, setpoints, velocities, on_contact) -> StepStats:
         """The period step by step from Python (queued segments, recording, a per-step callback)."""
+        self._saved = None  # rewind() undoes a rollout period only, and only the last one
         flagged = False
         m, d = self.model, self.data
         sl = self._sl

@@ -132,3 +132,21 @@ def test_step_before_reset_and_wrong_seed_count():
     with pytest.raises(ValueError, match="3 seeds for 2"):
         vec.reset(seed=[1, 2, 3])
     vec.close()
+
+
+def test_step_envs_refuses_repeated_or_unknown_indices_and_unreset_envs():
+    vec = DragonFruitPickVectorEnv(3, num_threads=2, autoreset_mode="Disabled")
+    with pytest.raises(RuntimeError, match=r"sub-environments \[0\] were never reset"):
+        vec.step_envs([0], np.zeros((1, 6)))
+    vec.reset(seed=0, options={"reset_mask": np.array([True, True, False])})
+    for bad in ([0, 0], [0, -3], [3]):
+        with pytest.raises(ValueError, match="distinct sub-environments in 0..2"):
+            vec.step_envs(bad, np.zeros((len(bad), 6)))
+    with pytest.raises(RuntimeError, match=r"sub-environments \[2\] were never reset"):
+        vec.step_envs([0, 2], np.zeros((2, 6)))
+    assert all(env.controller.time == 0.0 for env in vec.envs[:2])  # nothing moved
+    out = vec.step_envs([1, 0], np.zeros((2, 6)))
+    single = DragonFruitPickEnv()
+    single.reset(seed=1)
+    assert np.array_equal(out[0][0], single.step(np.zeros(6))[0])
+    vec.close()

@@ -3,6 +3,7 @@ episodes run one by one."""
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from eval.batch import BatchRunner
@@ -36,3 +37,22 @@ def test_run_episodes_batch_sizes_agree():
     assert [_plain(r) for r in a] == [_plain(r) for r in b]
     with pytest.raises(ValueError, match="batch must be >= 1, got 0"):
         run_episodes("scripted", 2, workers=1, progress=False, batch=0)
+
+
+def test_a_v1_policy_is_evaluated_in_v1(tmp_path):
+    from envs.observation import OBS_DIM_V1
+    from policies.learned import layout_meta, save_policy
+
+    rng = np.random.default_rng(0)
+    layers = [(rng.normal(size=(8, OBS_DIM_V1)) * 0.01, np.zeros(8)), (rng.normal(size=(6, 8)) * 0.01, np.zeros(6))]
+    meta = {"n_layers": 2, "obs_dim": OBS_DIM_V1, "activation": "tanh", "env_id": "DragonFruitPick-v1"}
+    save_policy(
+        tmp_path / "v1.npz",
+        layers,
+        np.zeros(OBS_DIM_V1),
+        np.ones(OBS_DIM_V1),
+        {**meta, "obs_layout": layout_meta("v1")},
+    )
+    one = run_episodes(str(tmp_path / "v1.npz"), 2, seed=4, workers=1, progress=False, batch=1)
+    two = run_episodes(str(tmp_path / "v1.npz"), 2, seed=4, workers=1, progress=False, batch=2)
+    assert [_plain(r) for r in one] == [_plain(r) for r in two] and all(r.steps > 0 for r in one)
