@@ -8,7 +8,6 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import mujoco
 import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
@@ -18,13 +17,13 @@ from envs.config import check_number
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot import trapezoid
-from envs.scene.orchard import SceneHandles, load_scene_model
 from policies.base import RobotView, roll_for, toward
+from policies.seen_scene import MARGIN, STRICT_CORNER_SPEED, WAYPOINT_TOL, SeenScene
+
+__all__ = ["CORNER_RULES", "MARGIN", "MAX_PLANS", "RRTConnectPolicy", "path_time"]
 
 ou.setLogLevel(ou.LOG_ERROR)
 
-#: Clearance the planner keeps from every seen branch [m] (tracking error and camera noise).
-MARGIN = 0.012
 #: Edge checking resolution as a fraction of the joint box's extent (about 1.2 cm of joint motion,
 #: under a wing's thickness plus the margins at the tool's lever).
 RESOLUTION = 0.001
@@ -32,10 +31,6 @@ RESOLUTION = 0.001
 MAX_CHECKS = 40_000
 SIMPLIFY_CHECKS = 5_000
 MAX_TIME = 5.0  # a safety stop only: it makes a run depend on the machine's speed
-#: A waypoint counts as reached when every joint is this close [rad, m] and slower than
-#: `corner_speed` [rad/s]; the baseline is strict so that it runs the checked polyline.
-WAYPOINT_TOL = 0.004
-STRICT_CORNER_SPEED = 0.01  # rad/s
 #: Corner rules, (corner_tol [rad, m], corner_speed [rad/s], corner_check [m]): "strict" stops on each
 #: corner (the paper's rest-to-rest trapezoids; the baseline); "loose" counts a corner passed within
 #: 5 cm-rad at under 0.3 rad/s (the first residual policies); "checked" is loose only where the line
@@ -47,8 +42,6 @@ CORNER_RULES = {
 }
 #: Most RRT-Connect attempts per episode (`plans`): each costs up to MAX_CHECKS state checks.
 MAX_PLANS = 16
-#: Largest joint step [rad, m] between the configurations checked along a shortcut segment.
-SEGMENT_STEP = 0.01
 #: Start and goal are rounded to this grid [rad, m] before planning: the tree depends chaotically on
 #: them, and the robot's float32 telemetry must plan the path the float64 simulation plans.
 QUANTUM = 1e-4
@@ -89,9 +82,8 @@ class RRTConnectPolicy:
         self.margin, self.max_checks, self.plans = margin, max_checks, plans
         self.corner_tol, self.corner_speed, self.corner_check = corner_tol, corner_speed, corner_check
         self.set_episode_seed(seed)
-        self.model = load_scene_model()
-        self.data = mujoco.MjData(self.model)
-        self.h = SceneHandles(self.model)
+        self.scene = SeenScene()  # the planner's collision model; `_checks` counts its valid() calls
+        self.model, self.data, self.h = self.scene.model, self.scene.data, self.scene.h
         self.path: list[np.ndarray] = []
         self._stats: dict[str, Any] = {}
         self._i = 1
@@ -117,35 +109,26 @@ class RRTConnectPolicy:
         ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
         ou.setLogLevel(ou.LOG_ERROR)
 
-    # -- collision model of the scene as the camera sees it ---------------------------------------
+    # -- collision model of the scene as the camera sees it (policies.seen_scene) ------------------
     def _load_seen(self, view: RobotView) -> None:
-        mujoco.mj_resetData(self.model, self.data)
-        self.h.apply(self.data, view.seen_layout())
+        self.scene.load(view)
 
     def _set_margin(self, margin: float) -> None:
-        self.model.geom_margin[self.h.arm_geoms] = margin
+        self.scene.set_margin(margin)
 
     def valid(self, q: np.ndarray) -> bool:
         """A configuration keeps the margin from every seen branch and touches nothing else."""
         self._checks += 1
-        return not self.h.arm_touches_world(self.data, q, branches_only=False)
-
-    def _all_clear(self, qs, margin: float) -> bool:
-        self._set_margin(margin)
-        try:
-            return not any(self.h.arm_touches_world(self.data, q, branches_only=False) for q in qs)
-        finally:
-            self._set_margin(0.0)
+        return self.scene.valid(q)
 
     def keeps_clear(self, q: np.ndarray, margin: float) -> bool:
         """Configuration q keeps `margin` from everything seen (not counted as a planning check)."""
-        return self._all_clear([q], margin)
+        return self.scene.keeps_clear(q, margin)
 
     def segment_clear(self, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
         """The straight joint-space line a -> b keeps `margin` from everything seen (checked every
         SEGMENT_STEP of the largest joint's motion)."""
-        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / SEGMENT_STEP)))
-        return self._all_clear((a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:]), margin)
+        return self.scene.segment_clear(a, b, margin)
 
     def _corner_passed(self, v: RobotView, wp: np.ndarray) -> bool:
         self.settling = False
