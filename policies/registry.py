@@ -4,6 +4,8 @@
     make_policy("rrt_connect")                OMPL RRT-Connect baseline (policies.planner)
     make_policy("rrt_connect_checked")        the same planner cutting corners where that is clear
                                               (the base of the shielded residual, for ablations)
+    make_policy("via_random32")               planner-free: straight, or one of 32 uniform via-points
+                                              (policies.viapoint; also via_random8, via_random2048)
     make_policy("<zoo name>")                 policies/zoo/<zoo name>/policy.npz
     make_policy("path/to/policy.npz")         a trained policy file (policies.learned.load_policy)
 
@@ -58,6 +60,15 @@ def _rrt_connect(rule: str, plans: int = 1) -> Callable[[], Policy]:
     return make
 
 
+def _via_random(k: int) -> Callable[[], Policy]:
+    def make() -> Policy:
+        from policies.viapoint import ViaPointPolicy
+
+        return ViaPointPolicy(k)
+
+    return make
+
+
 BUILTINS: dict[str, Callable[[], Policy]] = {
     "scripted": _scripted,
     "rrt_connect": _rrt_connect("strict"),
@@ -65,6 +76,10 @@ BUILTINS: dict[str, Callable[[], Policy]] = {
     # the fastest of 4 attempts (MoveIt's num_planning_attempts = 4): a stronger planner, for ablations
     "rrt_connect_best4": _rrt_connect("strict", 4),
     "rrt_connect_checked_best4": _rrt_connect("checked", 4),
+    # planner-free: the straight line or the fastest clear one of K uniform via-points (policies.viapoint)
+    "via_random8": _via_random(8),
+    "via_random32": _via_random(32),
+    "via_random2048": _via_random(2048),
 }
 
 
