@@ -48,16 +48,20 @@ train: $(STAMP)
 
 # The committed reports: 500-episode comparisons at the default and heavy mixes (both baselines, the
 # planner with 4 attempts, the shipped policy's planner alone as its ablation, the one-attempt
-# residual and its planner), a held-out seed, why each failed, the picking cycle, the deployment
-# check (50 scenes fault-free, the first 20 again on a noisy line), and the shipped policy's model
-# card (after `make train`).
+# residual and its planner), a held-out seed, the planner-free via-point baselines on the same seeds,
+# why each failed, the picking cycle, the deployment check (50 scenes fault-free, the first 20 again
+# on a noisy line), and the shipped policy's model card (after `make train`).
 SHIPPED := ppo_best4
 COMPARED := scripted,rrt_connect,rrt_connect_best4,rrt_connect_checked,rrt_connect_checked_best4,ppo_shielded,$(SHIPPED)
 ANALYZED := rrt_connect rrt_connect_checked_best4 $(SHIPPED)
+# the planner-free via-point baselines (uniform proposals), the reference of a learned proposer (issue 15)
+VIA := via_random8,via_random32,via_random2048
 report: $(STAMP)
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix default --seed 1 --out docs/reports/eval_default
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix heavy --seed 2 --out docs/reports/eval_heavy
 	$(BIN)/python -m eval --compare scripted,rrt_connect,rrt_connect_checked_best4,$(SHIPPED) --episodes 500 --mix default --seed 5 --out docs/reports/eval_holdout
+	$(BIN)/python -m eval --compare $(VIA) --episodes 500 --mix default --seed 1 --out docs/reports/via_default
+	$(BIN)/python -m eval --compare $(VIA) --episodes 500 --mix heavy --seed 2 --out docs/reports/via_heavy
 	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_default/$$p --draws 8 || exit 1; done
 	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_heavy/$$p --draws 4 || exit 1; done
 	$(BIN)/python -m eval --policy $(SHIPPED) --episodes 60 --cycle --seed 3 --out docs/reports/cycle
