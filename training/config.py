@@ -97,6 +97,9 @@ class TrainConfig:
     vec_env: str = "batched"
     #: physics threads of the batched env (null: the machine's cores, at most n_envs)
     threads: int | None = None
+    #: the env version trained on (envs.ENV_IDS: v0, or v1 with the camera's detections); the policy
+    #: file records it. The residual composes over v0's observation only.
+    env_version: str = "v0"
     residual: bool = True
     residual_scale: float = 0.5
     #: corner rule of the planner under the residual (policies/residual.py): "loose" (passed nearby,
@@ -132,6 +135,13 @@ class TrainConfig:
             raise ValueError(f"training config field 'vec_env' = {self.vec_env!r}, expected one of {list(VEC_ENVS)}")
         if self.threads is not None:
             _num("threads", self.threads, 1, 64, True)
+        if self.env_version not in ("v0", "v1"):
+            raise ValueError(f"training config field 'env_version' = {self.env_version!r}, expected v0 or v1")
+        if self.env_version != "v0" and self.residual:
+            raise ValueError(
+                f"training config field 'env_version' = {self.env_version!r} with residual: true: the residual "
+                "composes over v0's observation only (set residual: false)"
+            )
         if not isinstance(self.residual, bool):
             raise ValueError(f"training config field 'residual' = {self.residual!r}, expected true or false")
         _num("residual_scale", self.residual_scale, 0.01, 2.0)

@@ -32,7 +32,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from envs.config import PickConfig
-from envs.vector import DragonFruitPickVectorEnv
+from envs.vector import VECTOR_CLASSES
 from policies.residual import ResidualSpec
 from training.wrappers import MONITOR_KEYS, ResidualStep
 
@@ -64,7 +64,7 @@ class BatchedVecEnv(VecEnv):
     `seeds`: one per sub-environment; each is reset once with its seed at construction, as
     training.wrappers.make_env does, and seeds its residual planner. `residual`, `path_shaping`,
     `penalty`: ResidualStep's. `info_keys`: the info keys kept (None: all). `num_threads`,
-    `render_mode`: the vector env's.
+    `render_mode`: the vector env's; `version`: the env version (envs.vector.VECTOR_CLASSES).
     """
 
     def __init__(
@@ -78,10 +78,11 @@ class BatchedVecEnv(VecEnv):
         penalty: float = 0.0,
         info_keys: Sequence[str] | None = INFO_KEYS,
         render_mode: str | None = None,
+        version: str = "v0",
     ):
         if seeds is not None and len(seeds) != num_envs:
             raise ValueError(f"{len(seeds)} seeds for {num_envs} sub-environments")
-        self.vec = DragonFruitPickVectorEnv(
+        self.vec = VECTOR_CLASSES[version](
             num_envs, config, num_threads, autoreset_mode=AutoresetMode.DISABLED, render_mode=render_mode
         )
         self.envs = self.vec.envs

@@ -43,6 +43,7 @@ def _env_fn(cfg: TrainConfig, rank: int, monitor: bool = True):
             monitor=monitor,
             path_shaping=cfg.path_shaping,
             penalty=cfg.residual_penalty,
+            version=cfg.env_version,
         )
 
     return f
@@ -60,6 +61,7 @@ def make_vec_env(cfg: TrainConfig) -> VecEnv:
             seeds=[cfg.seed * 1000 + i for i in range(cfg.n_envs)],
             path_shaping=cfg.path_shaping,
             penalty=cfg.residual_penalty,
+            version=cfg.env_version,
         )
         return VecMonitor(vec, info_keywords=INFO_KEYS)
     fns = [_env_fn(cfg, i) for i in range(cfg.n_envs)]
@@ -184,6 +186,7 @@ def train(
     meta = {
         "name": cfg.name,
         "kind": "residual" if cfg.residual else "direct",
+        "env_version": cfg.env_version,
         **(cfg.residual_spec().to_meta() if cfg.residual else {}),
         "steps": int(model.num_timesteps),
         "seed": cfg.seed,

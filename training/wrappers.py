@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
-from envs.picking import JOINT_WEIGHT, DragonFruitPickEnv
+from envs.picking import ENV_CLASSES, JOINT_WEIGHT, DragonFruitPickEnv
 from envs.task import OBS_BOUND
 from policies.residual import ResidualComposer, ResidualSpec
 
@@ -126,10 +126,11 @@ def make_env(
     monitor: bool = True,
     path_shaping: bool = False,
     penalty: float = 0.0,
+    version: str = "v0",
 ) -> gym.Env:
-    """One training environment, seeded (a residual one when `spec` is given); Monitor records
-    success and bucket per episode."""
-    env: gym.Env = DragonFruitPickEnv(env_config)
+    """One training environment of env `version`, seeded (a residual one when `spec` is given);
+    Monitor records success and bucket per episode."""
+    env: gym.Env = ENV_CLASSES[version](env_config)
     if spec is not None:
         env = ResidualWrapper(env, spec, seed=seed, path_shaping=path_shaping, penalty=penalty)
     if monitor:

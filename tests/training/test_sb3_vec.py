@@ -167,3 +167,20 @@ def test_ppo_plain_smoke_run_through_the_entry_point(tmp_path):
     for tag in ("train/value_loss", "train/policy_gradient_loss", "train/entropy_loss", "rollout/ep_rew_mean"):
         values = [e.value for e in logs.Scalars(tag)]
         assert values and np.all(np.isfinite(values)), tag
+
+
+def test_a_v1_run_records_its_env_and_the_residual_refuses_v1(tmp_path):
+    from training.config import TrainConfig
+
+    raw = yaml.safe_load((CONFIGS / "ppo_plain.yaml").read_text())
+    small = {**raw, "env_version": "v1", "n_envs": 2, "eval_every": 10**6, "eval_episodes": 0}
+    small["ppo"] = {**raw["ppo"], "n_steps": 64, "batch_size": 64}
+    cfg = tmp_path / "v1.yaml"
+    cfg.write_text(yaml.safe_dump(small))
+    assert main(["--config", str(cfg), "--out", str(tmp_path / "run"), "--total-steps", "128"]) == 0
+    pol = load_policy(tmp_path / "run" / "policy.npz")
+    assert (pol.env_id, pol.env_version, pol.obs_dim) == ("DragonFruitPick-v1", "v1", 171)
+    with pytest.raises(ValueError, match="env_version' = 'v1' with residual: true"):
+        TrainConfig(env_version="v1", residual=True).validate()
+    with pytest.raises(ValueError, match="env_version' = 'v2', expected v0 or v1"):
+        TrainConfig(env_version="v2").validate()
