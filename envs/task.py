@@ -254,9 +254,11 @@ class World:
         self.episode: Episode | None = None
 
     @classmethod
-    def for_seed(cls, config: PickConfig, seed: int, options: dict[str, Any] | None = None) -> "World":
-        """The world after DragonFruitPickEnv(config).reset(seed=seed, options=options)."""
-        world = cls(config)
+    def for_seed(
+        cls, config: PickConfig, seed: int, options: dict[str, Any] | None = None, exact_ik: bool = False
+    ) -> "World":
+        """The world after DragonFruitPickEnv(config).reset(seed=seed, options=options) (exact_ik: v1's)."""
+        world = cls(config, exact_ik=exact_ik)
         world.reset(episode_rng(seed), options)
         return world
 

@@ -55,6 +55,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
 
     pick = PickConfig(mix=mix).validate()
     limit = pick.max_steps * pick.control_dt
+    policy = make_policy(spec) if policy is None else policy
     em = Emulator(
         EmulatorConfig(
             scene_seed=seed,
@@ -64,6 +65,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
             drop=drop,
             latency=latency,
             fault_seed=seed,
+            env_version=getattr(policy, "env_version", "v0"),  # the twin's camera is the policy's env's
         )
     )
     error = None
@@ -73,7 +75,6 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
     t0 = time.perf_counter()
     try:
         em.start()
-        policy = make_policy(spec) if policy is None else policy
         seed_episode(policy, seed)  # the planner seeded as eval.episodes seeds it: both sides plan alike
         link = Link(em.port)
         try:

@@ -33,6 +33,12 @@ def _parser() -> argparse.ArgumentParser:
         choices=("env", "perfect"),
         help="camera report: the env's noisy detection or the truth",
     )
+    ap.add_argument(
+        "--env-version",
+        default="v0",
+        choices=("v0", "v1"),
+        help="whose camera the twin reports: v0's (first-order IK) or v1's (exact IK); a v1 policy needs v1",
+    )
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability (both directions)")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability (both directions)")
     ap.add_argument("--latency", type=float, default=0.0, help="added latency per frame and direction [s]")
@@ -60,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         cfg = EmulatorConfig(
-            scene_seed=args.scene_seed, mix=args.mix, vision=args.vision, time_scale=args.time_scale,
+            scene_seed=args.scene_seed, mix=args.mix, vision=args.vision, env_version=args.env_version,
+            time_scale=args.time_scale,
             corrupt=args.corrupt, drop=args.drop, latency=args.latency, line_rate=not args.no_line_rate,
             baud=args.baud, fault_seed=args.fault_seed,
         ).validate()  # fmt: skip

@@ -34,6 +34,8 @@ class EmulatorConfig:
     scene_seed: int = 0
     mix: str = "default"
     vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
+    #: whose camera the twin reports: "v0" (first-order IK) or "v1" (DragonFruitPick-v1's exact IK)
+    env_version: str = "v0"
     time_scale: float = 1.0  # simulated seconds per wall-clock second
     #: heartbeat periods without a valid frame before the watchdog stops the arm (protocol: 3);
     #: more only for tests whose subject is not the watchdog, on a loaded machine
@@ -61,6 +63,8 @@ class EmulatorConfig:
             raise ValueError(f"mix = {self.mix!r}: expected one of {sorted(MIXES)}")
         if self.vision not in ("env", "perfect"):
             raise ValueError(f"vision = {self.vision!r}: expected 'env' or 'perfect'")
+        if self.env_version not in ("v0", "v1"):
+            raise ValueError(f"env_version = {self.env_version!r}: expected 'v0' or 'v1'")
         if not (math.isfinite(self.time_scale) and 0.01 <= self.time_scale <= 100):
             raise ValueError(f"time_scale = {self.time_scale!r}: expected a number in [0.01, 100]")
         for name in ("corrupt", "drop"):

@@ -60,7 +60,7 @@ class Emulator:
         self.pick = PickConfig(mix=cfg.mix, vision=vision).validate()
         # The environment's own episode world (envs.task.World): the scene and the camera's report
         # equal DragonFruitPickEnv.reset(seed=scene_seed)'s.
-        self.world = world = World.for_seed(self.pick, cfg.scene_seed)
+        self.world = world = World.for_seed(self.pick, cfg.scene_seed, exact_ik=cfg.env_version != "v0")
         assert world.episode is not None and world.camera.report is not None
         self.scene = world.episode.scene
         self.model, self.data, self.handles = world.model, world.data, world.handles

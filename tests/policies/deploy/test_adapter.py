@@ -123,14 +123,12 @@ def test_observation_is_the_environments(vision: str, version: str) -> None:
     pick = PickConfig(mix=mix, vision=VisionConfig.perfect() if vision == "perfect" else VisionConfig())
     env = (DragonFruitPickEnv if version == "v0" else DragonFruitPickV1Env)(pick)
     obs, _ = env.reset(seed=seed)
-    em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, vision=vision))
+    em = Emulator(EmulatorConfig(scene_seed=seed, mix=mix, vision=vision, env_version=version))
     try:
         twin = em.twin()
     finally:
         em.stop()
     assert twin["layout"]["branches"], "a heavy scene whose camera sees branches"
-    if version == "v1":  # the emulator's camera is v0's; a v1 camera pipeline reports the exact IK
-        twin["target"]["q"] = env.camera_target.q.tolist()
     link = FakeLink()
     policy = Scripted([])
     policy.env_version = version

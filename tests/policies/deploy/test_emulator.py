@@ -362,6 +362,23 @@ def test_cli_rejects_bad_options() -> None:
     assert r.returncode == 2 and "corrupt" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_a_v1_twin_reports_v1s_camera() -> None:
+    from envs.config import PickConfig
+    from envs.picking import DragonFruitPickV1Env
+    from policies.deploy.emulator import Emulator, EmulatorConfig
+
+    em = Emulator(EmulatorConfig(scene_seed=5, mix="heavy", env_version="v1"))
+    try:
+        twin = em.twin()
+    finally:
+        em.stop()
+    env = DragonFruitPickV1Env(PickConfig(mix="heavy"))
+    env.reset(seed=5)
+    np.testing.assert_array_equal(twin["target"]["q"], env.camera_target.q)
+    with pytest.raises(ValueError, match="env_version = 'v2'"):
+        EmulatorConfig(env_version="v2").validate()
+
+
 def test_scene_is_the_environments(emulator) -> None:
     from envs.config import PickConfig
     from envs.picking import DragonFruitPickEnv
