@@ -11,6 +11,7 @@ import numpy as np
 from envs.config import VisionConfig
 from envs.robot import kinematics as K
 from envs.robot import params as P
+from envs.robot.model import joint_ids
 from envs.scene.orchard import GROUP_BRANCH, Layout, SceneHandles
 from envs.scene.sampler import BASE
 from envs.target import Target
@@ -158,7 +159,7 @@ class _ExactIK:
     def __init__(self, model: mujoco.MjModel):
         self.model, self.data = model, mujoco.MjData(model)
         self.site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
-        self.qadr = slice(0, P.N_JOINTS)  # the arm's joints come first in every scene model
+        self.qadr, self.dadr = joint_ids(model)
         self._jacp, self._jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
 
     def _pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -194,7 +195,7 @@ class _ExactIK:
                 break
             mujoco.mj_comPos(m, d)
             mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site)
-            J = np.vstack([self._jacp[:, self.qadr], self._jacr[:, self.qadr]])
+            J = np.vstack([self._jacp[:, self.dadr], self._jacr[:, self.dadr]])
             # damped least squares (Levenberg-Marquardt): Newton's step away from singular poses
             q = q + np.linalg.solve(J.T @ J + self.DAMPING * np.eye(P.N_JOINTS), J.T @ e)
             p, R = self._pose(q)

@@ -67,22 +67,23 @@ class TargetStep:
         return self.q_cmd != self.raw
 
 
+def _clamp(x: np.ndarray, lo, hi) -> np.ndarray:
+    """np.clip for finite values, at a fraction of its call cost (this runs every control step)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def joint_target_step(q_cmd: np.ndarray, action: Any, action_step: np.ndarray | Sequence[float]) -> TargetStep:
     """How an action moves the joint target: clip it to [-1, 1], add action * action_step, clip to
     the joint range. A non-finite action is an ActionError naming the joint (nothing is clipped away)."""
     a = check_action(action)
-    a_c = np.clip(a, -1.0, 1.0)  # out-of-range actions are clipped, not rejected
+    a_c = _clamp(a, -1.0, 1.0)  # out-of-range actions are clipped, not rejected
     raw = q_cmd + a_c * np.asarray(action_step, dtype=float)
-    return TargetStep(a, a_c, raw, np.clip(raw, P.JOINT_LOWER, P.JOINT_UPPER))
+    return TargetStep(a, a_c, raw, _clamp(raw, P.JOINT_LOWER, P.JOINT_UPPER))
 
 
 def joint_target(q_cmd: np.ndarray, action: Any, action_step: np.ndarray | Sequence[float]) -> np.ndarray:
-    """The new joint target of joint_target_step (the environment's step, the composer's shield):
-    the same arithmetic without the record (np.minimum of np.maximum is np.clip for finite values,
-    at a fraction of its call cost; this runs every control step)."""
-    a = np.minimum(np.maximum(check_action(action), -1.0), 1.0)
-    raw = q_cmd + a * np.asarray(action_step, dtype=float)
-    return np.minimum(np.maximum(raw, P.JOINT_LOWER), P.JOINT_UPPER)
+    """The new joint target of joint_target_step (the environment's step, the composer's shield)."""
+    return joint_target_step(q_cmd, action, action_step).q_cmd
 
 
 # -- the success test -----------------------------------------------------------------------------------

@@ -116,11 +116,6 @@ class PhysicsThreads:
             job.done.set()
         job.done.wait()
 
-    def run(self, jobs: list[tuple[LowerController, Period]]) -> None:
-        """Run every (controller, period) job; returns when all have run (re-raises the first error)."""
-        for job in [self.submit(c, p) for c, p in jobs]:
-            self.wait(job)
-
     def close(self) -> None:
         """Stop the worker threads."""
         if not self._closed:

@@ -28,9 +28,9 @@ class BatchRunner:
         from envs.vector import VECTOR_CLASSES
         from policies.registry import make_policy
 
-        version = env_version(make_policy(spec))
-        self.vec = VECTOR_CLASSES[version](num_envs, PickConfig(mix=mix), num_threads=num_threads)
-        self.runners = [EpisodeRunner(spec, mix, cycle, env=env) for env in self.vec.envs]
+        policies = [make_policy(spec) for _ in range(num_envs)]
+        self.vec = VECTOR_CLASSES[env_version(policies[0])](num_envs, PickConfig(mix=mix), num_threads=num_threads)
+        self.runners = [EpisodeRunner(spec, mix, cycle, env=e, policy=p) for e, p in zip(self.vec.envs, policies)]
 
     def run(
         self, tasks: list[tuple], done: Callable[[EpisodeRecord], None] | None = None

@@ -77,16 +77,16 @@ def failure_reason(
 
 class EpisodeRunner:
     """Runs episodes of one policy in one environment (both built once, reused for every episode);
-    `env`: run on this one (a sub-environment of a batch, eval/batch.py) instead of building one.
-    run() is begin(), then act() and observe() per step, then finish()."""
+    `env`, `policy`: run with these (a sub-environment of a batch and its policy, eval/batch.py)
+    instead of building them. run() is begin(), then act() and observe() per step, then finish()."""
 
-    def __init__(self, spec: str, mix: str = "default", cycle: bool = False, env=None):
+    def __init__(self, spec: str, mix: str = "default", cycle: bool = False, env=None, policy=None):
         import envs  # noqa: F401  (registers the id)
         from envs.config import PickConfig
         from envs.picking import ENV_CLASSES
         from policies.registry import make_policy
 
-        self.policy = make_policy(spec)
+        self.policy = make_policy(spec) if policy is None else policy
         # the env version the policy was trained on (a learned policy's file says; baselines: v0)
         self.env = ENV_CLASSES[env_version(self.policy)](PickConfig(mix=mix)) if env is None else env
         self.cycle = cycle

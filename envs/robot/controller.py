@@ -86,7 +86,7 @@ class LowerController:
         self.time = 0.0
         # slices where contiguous: a fancy index would give the per-step arrays Fortran order, and
         # numpy's sum over steps would then round differently from the step-by-step path
-        self._tau_adr = _as_slice(torque_sensor_adr(model)) if model.nsensor else None
+        self._tau_adr = _as_slice(torque_sensor_adr(model))
         self._rollout: mj_rollout.Rollout | None = None  # made on first use (one per controller, no threads)
         self._period: Period | None = None  # the rollout's buffers, reused
         self._saved: Period | None = None  # the last period run as a rollout (rewind)

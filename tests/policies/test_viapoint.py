@@ -50,7 +50,8 @@ def test_episodes_repeat_with_their_seed():
 
 
 def test_registry_names_and_bad_k():
-    assert make_policy("via_random8").name == "via_random8" and MARGIN == 0.012
+    pol = make_policy("via_random8")
+    assert isinstance(pol, ViaPointPolicy) and pol.name == "via_random8" and pol.k == 8 and pol.margin == MARGIN
     with pytest.raises(ValueError, match="k = 0, expected an integer >= 1"):
         ViaPointPolicy(k=0)
 
