@@ -44,7 +44,7 @@ class Camera:
         #: the reported point for larger biases
         self.exact_ik = exact_ik
         self.ik_fallbacks = 0  # v1 episodes whose biased pose has no exact IK within the joint ranges
-        self._ik = _ExactIK(model) if exact_ik else None
+        self._ik = ExactIK(model) if exact_ik else None
         self._q0, self._err0 = np.zeros(6), np.zeros(6)  # the joints of the pose with error _err0
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "depth_camera")
         self.report: Target | None = None  # the latest report (held through dropouts)
@@ -147,7 +147,7 @@ class Camera:
         return t.point + err[:3], Rerr @ t.approach, Rerr @ t.roll_ref, rotvec
 
 
-class _ExactIK:
+class ExactIK:
     """Gauss-Newton on MuJoCo's kinematics of the arm (its own MjData): the joints that put the TCP
     exactly on a cut pose, from an estimate nearby; the claws' roll to the claw-equivalent of the
     reference nearest the estimate's, so J6 stays within 45 deg of it."""

@@ -69,6 +69,15 @@ def _via_random(k: int) -> Callable[[], Policy]:
     return make
 
 
+def _blend_random(k: int) -> Callable[[], Policy]:
+    def make() -> Policy:
+        from policies.proposals import ProposalPolicy, uniform_proposals
+
+        return ProposalPolicy(uniform_proposals, k, f"blend_random{k}")
+
+    return make
+
+
 BUILTINS: dict[str, Callable[[], Policy]] = {
     "scripted": _scripted,
     "rrt_connect": _rrt_connect("strict"),
@@ -80,6 +89,11 @@ BUILTINS: dict[str, Callable[[], Policy]] = {
     "via_random8": _via_random(8),
     "via_random32": _via_random(32),
     "via_random2048": _via_random(2048),
+    # on v1: the straight line or the fastest clear of K uniform (via-point, switch) candidates, blended
+    # through the via-point (policies.proposals): the reference of the learned proposer
+    "blend_random8": _blend_random(8),
+    "blend_random32": _blend_random(32),
+    "blend_random2048": _blend_random(2048),
 }
 
 

@@ -1,0 +1,107 @@
+"""Planner-free picking on DragonFruitPick-v1: at the first step, K (via-point, switch) candidates
+from a proposer (uniform draws, or a trained network on the observation), one decision of
+policies.via_decision, then the joint target walks toward the via-point and on to the goal (the exact
+IK of the camera's cut pose). The uniform proposer is the reference a network must beat with the same
+K and the same check."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from envs.camera import ExactIK
+from envs.robot import params as P
+from policies.base import RobotView, toward
+from policies.via_decision import Decision, ViaChecker, decode
+from policies.via_motion import MAX_SWITCH
+
+#: proposer(obs, start, goal, k, rng) -> (vias (k, 6), switches (k,))
+Proposer = Callable[[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
+
+
+def uniform_proposals(obs, start, goal, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """k via-points uniform in the joint ranges, switches uniform in 1..MAX_SWITCH steps."""
+    return rng.uniform(P.JOINT_LOWER, P.JOINT_UPPER, (k, P.N_JOINTS)), rng.integers(1, MAX_SWITCH + 1, k)
+
+
+class NetworkProposer:
+    """The K candidates a network (obs -> K x 7 raw outputs, policies.via_decision.decode) proposes."""
+
+    def __init__(self, net: Callable[[np.ndarray], np.ndarray], k: int):
+        self.net, self.k = net, int(k)
+
+    def __call__(self, obs, start, goal, k: int, rng) -> tuple[np.ndarray, np.ndarray]:
+        """The network's candidates for this observation (k and rng unused: it is deterministic)."""
+        return decode(self.net(obs), start, goal)
+
+
+class ProposalPolicy:
+    """Straight to the goal, or through the fastest clear one of K proposed via-points (module doc)."""
+
+    env_version = "v1"
+
+    def __init__(self, proposer: Proposer, k: int, name: str, seed: int = 0):
+        if not isinstance(k, int) or k < 1:
+            raise ValueError(f"k = {k!r}, expected an integer >= 1 (candidates per decision)")
+        self.proposer, self.k, self.name = proposer, k, name
+        self.checker: ViaChecker | None = None
+        self.ik: ExactIK | None = None
+        self.view: RobotView | None = None
+        self.decision: Decision | None = None
+        self.goal = self.start = np.zeros(P.N_JOINTS)
+        self._step = 0
+        self._stats: dict[str, Any] = {}
+        self.set_episode_seed(seed)
+
+    def set_episode_seed(self, seed: int) -> None:
+        """A randomized proposer draws from the episode's seed."""
+        self._rng = np.random.default_rng(int(seed))
+
+    def reset(self, view: RobotView) -> None:
+        """A new detection: the decision is taken at the first act(), on its observation."""
+        if self.checker is None:  # the env's control period where the view says (the default 0.1 s else)
+            self.dt = float(getattr(getattr(view, "config", None), "control_dt", 0.1))
+            self.checker = ViaChecker(view.step_size, self.dt)
+            self.ik = ExactIK(self.checker.scene.model)
+        self.view, self.decision, self._step, self._stats = view, None, 0, {}
+
+    def decide(self, obs: np.ndarray) -> Decision:
+        """The exact IK of the camera's cut pose, K proposals, the check (timed: decision_time)."""
+        t0 = time.perf_counter()
+        v, c = self.view, self.checker
+        cam = v.camera_target
+        goal, exact = self.ik.solve(np.asarray(cam.q, float), cam.point, cam.approach, cam.roll_ref)
+        start = np.asarray(v.q_cmd, float).copy()
+        c.load(v)
+        vias, switches = self.proposer(obs, start, goal, self.k, self._rng)
+        d = c.decide(start, goal, vias, switches)
+        self.goal, self.start, self.decision = goal, start, d
+        self._stats = {
+            "unreachable": not exact,
+            "straight": d.straight and d.clear,
+            "via": not d.straight,
+            "no_clear_candidate": not d.clear,
+            "candidates_checked": d.checked,
+            "switch": d.switch,
+            "predicted_time": d.steps * self.dt,
+            "margin": d.margin,
+            "decision_time": time.perf_counter() - t0,
+        }
+        return d
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Toward the via-point for `switch` steps, then toward the goal."""
+        if self.view is None:
+            raise RuntimeError(f"{self.name}: call reset(view) before act()")
+        d = self.decision if self.decision is not None else self.decide(obs)
+        target = d.via if self._step < d.switch else self.goal
+        self._step += 1
+        v = self.view
+        return toward(target, v.q_cmd, v.step_size)
+
+    def stats(self) -> dict[str, Any]:
+        """This episode's decision (decision_time in s, predicted_time in s)."""
+        return dict(self._stats)

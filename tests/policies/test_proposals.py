@@ -1,0 +1,96 @@
+"""The planner-free proposal policy on DragonFruitPick-v1: straight where the seen branches leave the
+line clear, else the fastest clear proposal, whose predicted motion the check covered; reproducible per
+episode seed; no OMPL anywhere."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from envs.picking import DragonFruitPickV1Env
+from envs.robot import params as P
+from policies.base import seed_episode
+from policies.proposals import ProposalPolicy, uniform_proposals
+from policies.registry import make_policy
+from policies.via_decision import coarse_to_fine, decode, encode, thin
+from policies.via_motion import MAX_SWITCH
+
+
+def _episode(policy, env, seed, bucket):
+    obs, _ = env.reset(seed=seed, options={"bucket": bucket})
+    seed_episode(policy, seed)
+    policy.reset(env)
+    done = False
+    while not done:
+        obs, _, te, tr, info = env.step(policy.act(obs))
+        done = te or tr
+    return policy.stats(), info, env.steps
+
+
+def test_straight_when_clear_and_checked_via_points_when_blocked():
+    env, pol = DragonFruitPickV1Env(), make_policy("blend_random32")
+    stats, info, _ = _episode(pol, env, 3, "none")
+    assert stats["straight"] and not stats["via"] and info["is_success"]
+    vias = 0
+    for seed in range(8):
+        stats, info, steps = _episode(pol, env, seed, "heavy")
+        if stats["via"]:
+            vias += 1
+            d, c = pol.decision, pol.checker
+            start = pol.start
+            samples, n = c.motion.predict(start, d.via, pol.goal, d.switch)
+            assert c.clear(samples, d.margin) and n == d.steps
+            assert not c.clear(c.motion.predict(start, pol.goal, pol.goal, 0)[0], d.margin)  # the line was blocked
+            # only a branch the camera missed can be touched on a checked path
+            assert info["is_success"] or info["contact_unseen"], (seed, stats, info)
+    assert vias >= 4
+
+
+def test_episodes_repeat_with_their_seed():
+    env = DragonFruitPickV1Env()
+    a = _episode(make_policy("blend_random8"), env, 5, "heavy")
+    b = _episode(ProposalPolicy(uniform_proposals, 8, "other", seed=99), env, 5, "heavy")
+    assert a[0]["switch"] == b[0]["switch"] and a[2] == b[2] and a[1]["energy"] == b[1]["energy"]
+
+
+def test_proposals_decode_and_encode():
+    rng = np.random.default_rng(0)
+    vias, sw = uniform_proposals(None, None, None, 500, rng)
+    assert np.all(vias >= P.JOINT_LOWER) and np.all(vias <= P.JOINT_UPPER)
+    assert sw.min() >= 1 and sw.max() <= MAX_SWITCH
+    start, goal = vias[0], vias[1]
+    v2, s2 = decode(encode(vias[2:], sw[2:], start, goal), start, goal)
+    inside = np.all(np.abs(encode(vias[2:], sw[2:], start, goal)) < 1, axis=1)
+    np.testing.assert_allclose(v2[inside], vias[2:][inside], atol=1e-12)
+    assert np.array_equal(s2, sw[2:])
+    with pytest.raises(ValueError):
+        decode(np.zeros(13), start, goal)  # not K x 7
+
+
+def test_thinning_and_check_order():
+    path = np.linspace(0, 1, 301)[:, None] * np.ones(6)
+    kept = thin(path, 0.02)
+    assert np.array_equal(kept[-1], path[-1]) and np.abs(np.diff(kept, axis=0)).max() <= 0.02 + 1 / 300
+    assert sorted(coarse_to_fine(37)) == list(range(37))
+
+
+def test_act_before_reset_and_bad_k():
+    with pytest.raises(RuntimeError, match="call reset"):
+        make_policy("blend_random8").act(np.zeros(171))
+    with pytest.raises(ValueError, match="k = 0, expected an integer >= 1"):
+        ProposalPolicy(uniform_proposals, 0, "x")
+
+
+def test_runs_without_ompl():
+    code = (
+        "import sys; sys.modules['ompl'] = None\n"
+        "from envs.picking import DragonFruitPickV1Env\n"
+        "from policies.registry import make_policy\n"
+        "env = DragonFruitPickV1Env(); obs, _ = env.reset(seed=1, options={'bucket': 'heavy'})\n"
+        "p = make_policy('blend_random8'); p.reset(env); env.step(p.act(obs))\n"
+        "assert 'ompl' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
