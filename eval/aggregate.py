@@ -128,9 +128,10 @@ def summarize(
         "collision_failures_unseen": sum(r.failure == "collision" and r.contact_unseen for r in records),
         "success_vs_occlusion": occlusion_curve(records),
     }
-    pt = [t for r in records if isinstance(t := r.policy_stats.get("planning_time"), (int, float))]
-    if pt:
-        res["planning_time"] = describe(pt)
+    for key in ("planning_time", "decision_time"):  # a planner's search, a planner-free decision [s]
+        ts = [t for r in records if isinstance(t := r.policy_stats.get(key), (int, float))]
+        if ts:
+            res[key] = describe(ts)
     if cycle:
         res["cycle"] = cycle_summary(records)
     res["wall"] = {"seconds": wall_s, "workers": workers, "episodes_per_s": n / wall_s if wall_s > 0 else None}
@@ -150,8 +151,9 @@ def compare_summary(results: dict[str, dict], specs: list[str], episodes: int, s
 
     def row(res: dict) -> dict:
         d = {k: res[k] for k in COMPARED_KEYS}
-        if "planning_time" in res:
-            d["planning_time"] = res["planning_time"]
+        for key in ("planning_time", "decision_time"):
+            if key in res:
+                d[key] = res[key]
         if "cycle" in res and res["cycle"].get("episodes"):
             d["mean_cycle_time_s"] = res["cycle"]["mean_cycle_time_s"]
         return d

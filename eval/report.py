@@ -15,6 +15,11 @@ from eval.aggregate import OCCLUSION_BINS
 from eval.episodes import FAILURE_REASONS, SETTLE_S, STAGES
 
 
+def _ms(seconds: float) -> str:
+    """Seconds as milliseconds, 2 decimals."""
+    return f"{seconds * 1e3:.2f}"
+
+
 def _pct(x: float | None) -> str:
     return "n/a" if x is None else f"{100 * x:.1f} %"
 
@@ -51,6 +56,9 @@ def summary_markdown(res: dict) -> str:
     if res.get("planning_time"):
         p = res["planning_time"]
         L.append(f"| planning time mean / p95 / max | {p['mean']:.3f} / {p['p95']:.3f} / {p['max']:.3f} s |")
+    if res.get("decision_time"):
+        p = res["decision_time"]
+        L.append(f"| decision time mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / {_ms(p['max'])} ms |")
     L += [
         "",
         "## By occlusion bucket",
@@ -136,6 +144,17 @@ def compare_markdown(cmp: dict) -> str:
     if any("planning_time" in ov[lab] for lab in labs):
         pt = "planning_time"
         L.append(line("planning time mean", [f"{ov[lab][pt]['mean']:.3f} s" if pt in ov[lab] else "-" for lab in labs]))
+    if any("decision_time" in ov[lab] for lab in labs):
+        dt = "decision_time"
+        L.append(
+            line(
+                "decision time mean / p95",
+                [
+                    f"{_ms(ov[lab][dt]['mean'])} / {_ms(ov[lab][dt]['p95'])} ms" if dt in ov[lab] else "-"
+                    for lab in labs
+                ],
+            )
+        )
     if any("mean_cycle_time_s" in ov[lab] for lab in labs):
         ct = "mean_cycle_time_s"
         L.append(line("mean cycle time", [f"{ov[lab][ct]:.1f} s" if ct in ov[lab] else "-" for lab in labs]))
