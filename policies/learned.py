@@ -90,8 +90,9 @@ def _read(path: Path) -> tuple[dict[str, Any], MLP]:
     for (W, b), (W2, _) in zip(layers, layers[1:]):
         if W.shape[0] != b.shape[0] or W2.shape[1] != W.shape[0]:
             raise PolicyFileError(f"{path}: layer shapes do not chain ({W.shape} -> {W2.shape})")
-    if layers[-1][0].shape[0] != 6:
-        raise PolicyFileError(f"{path}: output size {layers[-1][0].shape[0]}, expected 6 joint actions")
+    out = int(meta.get("action_dim", 6))  # 6 joint actions; a via policy's K x 7 candidates
+    if layers[-1][0].shape[0] != out:
+        raise PolicyFileError(f"{path}: output size {layers[-1][0].shape[0]}, expected {out} (the header's action_dim)")
     if (
         not all(np.all(np.isfinite(a)) for W, b in layers for a in (W, b))
         or not np.all(np.isfinite(mean))
@@ -107,6 +108,14 @@ def _read(path: Path) -> tuple[dict[str, Any], MLP]:
         meta.get("activation", "tanh"),
     )
     return meta, mlp
+
+
+def meta_int(path: Path, meta: dict[str, Any], key: str) -> int:
+    """A positive integer field of the header, PolicyFileError naming it otherwise."""
+    v = meta.get(key)
+    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+        raise PolicyFileError(f"{path}: header field {key!r} = {v!r}, expected a positive integer")
+    return v
 
 
 def layout_meta(version: str) -> list[list]:
@@ -132,7 +141,8 @@ def _env_of(path: Path, meta: dict[str, Any]) -> tuple[str, str, int]:
 
 class LearnedPolicy:
     """A trained policy; `kind` "direct" maps observations to actions, "residual" corrects the
-    RRT-Connect follower (policies.residual)."""
+    RRT-Connect follower (policies.residual), "via" proposes K via-points once per episode for the
+    planner-free decision (policies.proposals)."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -141,7 +151,17 @@ class LearnedPolicy:
         self.kind = self.meta.get("kind", "direct")
         self.env_id, self.env_version, self.obs_dim = _env_of(self.path, self.meta)
         self.composer = None
-        if self.kind == "residual":
+        self.via = None
+        if self.kind == "via":
+            from policies.proposals import NetworkProposer, ProposalPolicy
+
+            k = meta_int(self.path, self.meta, "k")
+            if 7 * k != self.mlp.layers[-1][0].shape[0]:
+                raise PolicyFileError(
+                    f"{path}: k = {k} needs {7 * k} outputs, the network has {self.mlp.layers[-1][0].shape[0]}"
+                )
+            self.via = ProposalPolicy(NetworkProposer(self.mlp, k), k, self.name)
+        elif self.kind == "residual":
             from policies.residual import ResidualComposer, ResidualSpec
 
             try:
@@ -168,6 +188,8 @@ class LearnedPolicy:
             )
         if self.composer is not None:
             self.composer.reset(view)
+        if self.via is not None:
+            self.via.reset(view)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The network's output clipped to [-1, 1] (direct), or its correction composed with the
@@ -177,12 +199,17 @@ class LearnedPolicy:
                 f"{self.path}: an observation of shape {np.shape(obs)}, expected ({self.obs_dim},): "
                 f"the policy was trained on {self.env_id}"
             )
+        if self.via is not None:
+            return self.via.act(obs)
         if self.composer is None:
             return np.clip(self.mlp(obs), -1.0, 1.0)
         return self.composer.compose(self.mlp(self.composer.augment(obs)))
 
     def stats(self) -> dict[str, Any]:
-        """The planner's per-episode facts for a residual policy; {} for a direct one."""
+        """The planner's per-episode facts for a residual policy, the decision's for a via policy; {}
+        for a direct one."""
+        if self.via is not None:
+            return self.via.stats()
         return self.composer.stats() if self.composer is not None else {}
 
 

@@ -1,0 +1,80 @@
+"""The proposal network's recipe: demonstrations that the decision's own check accepts, the one-step
+PPO env, a config that names its bad fields, and a smoke run whose regression learns and whose file
+runs as a planner-free policy."""
+
+import json
+
+import numpy as np
+import pytest
+
+from policies.registry import make_policy
+from training.proposal_env import ProposalEnv, SceneSource
+from training.proposal_labels import LabelSettings, collect, label_scene
+from training.proposal_train import ProposalConfig, train
+
+
+def test_labels_are_clear_decisions_fastest_first():
+    src, s = SceneSource(), LabelSettings(uniform=64, refine=16)
+    found = 0
+    for seed in range(10_000_000, 10_000_012):
+        scene = src.blocked(seed)
+        if scene is None:
+            continue
+        labels, steps = label_scene(src, scene, s, np.random.default_rng(seed))
+        assert list(steps) == sorted(steps) and len(labels) <= s.labels
+        for row, n in zip(labels, steps):
+            pad = np.tile(row, 1)  # one candidate
+            reward, clear, t = src.score(scene, pad, time_weight=1.0)
+            assert clear and reward >= 1.0 and t == pytest.approx(n * src.dt)
+        found += len(labels) > 0
+    assert found >= 3
+    d = collect(list(range(10_000_000, 10_000_012)), s, workers=1, progress=False)
+    assert d["obs"].shape[0] == d["labels"].shape[0] == found and d["obs"].shape[1] == 171
+    assert int(d["tried"]) == 12 and d["mask"][:, 0].all()
+
+
+def test_proposal_env_rewards_and_bad_action():
+    env = ProposalEnv(k=8)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (171,) and env.scene is not None
+    c, sc = env.source.checker, env.scene
+    assert not c.clear(c.motion.predict(sc.start, sc.goal, sc.goal, 0)[0], sc.margin)  # blocked
+    with pytest.raises(ValueError, match="expected 56 finite values"):
+        env.step(np.full(56, np.nan))
+    _, r, term, trunc, info = env.step(np.zeros(56))
+    assert term and not trunc and (r == 0.0) != info["clear"] and (r == 0.0 or r >= 1.0)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(56))
+
+
+def test_config_names_bad_fields(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("k: 8\nlabl_seeds: 3\n")
+    with pytest.raises(ValueError, match="labl_seeds"):
+        ProposalConfig.load(p)
+    p.write_text("k: 0\n")
+    with pytest.raises(ValueError, match="'k' = 0"):
+        ProposalConfig.load(p)
+
+
+def test_smoke_run_learns_and_ships_a_planner_free_policy(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(
+        "name: smoke\nk: 4\nworkers: 1\nlabel_seeds: 60\npretrain_epochs: 25\nppo_steps: 128\n"
+        "curve_every: 128\ncurve_episodes: 1\nlabels: {uniform: 48, refine: 8}\n"
+        "ppo: {n_steps: 64, batch_size: 32, n_epochs: 2}\n"
+    )
+    s = train(ProposalConfig.load(p), tmp_path / "run", progress=False)
+    losses = [e["train_loss"] for e in s["pretrain"]]
+    assert losses[-1] < 0.5 * losses[0]  # the regression learns the demonstrations
+    assert s["ppo_decisions"] >= 128 and s["ppo"] and 0.0 <= s["ppo"][-1]["clear_rate"] <= 1.0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["scenes_labelled"] == s["scenes_labelled"] > 10
+    pol = make_policy(str(tmp_path / "run" / "policy.npz"))
+    assert pol.kind == "via" and pol.env_version == "v1"
+    from envs.picking import DragonFruitPickV1Env
+
+    env = DragonFruitPickV1Env()
+    obs, _ = env.reset(seed=4, options={"bucket": "heavy"})
+    pol.reset(env)
+    a = pol.act(obs)
+    assert a.shape == (6,) and np.all(np.abs(a) <= 1) and "decision_time" in pol.stats()

@@ -1,0 +1,34 @@
+# The planner-free picking policy of issue 15 (`make train-proposal`): K = 8 (via-point, switch)
+# proposals from the v1 observation, checked against the seen branches (policies.proposals).
+# Demonstrations by random shooting, a set-covering regression onto them, then SB3 PPO on the
+# one-step decision. Seeds: everything flows from `seed`.
+name: proposal_ppo8
+k: 8
+seed: 0
+workers: 2  # the machine's 2 cores: label collection and PPO's two sub-envs
+label_seeds: 12000
+labels:
+  mix: obstructed  # half partial, half heavy; scenes whose straight line is clear are not labelled
+  uniform: 128  # random candidates per blocked scene
+  refine: 32  # local steps around the best of them, std 0.05 of the output range
+  sigma: 0.05
+  labels: 4  # the fastest clear candidates kept per scene
+pretrain_epochs: 40
+pretrain_lr: 0.001
+pretrain_batch: 256
+precision_weight: 0.1
+ppo_steps: 60000
+time_weight: 1.0
+curve_every: 20000
+curve_episodes: 30
+ppo:
+  n_steps: 512  # per sub-env: 1024 one-step decisions per update
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: 0.0001  # fine-tuning the regressed actor
+  gamma: 0.99  # one-step episodes: the advantage is reward minus value either way
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  log_std_init: -2.5  # std 0.08 of the output range: search near the regressed proposals
+  net_arch: [256, 256]

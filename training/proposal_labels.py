@@ -1,0 +1,95 @@
+"""Demonstrations for the proposal network: for each blocked scene, the fastest clear (via-point,
+switch) candidates found by random shooting (uniform draws) and a local refinement around the best
+(Gaussian steps in the network's output space), checked as the policy's own decision checks them.
+The labels are what a network of K outputs should cover; scenes with no clear candidate get none."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from policies.proposals import uniform_proposals
+from policies.via_decision import decode, encode
+from training.proposal_env import BlockedScene, SceneSource
+
+
+@dataclass(frozen=True)
+class LabelSettings:
+    """uniform: random candidates per scene; refine: local steps around the best, of std sigma;
+    labels: the fastest clear candidates kept per scene."""
+
+    mix: str = "obstructed"
+    uniform: int = 128
+    refine: int = 32
+    sigma: float = 0.05
+    labels: int = 4
+
+
+def label_scene(
+    src: SceneSource, scene: BlockedScene, s: LabelSettings, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(labels (n, 7), predicted steps (n,)), fastest first, n <= s.labels (0: nothing clear found);
+    the scene must be the one the source loaded last."""
+    c, start, goal = src.checker, scene.start, scene.goal
+    found: list[tuple[int, np.ndarray]] = []
+    vias, sw = uniform_proposals(None, start, goal, s.uniform, rng)
+    best, _ = c.ranked(start, goal, vias, sw, scene.margin, s.labels)
+    found += [(n, encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0]) for i, n in best]
+    if found and s.refine:
+        a = np.clip(found[0][1] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
+        vias, sw = decode(a, start, goal)
+        best, _ = c.ranked(start, goal, vias, sw, scene.margin, s.labels)
+        found += [(n, encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0]) for i, n in best]
+    found.sort(key=lambda f: f[0])
+    found = found[: s.labels]
+    return np.array([f[1] for f in found]).reshape(-1, 7), np.array([f[0] for f in found], int)
+
+
+def _collect(args: tuple[list[int], LabelSettings]) -> list[tuple]:
+    seeds, s = args
+    src = SceneSource(s.mix)
+    out = []
+    for seed in seeds:
+        scene = src.blocked(seed)
+        if scene is None:
+            out.append(None)
+            continue
+        labels, steps = label_scene(src, scene, s, np.random.default_rng(seed))
+        out.append((scene.obs.astype(np.float32), labels, steps))
+    return out
+
+
+def collect(seeds: list[int], s: LabelSettings, workers: int = 1, progress: bool = True) -> dict[str, np.ndarray]:
+    """Labels for the blocked scenes among `seeds`: obs (N, obs_dim), labels (N, s.labels, 7) padded,
+    mask (N, s.labels), steps (N, s.labels; 0 where padded), plus counts of seeds tried and blocked."""
+    chunks = [seeds[i : i + 64] for i in range(0, len(seeds), 64)]
+    results: list = []
+    bar = tqdm(total=len(seeds), desc="labels", disable=not progress, unit="scene")
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for part in pool.imap(_collect, [(c, s) for c in chunks]):
+                results += part
+                bar.update(len(part))
+    else:
+        for c in chunks:
+            part = _collect((c, s))
+            results += part
+            bar.update(len(part))
+    bar.close()
+    rows = [r for r in results if r is not None and len(r[1])]
+    n, L = len(rows), s.labels
+    obs_dim = rows[0][0].shape[0] if rows else 0
+    labels, mask, steps = np.zeros((n, L, 7), np.float32), np.zeros((n, L), bool), np.zeros((n, L), int)
+    for i, (_, lab, st) in enumerate(rows):
+        labels[i, : len(lab)], mask[i, : len(lab)], steps[i, : len(st)] = lab, True, st
+    return {
+        "obs": np.array([r[0] for r in rows], np.float32).reshape(n, obs_dim),
+        "labels": labels,
+        "mask": mask,
+        "steps": steps,
+        "tried": np.array(len(seeds)),
+        "blocked": np.array(sum(r is not None for r in results)),
+    }

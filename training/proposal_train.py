@@ -1,0 +1,303 @@
+"""Train the via-point proposal network (`python -m training.proposal_train --config FILE --out DIR`,
+`make train-proposal`): random-shooting demonstrations (training.proposal_labels), a set-covering
+regression of the SB3 policy's own network onto them, then SB3 PPO on the one-step proposal decision
+(training.proposal_env) as the final optimizer. Writes DIR/policy.npz (a `via` policy file that runs
+with numpy alone, policies.learned), the learning curve per occlusion bucket (real v1 episodes of the
+policy as it is at each point), the PPO rollouts' clear rate, and summary.json."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+from envs.config import PickConfig, dataclass_from_dict
+from envs.picking import ENV_CLASSES
+from envs.scene.occlusion import BUCKETS
+from policies.proposals import NetworkProposer, ProposalPolicy
+from training.config import PPOConfig
+from training.export import export_ppo
+from training.proposal_env import ProposalEnv
+from training.proposal_labels import LabelSettings, collect
+
+#: Env seeds: demonstrations, PPO's scenes and the curve's episodes never share one, nor do they meet
+#: the evaluation's (eval.episodes: seed * 100003 + i for the small report seeds).
+LABEL_SEED_BASE = 10_000_000
+PPO_SEED_BASE = 20_000_000
+CURVE_SEED_BASE = 30_000_000
+
+
+@dataclass
+class ProposalConfig:
+    """The whole recipe; every random choice flows from `seed`."""
+
+    name: str = "proposal_ppo8"
+    k: int = 8
+    seed: int = 0
+    workers: int = 2
+    label_seeds: int = 12000  # env seeds tried for demonstrations (the blocked ones are labelled)
+    labels: LabelSettings = field(default_factory=LabelSettings)
+    pretrain_epochs: int = 40
+    pretrain_lr: float = 1e-3
+    pretrain_batch: int = 256
+    precision_weight: float = 0.1  # pulls every output toward its nearest label (set loss, see _set_loss)
+    ppo_steps: int = 60000  # one-step decisions
+    time_weight: float = 1.0
+    curve_every: int = 20000
+    curve_episodes: int = 30  # per bucket
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ProposalConfig":
+        """From YAML; ValueError naming an unknown or bad field."""
+        raw = yaml.safe_load(Path(path).read_text()) or {}
+        if not isinstance(raw, dict):
+            raise ValueError(f"{path}: expected a mapping of settings, got {type(raw).__name__}")
+        cfg = dataclass_from_dict(cls, raw, {"labels": LabelSettings, "ppo": PPOConfig}, "proposal config")
+        cfg.ppo.validate()
+        for name in ("k", "label_seeds", "pretrain_epochs", "ppo_steps", "curve_every", "workers"):
+            v = getattr(cfg, name)
+            if not isinstance(v, int) or v < (0 if name in ("ppo_steps", "pretrain_epochs") else 1):
+                raise ValueError(f"proposal config field {name!r} = {v!r}, expected a positive integer")
+        return cfg
+
+
+def _set_loss(pred: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor, w: float) -> torch.Tensor:
+    """Each label to its nearest output (coverage: some output proposes every good via-point), plus
+    w x each output to its nearest label (precision). pred (B, K, 7), labels (B, L, 7), mask (B, L)."""
+    d = ((pred[:, None, :, :] - labels[:, :, None, :]) ** 2).sum(-1)  # (B, L, K)
+    cover = (d.min(-1).values * mask).sum() / mask.sum()
+    far = torch.where(mask[:, :, None], d, torch.full_like(d, 1e9))
+    return cover + w * far.min(1).values.mean()
+
+
+def _actor(model: PPO, x: torch.Tensor) -> torch.Tensor:
+    """The policy's deterministic action (its mean), before clipping."""
+    p = model.policy
+    return p.action_net(p.mlp_extractor.forward_actor(p.extract_features(x, p.pi_features_extractor)))
+
+
+def pretrain(model: PPO, vecnorm: VecNormalize, data: dict, cfg: ProposalConfig, log: list) -> None:
+    """Regress the actor onto the demonstrations with the set loss (a loop of our own; 10 % held out)."""
+    torch.manual_seed(cfg.seed)
+    obs = torch.as_tensor(vecnorm.normalize_obs(data["obs"]), dtype=torch.float32)
+    labels, mask = torch.as_tensor(data["labels"]), torch.as_tensor(data["mask"])
+    n = len(obs)
+    perm = torch.randperm(n)
+    n_val = max(1, n // 10)
+    val, tr = perm[:n_val], perm[n_val:]
+    params = list(model.policy.mlp_extractor.policy_net.parameters()) + list(model.policy.action_net.parameters())
+    opt = torch.optim.Adam(params, lr=cfg.pretrain_lr)
+    k = cfg.k
+    for epoch in range(cfg.pretrain_epochs):
+        order = tr[torch.randperm(len(tr))]
+        total = 0.0
+        for i in range(0, len(order), cfg.pretrain_batch):
+            b = order[i : i + cfg.pretrain_batch]
+            loss = _set_loss(_actor(model, obs[b]).view(-1, k, 7), labels[b], mask[b], cfg.precision_weight)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(b)
+        with torch.no_grad():
+            v = float(_set_loss(_actor(model, obs[val]).view(-1, k, 7), labels[val], mask[val], cfg.precision_weight))
+        log.append({"epoch": epoch + 1, "train_loss": total / len(tr), "val_loss": v})
+
+
+class _TorchNet:
+    """The current SB3 actor as proposer network: raw obs -> K x 7 (normalized as in training)."""
+
+    def __init__(self, model: PPO, vecnorm: VecNormalize):
+        self.model, self.vecnorm = model, vecnorm
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor(self.vecnorm.normalize_obs(np.asarray(obs, np.float32))[None], dtype=torch.float32)
+        with torch.no_grad():
+            return _actor(self.model, x)[0].numpy()
+
+
+def curve_row(policy: ProposalPolicy, env, episodes: int, seed: int = CURVE_SEED_BASE) -> dict[str, float]:
+    """Success per occlusion bucket of `policy` over `episodes` v1 episodes each (fixed seeds)."""
+    row, total = {}, []
+    for b, bucket in enumerate(BUCKETS):
+        wins = []
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + 1000 * b + i, options={"bucket": bucket})
+            policy.reset(env)
+            done = False
+            while not done:
+                obs, _, term, trunc, info = env.step(policy.act(obs))
+                done = term or trunc
+            wins.append(bool(info["is_success"]))
+        row[f"success_{bucket}"] = float(np.mean(wins))
+        total += wins
+    row["success_all"] = float(np.mean(total))
+    return row
+
+
+class CurveWriter:
+    """The learning curve CSV (training.report's format: steps, wall_s, success per bucket)."""
+
+    def __init__(self, path: Path, cfg: ProposalConfig, t0: float):
+        self.path, self.cfg, self.t0 = path, cfg, t0
+        self.env = ENV_CLASSES["v1"](PickConfig())
+        self.rows: list[dict] = []
+
+    def add(self, steps: int, model: PPO, vecnorm: VecNormalize) -> dict:
+        """Evaluate the current network as the policy, append the row, rewrite the CSV."""
+        policy = ProposalPolicy(NetworkProposer(_TorchNet(model, vecnorm), self.cfg.k), self.cfg.k, self.cfg.name)
+        row = {"steps": int(steps), "wall_s": round(time.perf_counter() - self.t0, 1)}
+        row.update(curve_row(policy, self.env, self.cfg.curve_episodes))
+        self.rows.append(row)
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            w.writeheader()
+            w.writerows(self.rows)
+        print("curve @", row["steps"], ", ".join(f"{k}={v:.2f}" for k, v in row.items() if k.startswith("success")))
+        return row
+
+
+class _PPOLog(BaseCallback):
+    """Per rollout: the share of decisions with a clear candidate and their mean predicted time; the
+    curve every cfg.curve_every decisions."""
+
+    def __init__(self, curve: CurveWriter, vecnorm: VecNormalize, offset: int, every: int, log: list):
+        super().__init__()
+        self.curve, self.vecnorm, self.offset, self.every, self.log = curve, vecnorm, offset, every, log
+        self.clear: list[bool] = []
+        self.times: list[float] = []
+        self.next = every
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            self.clear.append(bool(info["clear"]))
+            if info["clear"]:
+                self.times.append(float(info["predicted_time"]))
+        if self.num_timesteps >= self.next:
+            self.next += self.every
+            self.curve.add(self.offset + self.num_timesteps, self.model, self.vecnorm)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.log.append(
+            {
+                "decisions": int(self.num_timesteps),
+                "clear_rate": float(np.mean(self.clear)) if self.clear else float("nan"),
+                "mean_predicted_time": float(np.mean(self.times)) if self.times else float("nan"),
+            }
+        )
+        self.clear, self.times = [], []
+
+
+def _vec_env(cfg: ProposalConfig):
+    def make(i: int):
+        return lambda: ProposalEnv(cfg.k, cfg.labels.mix, PPO_SEED_BASE + 1_000_000_000 * i, cfg.time_weight)
+
+    fns = [make(i) for i in range(cfg.workers)]
+    return SubprocVecEnv(fns, start_method="spawn") if cfg.workers > 1 else DummyVecEnv(fns)
+
+
+def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
+    """The recipe (module doc); returns the summary written to out/summary.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(_plain(cfg), sort_keys=False))
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    seeds = [int(s) for s in LABEL_SEED_BASE + rng.choice(1 << 30, cfg.label_seeds, replace=False)]
+    data = collect(seeds, cfg.labels, cfg.workers, progress)
+    t_labels = time.perf_counter() - t0
+    np.savez_compressed(out / "labels.npz", **data)
+    print(
+        f"labels: {len(data['obs'])} scenes labelled of {int(data['blocked'])} blocked, "
+        f"{len(seeds)} tried, {t_labels:.0f} s"
+    )
+
+    venv = _vec_env(cfg)
+    vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=cfg.ppo.gamma)
+    vecnorm.obs_rms.mean = data["obs"].mean(0).astype(np.float64)
+    vecnorm.obs_rms.var = data["obs"].var(0).astype(np.float64)
+    vecnorm.training = False  # the demonstrations' statistics, fixed: the exported file carries them
+    p = cfg.ppo
+    model = PPO(
+        "MlpPolicy", vecnorm, n_steps=p.n_steps, batch_size=p.batch_size, n_epochs=p.n_epochs,
+        learning_rate=p.learning_rate, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
+        ent_coef=p.ent_coef, seed=cfg.seed, device="cpu", verbose=0,
+        policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
+    )  # fmt: skip
+    pre_log: list = []
+    pretrain(model, vecnorm, data, cfg, pre_log)
+    t_pre = time.perf_counter() - t0 - t_labels
+    print(
+        f"pretrain: val loss {pre_log[-1]['val_loss']:.4f} after {cfg.pretrain_epochs} epochs, {t_pre:.0f} s"
+        if pre_log
+        else "pretrain: none"
+    )
+
+    meta = {"kind": "via", "k": cfg.k, "env_version": "v1", "action_dim": 7 * cfg.k}
+    # the demonstrations alone, before PPO: the ablation that measures PPO's share
+    export_ppo(model, vecnorm, out / "policy_pretrain.npz", {"name": f"{cfg.name}_pretrain", **meta})
+    curve = CurveWriter(out / "learning_curve.csv", cfg, t0)
+    curve.add(0, model, vecnorm)  # the demonstrations alone: PPO's share is what the curve gains after this
+    ppo_log: list = []
+    if cfg.ppo_steps:
+        model.learn(cfg.ppo_steps, callback=_PPOLog(curve, vecnorm, 0, cfg.curve_every, ppo_log), progress_bar=False)
+        if not curve.rows or curve.rows[-1]["steps"] != model.num_timesteps:
+            curve.add(model.num_timesteps, model, vecnorm)
+    venv.close()
+    export_ppo(model, vecnorm, out / "policy.npz", {"name": cfg.name, **meta})
+    summary = {
+        "name": cfg.name,
+        "k": cfg.k,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "labels_s": round(t_labels, 1),
+        "pretrain_s": round(t_pre, 1),
+        "seeds_tried": int(data["tried"]),
+        "scenes_blocked": int(data["blocked"]),
+        "scenes_labelled": len(data["obs"]),
+        "ppo_decisions": int(model.num_timesteps),
+        "pretrain": pre_log,
+        "ppo": ppo_log,
+        "curve": curve.rows,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _plain(cfg: ProposalConfig) -> dict:
+    d = asdict(cfg)
+    return d
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line: exit 0, or 2 with the config's error."""
+    ap = argparse.ArgumentParser(prog="python -m training.proposal_train", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", required=True, help="YAML recipe (training/configs/proposal_ppo8.yaml)")
+    ap.add_argument("--out", required=True, help="run directory (policy.npz, learning_curve.csv, summary.json)")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        cfg = ProposalConfig.load(a.config)
+    except (OSError, ValueError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    s = train(cfg, Path(a.out), progress=not a.no_progress)
+    print(
+        f"wrote {a.out}/policy.npz: {s['scenes_labelled']} demonstrations, "
+        f"{s['ppo_decisions']} PPO decisions, {s['wall_s']:.0f} s"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
