@@ -392,6 +392,11 @@ class DragonFruitPickEnv(gym.Env):
         return self._step_size
 
     @property
+    def control_dt(self) -> float:
+        """Seconds per step(): one action, one control period (PickConfig.control_dt)."""
+        return self.config.control_dt
+
+    @property
     def q(self) -> np.ndarray:
         """Joint positions (rad, J2 in m)."""
         return self.controller.q

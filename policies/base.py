@@ -17,6 +17,7 @@ class RobotView(Protocol):
     camera_target: Target
     q_cmd: np.ndarray
     step_size: np.ndarray
+    control_dt: float
     q: np.ndarray
     qd: np.ndarray
 

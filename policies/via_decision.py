@@ -1,8 +1,9 @@
 """One planner-free decision: the straight joint line to the goal, or the fastest of K proposed
 (via-point, switch) candidates whose predicted motion (policies.via_motion) keeps the margin from every
-branch the camera sees (policies.seen_scene). A fixed, small compute: one prediction and one check per
-candidate at most, no search tree. Whoever proposes the candidates (uniform draws, a network) is the
-only difference between the policies built on it, so their comparison measures the proposer alone."""
+branch the camera sees (policies.seen_scene); where none does, the same at half the margin. A fixed,
+small compute: one prediction and at most two checks per candidate, no search tree. Whoever proposes
+the candidates (uniform draws, a network) is the only difference between the policies built on it, so
+their comparison measures the proposer alone."""
 
 from __future__ import annotations
 
@@ -15,6 +16,12 @@ from policies.seen_scene import MARGIN, SeenScene
 from policies.via_motion import MAX_SWITCH, MotionModel, switch_steps
 from policies.viapoint import CHECK_STEP
 
+#: Margin [m] of the decision's second pass, where no candidate keeps the full one: the servos track
+#: the setpoints within 5 mrad (tests/policies/test_via_motion.py), a few millimetres at the claws.
+FALLBACK_MARGIN = 0.006
+#: Joint distance [rad, m] from an end closer than the margin to something seen within which a path need
+#: only not touch: the pick pose's stem grows from a branch, a few centimetres off.
+RELAX = 0.05
 #: Joint-space span [rad, m] of a proposal's offset in [-1, 1] from the start-goal midpoint: the whole
 #: range, so that every via-point within the joint limits has a code.
 OFFSET_SPAN = P.JOINT_UPPER - P.JOINT_LOWER
@@ -30,7 +37,8 @@ class Decision:
     steps: int
     straight: bool
     clear: bool  # False: no candidate kept clear (the straight line runs anyway)
-    margin: float
+    margin: float  # kept from the seen branches [m]: the full one, or FALLBACK_MARGIN
+    relaxed: str  # the ends near which no margin was kept (Zones.relaxed)
     checked: int  # candidates checked (the straight line included)
 
 
@@ -63,25 +71,43 @@ class ViaChecker:
         """The fruit and branches the camera sees now (view.seen_layout())."""
         self.scene.load(view)
 
-    def clear(self, samples: np.ndarray, margin: float) -> bool:
+    def clear(self, samples: np.ndarray, zones: "Zones") -> bool:
         """The setpoints of `samples`, thinned to one per CHECK_STEP of the largest joint's motion (the
-        last one kept), keep `margin` from everything seen: checked coarse to fine, the first hit ends it."""
+        last one kept), keep the zones' margin from everything seen, and touch nothing within RELAX of a
+        relaxed end: checked coarse to fine, the first hit ends it."""
         samples = thin(samples, CHECK_STEP)
-        n = len(samples)
-        order = self._order.get(n)
-        if order is None:
-            order = self._order[n] = coarse_to_fine(n)
+        near = zones.near(samples)
         s = self.scene
-        s.set_margin(margin)
+        touches, data = s.h.arm_touches_world, s.data
         try:
-            touches, data = s.h.arm_touches_world, s.data
-            return not any(touches(data, samples[i], branches_only=False) for i in order)
+            for margin, part in ((zones.margin, samples[~near]), (0.0, samples[near])):
+                n = len(part)
+                if not n:
+                    continue
+                order = self._order.get(n)
+                if order is None:
+                    order = self._order[n] = coarse_to_fine(n)
+                s.set_margin(margin)
+                if any(touches(data, part[i], branches_only=False) for i in order):
+                    return False
+            return True
         finally:
             s.set_margin(0.0)
 
-    def margin_for(self, goal: np.ndarray) -> float:
-        """The margin kept: the full one, or none where the goal itself is closer (its parent branch)."""
-        return self.margin if self.scene.keeps_clear(goal, self.margin) else 0.0
+    def zones(self, start: np.ndarray, goal: np.ndarray, margin: float | None = None) -> "Zones":
+        """`margin` (None: the checker's) along the path; none near an end that is itself closer to
+        something seen (the pick pose beside the stem's own branch, the fruit)."""
+        m = self.margin if margin is None else float(margin)
+        keeps = self.scene.keeps_clear
+        return Zones(
+            m,
+            None if keeps(start, m) else np.asarray(start, float),
+            None if keeps(goal, m) else np.asarray(goal, float),
+        )
+
+    def predict(self, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray) -> list:
+        """The predicted (setpoints, steps) of every candidate."""
+        return [self.motion.predict(start, v, goal, int(s)) for v, s in zip(vias, switches)]
 
     def ranked(
         self,
@@ -89,35 +115,70 @@ class ViaChecker:
         goal: np.ndarray,
         vias: np.ndarray,
         switches: np.ndarray,
-        margin: float,
+        zones: "Zones",
         n_best: int = 1,
+        preds: list | None = None,
     ) -> tuple[list[tuple[int, int]], int]:
-        """([(candidate index, steps), ...] the n_best fastest clear candidates, fastest first; checks made)."""
-        preds = [self.motion.predict(start, v, goal, int(s)) for v, s in zip(vias, switches)]
+        """([(candidate index, steps), ...] the n_best fastest clear candidates, fastest first; checks
+        made). preds: the candidates' predictions where the caller has them."""
+        preds = self.predict(start, goal, vias, switches) if preds is None else preds
         steps = np.array([p[1] for p in preds])
         out, checked = [], 0
         for i in np.argsort(steps, kind="stable"):
             if steps[i] > self.motion.max_steps:
                 break
             checked += 1
-            if self.clear(preds[i][0], margin):
+            if self.clear(preds[i][0], zones):
                 out.append((int(i), int(steps[i])))
                 if len(out) == n_best:
                     break
         return out, checked
 
     def decide(self, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray) -> Decision:
-        """The straight line if it keeps clear, else the fastest clear candidate, else the straight line."""
+        """The straight line if it keeps the full margin, else the fastest candidate that does; the
+        same at FALLBACK_MARGIN; else the straight line (it meets a branch)."""
         start, goal = np.asarray(start, float), np.asarray(goal, float)
-        margin = self.margin_for(goal)
-        samples, steps = self.motion.predict(start, goal, goal, 0)
-        if self.clear(samples, margin):
-            return Decision(goal, 0, steps, True, True, margin, 1)
-        best, checked = self.ranked(start, goal, vias, switches, margin)
-        if best:
-            i, n = best[0]
-            return Decision(np.asarray(vias[i], float), int(switches[i]), n, False, True, margin, checked + 1)
-        return Decision(goal, 0, steps, True, False, margin, checked + 1)
+        line, steps = self.motion.predict(start, goal, goal, 0)
+        preds, checked = None, 0
+        for margin in (self.margin, min(self.margin, FALLBACK_MARGIN)):
+            zones = self.zones(start, goal, margin)
+            checked += 1
+            if self.clear(line, zones):
+                return Decision(goal, 0, steps, True, True, margin, zones.relaxed, checked)
+            preds = self.predict(start, goal, vias, switches) if preds is None else preds
+            best, n = self.ranked(start, goal, vias, switches, zones, preds=preds)
+            checked += n
+            if best:
+                i, t = best[0]
+                return Decision(
+                    np.asarray(vias[i], float), int(switches[i]), t, False, True, margin, zones.relaxed, checked
+                )
+        return Decision(goal, 0, steps, True, False, margin, zones.relaxed, checked)
+
+
+@dataclass(frozen=True)
+class Zones:
+    """What a path keeps: `margin` [m] from everything seen, and only no contact within RELAX of the
+    ends given (None: the margin holds there too)."""
+
+    margin: float
+    start: np.ndarray | None = None
+    goal: np.ndarray | None = None
+
+    @property
+    def relaxed(self) -> str:
+        """Which ends are relaxed: none, start, goal or both."""
+        return {(False, False): "none", (True, False): "start", (False, True): "goal"}.get(
+            (self.start is not None, self.goal is not None), "both"
+        )
+
+    def near(self, samples: np.ndarray) -> np.ndarray:
+        """Mask of the samples within RELAX (largest joint) of a relaxed end."""
+        out = np.zeros(len(samples), bool)
+        for end in (self.start, self.goal):
+            if end is not None:
+                out |= np.abs(samples - end).max(axis=1) < RELAX
+        return out
 
 
 def decode(raw: np.ndarray, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -116,6 +116,11 @@ class Adapter:
         return self._q_cmd
 
     @property
+    def control_dt(self) -> float:
+        """Seconds per control period: one policy action (PickConfig.control_dt)."""
+        return self.pick.control_dt
+
+    @property
     def step_size(self) -> np.ndarray:
         """Largest joint-target step per control period (PickConfig.action_step) [rad; J2 m]."""
         return self._step_size
