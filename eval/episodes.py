@@ -27,7 +27,9 @@ lower controller runs the rest with the trapezoid law: the cut (J6 +90 deg and b
 would pass the J6 limit), p2 to the placement pose params.Q_PLACE, p3 back to params.Q_PRE_PICK. Each
 stage reports its time (trapezoid duration plus a SETTLE_S settle), J3-J6 peak torque and energy; the
 cycle time is their sum (arm motion only: no detection, claw closing or chassis time, which the
-paper's 42.4 s per fruit includes). The record's fields: eval/records.py.
+paper's 42.4 s per fruit includes). A planner-free policy with a `plan_move(start, goal)` (policies.
+proposals) checks p2 and p3 as it checks its approach, and they run as its approach does, the joint
+target stepped per control period. The record's fields: eval/records.py.
 """
 
 from __future__ import annotations
@@ -195,6 +197,27 @@ class EpisodeRunner:
                 hit |= st.flagged
             return _stage(total, motion, energy, peak, hit)
 
+        def walk(d, goal: np.ndarray) -> tuple[StageRecord, np.ndarray]:
+            """A checked via-point move (policies.via_decision.Decision) to `goal`, stepped as the env
+            steps it: the joint target walks toward the via-point, then the goal, re-planned every
+            period; (its record, the goal)."""
+            from envs.task import joint_target
+            from policies.base import toward
+
+            energy, peak, hit = np.zeros(6), np.zeros(6), False
+            q_cmd, step = np.asarray(ctrl.setpoint()[0], float), env.step_size
+            for k in range(d.steps):
+                q_cmd = joint_target(q_cmd, toward(d.via if k < d.switch else goal, q_cmd, step), step)
+                ctrl.command(q_cmd)
+                st = ctrl.advance(env.control_dt, touching)
+                energy += st.energy
+                np.maximum(peak, st.peak_torque, out=peak)
+                hit |= st.flagged
+            st = ctrl.advance(SETTLE_S, touching)
+            motion = d.steps * env.control_dt
+            peak = np.maximum(peak, st.peak_torque)
+            return _stage(motion + SETTLE_S, motion, energy + st.energy, peak, hit | st.flagged), goal
+
         # p1 ends when the arm has stopped at the pick pose (the claws close at rest): the env's
         # success test fires once the TCP is within tolerance, possibly while still moving.
         q_pick = np.asarray(env.q_cmd, float).copy()
@@ -211,8 +234,12 @@ class EpisodeRunner:
         q_cut = q_pick.copy()
         q_cut[5] += turn
         stages["cut"] = move([q_cut, q_pick])
-        stages["p2"] = move([P.Q_PLACE])
-        stages["p3"] = move([P.Q_PRE_PICK])
+        plan = getattr(self.policy, "plan_move", None)  # a planner-free policy checks these moves too
+        if plan is None:
+            stages["p2"], stages["p3"] = move([P.Q_PLACE]), move([P.Q_PRE_PICK])
+        else:
+            stages["p2"], q_place = walk(*plan(q_pick, P.Q_PLACE))
+            stages["p3"], _ = walk(*plan(q_place, P.Q_PRE_PICK))
         return CycleRecord(stages, sum(s.time_s for s in stages.values()), math.degrees(turn))
 
 

@@ -161,6 +161,7 @@ class LearnedPolicy:
                     f"{path}: k = {k} needs {7 * k} outputs, the network has {self.mlp.layers[-1][0].shape[0]}"
                 )
             self.via = ProposalPolicy(NetworkProposer(self.mlp, k), k, self.name)
+            self.plan_move = self.via.plan_move  # the picking cycle's checked moves (eval.episodes)
         elif self.kind == "residual":
             from policies.residual import ResidualComposer, ResidualSpec
 

@@ -18,6 +18,12 @@ from policies.base import RobotView, toward
 from policies.via_decision import Decision, ViaChecker, decode
 from policies.via_motion import MAX_SWITCH
 
+#: Uniform candidates of a picking cycle's placement and return moves (the network proposes the approach).
+CYCLE_K = 256
+#: Lift (J2) shifts [m] tried, in order, where a seen branch is on a cycle move's goal pose: the claws stay
+#: over the same spot (J1, J3-J6 unchanged), the fruit drops from another height.
+LIFT_SHIFTS = (0.0, -0.08, 0.08, -0.16, 0.16, -0.24, 0.24)
+
 #: proposer(obs, start, goal, k, rng) -> (vias (k, 6), switches (k,))
 Proposer = Callable[[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
 
@@ -62,8 +68,8 @@ class ProposalPolicy:
 
     def reset(self, view: RobotView) -> None:
         """A new detection: the decision is taken at the first act(), on its observation."""
-        if self.checker is None:  # the env's control period where the view says (the default 0.1 s else)
-            self.dt = float(getattr(getattr(view, "config", None), "control_dt", 0.1))
+        if self.checker is None:
+            self.dt = float(view.control_dt)
             self.checker = ViaChecker(view.step_size, self.dt)
             self.ik = ExactIK(self.checker.scene.model)
         self.view, self.decision, self._step, self._stats = view, None, 0, {}
@@ -88,9 +94,27 @@ class ProposalPolicy:
             "switch": d.switch,
             "predicted_time": d.steps * self.dt,
             "margin": d.margin,
+            "relaxed": d.relaxed,
             "decision_time": time.perf_counter() - t0,
         }
         return d
+
+    def plan_move(self, start: np.ndarray, goal: np.ndarray) -> tuple[Decision, np.ndarray]:
+        """(decision, goal) of a move of the picking cycle after the cut (placement p2, return p3): the
+        goal, or where a seen branch is on it the first of its LIFT_SHIFTS that keeps the margin; then
+        the same decision as the approach's, straight or the fastest clear of CYCLE_K uniform
+        candidates, against the scene the camera saw."""
+        c = self.checker
+        c.load(self.view)
+        start, goal = np.asarray(start, float), np.asarray(goal, float)
+        for shift in LIFT_SHIFTS:
+            g = goal.copy()
+            g[1] += shift
+            if P.JOINT_LOWER[1] <= g[1] <= P.JOINT_UPPER[1] and c.scene.keeps_clear(g, c.margin):
+                goal = g
+                break
+        vias, switches = uniform_proposals(None, start, goal, CYCLE_K, self._rng)
+        return c.decide(start, goal, vias, switches), goal
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Toward the via-point for `switch` steps, then toward the goal."""

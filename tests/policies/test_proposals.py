@@ -40,8 +40,9 @@ def test_straight_when_clear_and_checked_via_points_when_blocked():
             d, c = pol.decision, pol.checker
             start = pol.start
             samples, n = c.motion.predict(start, d.via, pol.goal, d.switch)
-            assert c.clear(samples, d.margin) and n == d.steps
-            assert not c.clear(c.motion.predict(start, pol.goal, pol.goal, 0)[0], d.margin)  # the line was blocked
+            zones = c.zones(pol.start, pol.goal)
+            assert c.clear(samples, zones) and n == d.steps and d.relaxed == zones.relaxed
+            assert not c.clear(c.motion.predict(start, pol.goal, pol.goal, 0)[0], zones)  # the line was blocked
             # only a branch the camera missed can be touched on a checked path
             assert info["is_success"] or info["contact_unseen"], (seed, stats, info)
     assert vias >= 4
@@ -94,3 +95,20 @@ def test_runs_without_ompl():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_cycle_moves_are_checked_and_dodge_a_branch_on_the_place_pose():
+    from eval.episodes import EpisodeRunner
+
+    env = DragonFruitPickV1Env()
+    pol = make_policy("blend_random32")
+    obs, _ = env.reset(seed=300010)  # a seen branch lies on the paper's placement pose
+    pol.reset(env)
+    pol.act(obs)
+    assert not pol.checker.scene.keeps_clear(P.Q_PLACE, 0.0)
+    d, goal = pol.plan_move(pol.goal, P.Q_PLACE)
+    assert goal[1] != P.Q_PLACE[1] and np.array_equal(np.delete(goal, 1), np.delete(P.Q_PLACE, 1))
+    assert pol.checker.scene.keeps_clear(goal, pol.checker.margin) and d.clear
+    rec = EpisodeRunner("blend_random32", cycle=True).run(0, 300000)
+    assert rec.success and rec.cycle is not None
+    assert {"p2", "p3"} <= set(rec.cycle.stages) and rec.cycle.stages["p2"].motion_s > 0
