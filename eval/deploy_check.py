@@ -140,10 +140,11 @@ def check(
     retries: int = 2,
 ) -> dict[str, Any]:
     """Run both sides on `scenes` scenes; the results structure that main() writes."""
-    from eval.episodes import EpisodeRunner
+    from envs import ENV_IDS
+    from eval.episodes import EpisodeRunner, env_version
     from policies.registry import make_policy, policy_label
 
-    make_policy(spec)  # fail early on a bad spec
+    version = env_version(make_policy(spec))  # fail early on a bad spec
     runner = EpisodeRunner(spec, mix)
     bar = None
     if progress:
@@ -190,6 +191,7 @@ def check(
     return jsonable({
         "policy": spec,
         "label": policy_label(spec),
+        "env_id": ENV_IDS[version],
         "scenes": n,
         "seed": seed,
         "mix": mix,
@@ -237,7 +239,8 @@ def markdown(res: dict[str, Any]) -> str:
 
 def _section(res: dict[str, Any]) -> list[str]:
     lines = [
-        f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`), each run in DragonFruitPick-v0 and through "
+        f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`), each run in "
+        f"{res.get('env_id', 'DragonFruitPick-v0')} and through "
         f"the STM32 emulator + host adapter over a pty (time scale {res['time_scale']}, faults {res['faults']}).",
         "",
         "| | success |",
