@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint bench train train-plain-v1 report paper eval-baselines clean
+.PHONY: demo test lint bench train train-plain-v1 train-proposal report paper eval-baselines clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "need $(PY) on PATH"; exit 2; }
@@ -49,6 +49,10 @@ train: $(STAMP)
 # Plain PPO from scratch on v1, no planner or teacher (issue 15's reference; docs/reports/training.md)
 train-plain-v1: $(STAMP)
 	$(BIN)/python -m training --config training/configs/ppo_plain_v1.yaml --out runs/ppo_plain_v1
+
+# The planner-free policy (issue 15): demonstrations, regression, PPO on the one-step proposal (~25 min)
+train-proposal: $(STAMP)
+	$(BIN)/python -m training.proposal_train --config training/configs/proposal_ppo8.yaml --out runs/proposal_ppo8
 
 # The committed reports: 500-episode comparisons at the default and heavy mixes (both baselines, the
 # planner with 4 attempts, the shipped policy's planner alone as its ablation, the one-attempt

@@ -1,8 +1,9 @@
 """The proposal as a one-step decision, for PPO: an episode is one scene whose straight line to the
 goal the seen branches block; the observation is DragonFruitPick-v1's first one; the action is K
 (via-point, switch) candidates (K x 7 values in [-1, 1], policies.via_decision.decode); the reward is
-what the checked decision gives: 0 if no candidate keeps clear, else 1 + time_weight * (T_REF - t) /
-T_REF for the fastest clear one's predicted time t [s] to rest on the goal."""
+what the checked decision (policies.via_decision) gives: 0 if no candidate keeps clear, else
+1 + time_weight * (T_REF - t) / T_REF for the chosen one's predicted time t [s] to rest on the goal,
+halved where only the fallback margin is kept."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 from envs.camera import ExactIK
 from envs.config import PickConfig
 from envs.picking import ENV_CLASSES
-from policies.via_decision import ViaChecker, decode
+from policies.via_decision import ViaChecker, Zones, decode
 
 #: Predicted time [s] at which a clear decision earns 1 + 0 (faster earns more, slower less).
 T_REF = 10.0
@@ -22,13 +23,14 @@ T_REF = 10.0
 
 @dataclass
 class BlockedScene:
-    """A scene the straight line cannot solve: the first observation, start and goal joints, margin."""
+    """A scene the straight line cannot solve: the first observation, start and goal joints, what the
+    check keeps (policies.via_decision.Zones)."""
 
     seed: int
     obs: np.ndarray
     start: np.ndarray
     goal: np.ndarray
-    margin: float
+    zones: Zones
 
 
 class SceneSource:
@@ -50,20 +52,23 @@ class SceneSource:
             return None
         c = self.checker
         c.load(self.env)
-        margin = c.margin_for(goal)
         start = np.asarray(self.env.q_cmd, float).copy()
-        if c.clear(c.motion.predict(start, goal, goal, 0)[0], margin):
+        zones = c.zones(start, goal)
+        if c.clear(c.motion.predict(start, goal, goal, 0)[0], zones):
             return None
-        return BlockedScene(int(seed), obs.copy(), start, goal, margin)
+        return BlockedScene(int(seed), obs.copy(), start, goal, zones)
 
     def score(self, scene: BlockedScene, raw: np.ndarray, time_weight: float) -> tuple[float, bool, float]:
-        """(reward, clear, predicted time [s], nan if none clear) of K raw candidates on a loaded scene."""
+        """(reward, clear, predicted time [s], nan if none clear) of K raw candidates on a loaded scene,
+        as the decision takes them: the full margin earns the whole reward, FALLBACK_MARGIN half."""
         vias, switches = decode(raw, scene.start, scene.goal)
-        best, _ = self.checker.ranked(scene.start, scene.goal, vias, switches, scene.margin)
-        if not best:
+        c = self.checker
+        d = c.decide(scene.start, scene.goal, vias, switches)
+        if not d.clear:
             return 0.0, False, float("nan")
-        t = best[0][1] * self.dt
-        return 1.0 + time_weight * (T_REF - t) / T_REF, True, t
+        t = d.steps * self.dt
+        tier = 1.0 if d.margin >= c.margin else 0.5
+        return tier * (1.0 + time_weight * (T_REF - t) / T_REF), True, t
 
 
 class ProposalEnv(gym.Env):

@@ -19,13 +19,29 @@ from training.proposal_env import BlockedScene, SceneSource
 @dataclass(frozen=True)
 class LabelSettings:
     """uniform: random candidates per scene; refine: local steps around the best, of std sigma;
-    labels: the fastest clear candidates kept per scene."""
+    labels: the clear candidates kept per scene, fastest first, each at least `spread` (largest via
+    coordinate, output units) from those kept before it, so that the K outputs learn distinct ways
+    round; pool: the fastest clear uniform candidates the labels are picked from."""
 
-    mix: str = "obstructed"
+    mix: str | dict = "obstructed"
     uniform: int = 128
     refine: int = 32
     sigma: float = 0.05
     labels: int = 4
+    spread: float = 0.1
+    pool: int = 16
+
+
+def diverse(codes: np.ndarray, steps: np.ndarray, n: int, spread: float) -> np.ndarray:
+    """Indices of up to n candidates, fastest first, each `spread` or more (largest of its via
+    coordinates) from every one picked before."""
+    picked: list[int] = []
+    for i in np.argsort(steps, kind="stable"):
+        if all(np.abs(codes[i, :6] - codes[j, :6]).max() >= spread for j in picked):
+            picked.append(int(i))
+            if len(picked) == n:
+                break
+    return np.array(picked, int)
 
 
 def label_scene(
@@ -34,18 +50,22 @@ def label_scene(
     """(labels (n, 7), predicted steps (n,)), fastest first, n <= s.labels (0: nothing clear found);
     the scene must be the one the source loaded last."""
     c, start, goal = src.checker, scene.start, scene.goal
-    found: list[tuple[int, np.ndarray]] = []
+    codes, steps = [], []
     vias, sw = uniform_proposals(None, start, goal, s.uniform, rng)
-    best, _ = c.ranked(start, goal, vias, sw, scene.margin, s.labels)
-    found += [(n, encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0]) for i, n in best]
-    if found and s.refine:
-        a = np.clip(found[0][1] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
+    best, _ = c.ranked(start, goal, vias, sw, scene.zones, max(s.pool, s.labels))
+    codes += [encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0] for i, _ in best]
+    steps += [n for _, n in best]
+    if best and s.refine:
+        a = np.clip(codes[0] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
         vias, sw = decode(a, start, goal)
-        best, _ = c.ranked(start, goal, vias, sw, scene.margin, s.labels)
-        found += [(n, encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0]) for i, n in best]
-    found.sort(key=lambda f: f[0])
-    found = found[: s.labels]
-    return np.array([f[1] for f in found]).reshape(-1, 7), np.array([f[0] for f in found], int)
+        best, _ = c.ranked(start, goal, vias, sw, scene.zones, s.labels)
+        codes += [encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0] for i, _ in best]
+        steps += [n for _, n in best]
+    if not codes:
+        return np.zeros((0, 7)), np.zeros(0, int)
+    codes_a, steps_a = np.array(codes), np.array(steps, int)
+    keep = diverse(codes_a, steps_a, s.labels, s.spread)
+    return codes_a[keep], steps_a[keep]
 
 
 def _collect(args: tuple[list[int], LabelSettings]) -> list[tuple]:

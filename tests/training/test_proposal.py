@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from policies.registry import make_policy
-from training.proposal_env import ProposalEnv, SceneSource
+from training.proposal_env import T_REF, ProposalEnv, SceneSource
 from training.proposal_labels import LabelSettings, collect, label_scene
 from training.proposal_train import ProposalConfig, train
 
 
 def test_labels_are_clear_decisions_fastest_first():
-    src, s = SceneSource(), LabelSettings(uniform=64, refine=16)
+    src, s = SceneSource(), LabelSettings(uniform=64, refine=16, labels=4, pool=12)
     found = 0
     for seed in range(10_000_000, 10_000_012):
         scene = src.blocked(seed)
@@ -23,9 +23,10 @@ def test_labels_are_clear_decisions_fastest_first():
         labels, steps = label_scene(src, scene, s, np.random.default_rng(seed))
         assert list(steps) == sorted(steps) and len(labels) <= s.labels
         for row, n in zip(labels, steps):
-            pad = np.tile(row, 1)  # one candidate
-            reward, clear, t = src.score(scene, pad, time_weight=1.0)
-            assert clear and reward >= 1.0 and t == pytest.approx(n * src.dt)
+            reward, clear, t = src.score(scene, row, time_weight=1.0)  # the label as the only candidate
+            assert clear and t == pytest.approx(n * src.dt) and reward == pytest.approx(1 + (T_REF - t) / T_REF)
+        codes = labels[:, :6]
+        assert all(np.abs(codes[i] - codes[j]).max() >= s.spread for i in range(len(codes)) for j in range(i))
         found += len(labels) > 0
     assert found >= 3
     d = collect(list(range(10_000_000, 10_000_012)), s, workers=1, progress=False)
@@ -38,7 +39,7 @@ def test_proposal_env_rewards_and_bad_action():
     obs, info = env.reset(seed=3)
     assert obs.shape == (171,) and env.scene is not None
     c, sc = env.source.checker, env.scene
-    assert not c.clear(c.motion.predict(sc.start, sc.goal, sc.goal, 0)[0], sc.margin)  # blocked
+    assert not c.clear(c.motion.predict(sc.start, sc.goal, sc.goal, 0)[0], sc.zones)  # blocked
     with pytest.raises(ValueError, match="expected 56 finite values"):
         env.step(np.full(56, np.nan))
     _, r, term, trunc, info = env.step(np.zeros(56))

@@ -6,18 +6,21 @@ name: proposal_ppo8
 k: 8
 seed: 0
 workers: 2  # the machine's 2 cores: label collection and PPO's two sub-envs
-label_seeds: 12000
+label_seeds: 14000
 labels:
-  mix: obstructed  # half partial, half heavy; scenes whose straight line is clear are not labelled
-  uniform: 128  # random candidates per blocked scene
-  refine: 32  # local steps around the best of them, std 0.05 of the output range
-  sigma: 0.05
-  labels: 4  # the fastest clear candidates kept per scene
-pretrain_epochs: 40
+  # mostly heavy scenes, where the straight line is blocked (partial ones often are not, and are skipped)
+  mix: {partial: 0.3, heavy: 0.7}
+  uniform: 192  # random candidates per blocked scene
+  pool: 24  # the fastest clear ones of them the labels are picked from
+  refine: 48  # local steps around the fastest, std 0.03 of the output range
+  sigma: 0.03
+  labels: 8  # kept per scene: one per output, fastest first, each 0.1 (largest via coordinate) from the others
+  spread: 0.1
+pretrain_epochs: 60
 pretrain_lr: 0.001
 pretrain_batch: 256
 precision_weight: 0.1
-ppo_steps: 60000
+ppo_steps: 100000
 time_weight: 1.0
 curve_every: 20000
 curve_episodes: 30

@@ -1,0 +1,130 @@
+"""Ship a finished proposal run (training.proposal_train) into the zoo: the PPO policy and, as its
+ablation, the network before PPO (`<name>_pretrain`), each with its model card, the learning curve
+and the evaluations named (`python -m training.proposal_report --run DIR --eval DIR...`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+from pathlib import Path
+
+import yaml
+
+from training.report import _eval_rows, plot_curve, read_curve
+
+
+def _machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_version()}"
+
+
+def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[Path], note: str = "") -> str:
+    """The proposal policy's model card in Markdown."""
+    name, k = summary["name"], summary["k"]
+    lab, ppo = config["labels"], config["ppo"]
+    pre = summary["pretrain"][-1] if summary["pretrain"] else {}
+    roll = summary["ppo"]
+    src = f"training/configs/{name}.yaml"
+    run = f"runs/{name}"
+    L = [
+        f"# {name}",
+        "",
+        f"A planner-free picking policy on DragonFruitPick-v1 (policies/proposals.py). At the first step its "
+        f"network maps the observation (the arm, the camera's cut pose and its exact IK, the detected fruit and "
+        f"cladodes) to {k} (via-point, switch) candidates. The decision checks the straight joint line to the goal, "
+        f"then the candidates, fastest first, against the branches the camera sees (12 mm margin, then 6 mm); "
+        f"the joint target walks toward the chosen via-point for `switch` control steps, then toward the goal, and "
+        f"the lower controller's trapezoids blend through it. No planner, no search tree, no OMPL: one network pass, "
+        f"at most {k} motion predictions and two checks per candidate.",
+        "",
+        *([note, ""] if note else []),
+        "| item | value |",
+        "| --- | --- |",
+        "| file | policy.npz (weights + observation normalization, pickle-free; policies/learned.py, kind `via`) |",
+        f"| candidates K | {k} |",
+        f"| demonstrations | {summary['scenes_labelled']:,} blocked scenes labelled ({summary['scenes_blocked']:,} "
+        f"blocked of {summary['seeds_tried']:,} tried, mix {json.dumps(lab['mix'])}): the fastest clear of "
+        f"{lab['uniform']} uniform candidates and {lab['refine']} local steps, up to {lab['labels']} distinct "
+        f"labels per scene |",
+        f"| regression | {config['pretrain_epochs']} epochs, set loss (each label to its nearest output + "
+        f"{config['precision_weight']} x each output to its nearest label), final held-out loss "
+        f"{pre.get('val_loss', float('nan')):.3f} |",
+        f"| PPO | {summary['ppo_decisions']:,} one-step decisions, n_steps {ppo['n_steps']} x {config['workers']}, "
+        f"batch {ppo['batch_size']}, epochs {ppo['n_epochs']}, lr {ppo['learning_rate']}, log_std_init "
+        f"{ppo['log_std_init']}; reward 0 without a clear candidate, else 1 + {config['time_weight']} x "
+        f"(10 s - t) / 10 s for the chosen path's predicted time t, halved at the fallback margin |",
+        f"| network | {ppo['net_arch']} tanh |",
+        f"| wall time | {summary['wall_s'] / 60:.1f} min (demonstrations {summary['labels_s'] / 60:.1f}, "
+        f"regression {summary['pretrain_s'] / 60:.1f}, PPO and the curve the rest) on {_machine()} |",
+        f"| seed | {config['seed']} |",
+        "",
+        f"Reproduce: `make train-proposal` (`python -m training.proposal_train --config {src} --out {run}`), "
+        f"then `python -m training.proposal_report --run {run}`.",
+        "",
+        "## Learning curve",
+        "",
+        f"Real DragonFruitPick-v1 episodes of the policy as it stood ({config['curve_episodes']} per bucket, fixed "
+        "seeds). Steps: PPO's one-step decisions; the row at 0 is the regression onto the demonstrations alone.",
+        "",
+        "| decisions | wall [min] | none | partial | heavy | all |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in curve:
+        L.append(
+            f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {r['success_none']:.2f} | {r['success_partial']:.2f} | "
+            f"{r['success_heavy']:.2f} | {r['success_all']:.2f} |"
+        )
+    if curve:
+        L += ["", "![learning curve](learning_curve.png)", ""]
+    if roll:
+        a, b = roll[0], roll[-1]
+        L += [
+            f"PPO's rollouts (blocked scenes only, stochastic actions): a clear candidate in {a['clear_rate']:.1%} of "
+            f"decisions at the first update, {b['clear_rate']:.1%} at the last; the chosen path's predicted time "
+            f"{a['mean_predicted_time']:.2f} s -> {b['mean_predicted_time']:.2f} s.",
+            "",
+        ]
+    ev = _eval_rows(eval_dirs)
+    if ev:
+        L += ["## Evaluation (python -m eval, same seeds for every policy)", "", *ev]
+    return "\n".join(L) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line; 2 if the run's files cannot be read."""
+    ap = argparse.ArgumentParser(prog="python -m training.proposal_report", description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="proposal run directory")
+    ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))
+    ap.add_argument("--eval", type=Path, nargs="*", default=[], help="eval --compare output dirs to include")
+    ap.add_argument("--note", default="", help="a paragraph for the card (results, caveats)")
+    args = ap.parse_args(argv)
+    try:
+        summary = json.loads((args.run / "summary.json").read_text())
+        config = yaml.safe_load((args.run / "config.yaml").read_text())
+        curve = read_curve(args.run / "learning_curve.csv")
+    except (OSError, ValueError) as e:
+        print(f"python -m training.proposal_report: error: {e}", file=sys.stderr)
+        return 2
+    name = summary["name"]
+    dest, abl = args.zoo / name, args.zoo / f"{name}_pretrain"
+    for d in (dest, abl):
+        d.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(args.run / "policy.npz", dest / "policy.npz")
+    shutil.copy2(args.run / "policy_pretrain.npz", abl / "policy.npz")
+    plot_curve(curve, dest / "learning_curve.png", f"{name}: success per occlusion bucket (v1 episodes)")
+    (dest / "learning_curve.csv").write_text((args.run / "learning_curve.csv").read_text())
+    (dest / "MODEL_CARD.md").write_text(model_card(summary, config, curve, args.eval, args.note))
+    (abl / "MODEL_CARD.md").write_text(
+        f"# {name}_pretrain\n\nThe ablation of [{name}](../{name}/MODEL_CARD.md): its network after the regression "
+        "onto the demonstrations, before PPO (the learning curve's row at 0). Same decision, same K, same check: "
+        f"what it scores against {name} is PPO's share.\n"
+    )
+    print(f"shipped {name} -> {dest} (and its ablation {abl})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
