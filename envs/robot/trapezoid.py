@@ -44,7 +44,7 @@ import numpy as np
 
 from envs.robot.params import A_MAX, CONTROL_TICK, JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, N_JOINTS, V_MAX
 
-__all__ = ["Segment", "BatchSegment", "brake", "plan", "plan_batch"]
+__all__ = ["Segment", "BatchSegment", "brake", "plan", "plan_batch", "walk"]
 
 #: |v0| may exceed v_max by this (relative) before it is an error; it is clipped to v_max then.
 _V0_TOL = 1e-9
@@ -330,33 +330,68 @@ def _line(dist: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, tick: float):
 
 @_jit
 def _moving(dist, v0, v_max, a_max, tick):
-    """Per-joint three-phase profiles from a moving state, all arriving at the common duration."""
-    A = a_max
-    stop = v0 * np.abs(v0) / (2.0 * A)  # signed stopping distance at full braking
-    r = dist - stop
-    s = np.sign(r)  # direction of the cruise; 0: braking alone lands on q1
-    u0 = s * v0  # start velocity mirrored so that the cruise is positive
-    p2 = A * (s * dist) + 0.5 * v0 * v0  # triangle peak squared (> 0 where s != 0)
-    c_max = np.minimum(v_max, np.sqrt(p2))
-    c_safe = np.where(c_max > 0.0, c_max, 1.0)  # c_max == 0 with s != 0: a sub-normal distance
-    t_min = np.where(s != 0.0, (c_max - u0) / A + p2 / (A * c_safe), np.abs(v0) / A)
-    T = _round_up(float(np.max(t_min)), tick)
-    # Phase 1 brakes to a slower cruise (u0 > c) ...
-    den = T - u0 / A
-    c_brake = np.abs(r) / np.where(den > 0.0, den, 1.0)
-    brake = (u0 > 0.0) & (den > 0.0) & (c_brake <= u0)
-    # ... or accelerates to it: smaller root of c^2 - (u0 + A T) c + p2 = 0 (stable form).
-    b = u0 + A * T
-    disc = np.sqrt(np.maximum(b * b - 4.0 * p2, 0.0))
-    c_acc = 2.0 * p2 / np.maximum(b + disc, 1e-300)
-    # Joints not stretched keep their own optimum (the root is ill-conditioned near a triangle).
-    c = np.where(t_min >= T, c_max, np.minimum(np.where(brake, c_brake, c_acc), c_max))
-    vc = np.where(s != 0.0, s * c, 0.0)
-    t_acc = np.abs(vc - v0) / A
-    t_dec = np.maximum(T - np.abs(vc) / A, t_acc)
-    a_acc = A * np.sign(vc - v0)
-    a_dec = -A * np.sign(vc)
+    """Per-joint three-phase profiles from a moving state, all arriving at the common duration. One
+    pass for the duration, one per joint for its profile: scalar arithmetic, no temporary arrays (the
+    lower controller and the via-point prediction re-plan every control step)."""
+    n = dist.shape[0]
+    t_max = -math.inf
+    for j in range(n):
+        t_max = max(t_max, _moving_t_min(dist[j], v0[j], v_max[j], a_max[j]))
+    T = _round_up(t_max, tick)
+    t_acc, t_dec, a_acc, vc, a_dec = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for j in range(n):
+        A, v, d = a_max[j], v0[j], dist[j]
+        stop = v * abs(v) / (2.0 * A)  # signed stopping distance at full braking
+        r = d - stop
+        s = _sign(r)  # direction of the cruise; 0: braking alone lands on q1
+        u0 = s * v  # start velocity mirrored so that the cruise is positive
+        p2 = A * (s * d) + 0.5 * v * v  # triangle peak squared (> 0 where s != 0)
+        c_max = min(v_max[j], _sqrt(p2))
+        t_min = _moving_t_min(d, v, v_max[j], A)
+        # Phase 1 brakes to a slower cruise (u0 > c) ...
+        den = T - u0 / A
+        c_brake = abs(r) / (den if den > 0.0 else 1.0)
+        brake = u0 > 0.0 and den > 0.0 and c_brake <= u0
+        # ... or accelerates to it: smaller root of c^2 - (u0 + A T) c + p2 = 0 (stable form).
+        b = u0 + A * T
+        disc = _sqrt(max(b * b - 4.0 * p2, 0.0))
+        c_acc = 2.0 * p2 / max(b + disc, 1e-300)
+        # Joints not stretched keep their own optimum (the root is ill-conditioned near a triangle).
+        c = c_max if t_min >= T else min(c_brake if brake else c_acc, c_max)
+        vc[j] = s * c if s != 0.0 else 0.0
+        t_acc[j] = abs(vc[j] - v) / A
+        t_dec[j] = max(T - abs(vc[j]) / A, t_acc[j])
+        a_acc[j] = A * _sign(vc[j] - v)
+        a_dec[j] = -A * _sign(vc[j])
     return T, t_acc, t_dec, a_acc, vc, a_dec
+
+
+@_jit
+def _moving_t_min(d: float, v: float, v_max: float, A: float) -> float:
+    """One joint's least time from velocity v over distance d to rest (_moving's t_min)."""
+    stop = v * abs(v) / (2.0 * A)
+    s = _sign(d - stop)
+    u0 = s * v
+    p2 = A * (s * d) + 0.5 * v * v
+    c_max = min(v_max, _sqrt(p2))
+    c_safe = c_max if c_max > 0.0 else 1.0  # c_max == 0 with s != 0: a sub-normal distance
+    return (c_max - u0) / A + p2 / (A * c_safe) if s != 0.0 else abs(v) / A
+
+
+@_jit
+def _sign(x: float) -> float:
+    """np.sign of a float (NaN stays NaN)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x * 0.0 if x != x else 0.0
+
+
+@_jit
+def _sqrt(x: float) -> float:
+    """np.sqrt of a float: NaN below zero, as NumPy (math.sqrt raises there)."""
+    return math.sqrt(x) if x >= 0.0 else math.nan
 
 
 def plan(
@@ -401,15 +436,97 @@ def plan(
                 j = int(np.flatnonzero(over)[0])
                 raise ValueError(f"v0{_where((j,), n)} = {v0[j]} exceeds v_max: expected |v0| <= {v_max[j]}")
         v0 = np.minimum(np.maximum(v0, -v_max), v_max)  # np.clip, at a fraction of its call cost
-    if v0 is None or not v0.any():
-        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
-        v0 = np.zeros(n)
-    elif (rate := _rate_along(dist, v0)) is not None:
-        T, t_acc, t_dec, a_acc, v_cruise, a_dec, rate = _along_line(dist, rate, v_max, a_max, tick)
-        v0 = dist * rate  # v0 projected onto the line (it differed by at most the tolerance)
-    else:
-        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _moving(dist, v0, v_max, a_max, tick)
+    v0, T, t_acc, t_dec, a_acc, v_cruise, a_dec = _fields(dist, np.zeros(n) if v0 is None else v0, v_max, a_max, tick)
     return Segment(q0, v0, q1, T, t_acc, t_dec, a_acc, v_cruise, a_dec)
+
+
+@_jit
+def _fields(dist, v0, v_max, a_max, tick):
+    """plan()'s law for a start velocity v0 within the limits: (start velocity, T, t_acc, t_dec,
+    a_acc, v_cruise, a_dec). From rest the straight line; moving along the line, the line with v0
+    projected onto it (it differed by at most the tolerance); else each joint's own profile."""
+    if not v0.any():
+        T, t_acc, t_dec, a_acc, v_cruise, a_dec = _line_one(dist, v_max, a_max, tick)
+        return np.zeros(dist.shape[0]), T, t_acc, t_dec, a_acc, v_cruise, a_dec
+    rate = _rate_along(dist, v0, 1e-4)
+    if rate is not None:
+        T, t_acc, t_dec, a_acc, v_cruise, a_dec, r = _along_line(dist, rate, v_max, a_max, tick)
+        return dist * r, T, t_acc, t_dec, a_acc, v_cruise, a_dec
+    T, t_acc, t_dec, a_acc, v_cruise, a_dec = _moving(dist, v0, v_max, a_max, tick)
+    return v0, T, t_acc, t_dec, a_acc, v_cruise, a_dec
+
+
+@_jit
+def _sample_one(q0, v0, q1, T, ta, td, aa, vc, ad, t, q, qd):
+    """_law of one segment at one time t, into q and qd (no allocation)."""
+    tc = min(max(t, 0.0), T)
+    for j in range(q0.shape[0]):
+        if t > T:
+            q[j], qd[j] = q1[j], 0.0
+            continue
+        tau1 = min(tc, ta[j])
+        tau23 = max(tc - ta[j], 0.0)
+        tau3 = max(tc - td[j], 0.0)
+        q[j] = q0[j] + tau1 * (v0[j] + (0.5 * aa[j]) * tau1) + vc[j] * tau23 + (0.5 * ad[j]) * tau3 * tau3
+        qd[j] = v0[j] + aa[j] * tau1 + ad[j] * tau3
+
+
+@_jit
+def _walk(start, via, goal, switch, step, lower, upper, v_max, a_max, dt, tick, max_steps, sub):
+    """walk()'s compiled loop: (setpoints, steps until at rest on the goal, or max_steps + 1)."""
+    n = start.shape[0]
+    out = np.empty((max_steps * sub, n))
+    q_cmd = start.copy()
+    q0 = start.copy()
+    v0 = np.zeros(n)
+    qd = np.zeros(n)
+    for k in range(max_steps):
+        target = via if k < switch else goal
+        # the target steps toward its goal, every joint in proportion, at most `step` (then clipped)
+        scale = 1.0
+        for j in range(n):
+            scale = max(scale, abs(target[j] - q_cmd[j]) / step[j])
+        for j in range(n):
+            a = min(max((target[j] - q_cmd[j]) / step[j] / scale, -1.0), 1.0)
+            q_cmd[j] = min(max(q_cmd[j] + a * step[j], lower[j]), upper[j])
+        # newest target wins: re-planned from the moving setpoint (q0, v0)
+        vs, T, ta, td, aa, vc, ad = _fields(q_cmd - q0, np.minimum(np.maximum(v0, -v_max), v_max), v_max, a_max, tick)
+        for s in range(sub):
+            _sample_one(q0, vs, q_cmd, T, ta, td, aa, vc, ad, dt * (s + 1) / sub, out[k * sub + s], qd)
+        if dt >= T - 1e-12:  # the segment ends within the period: the setpoint holds its target
+            q0[:] = q_cmd
+            v0[:] = 0.0
+            if k >= switch and np.array_equal(q_cmd, goal):
+                return out[: (k + 1) * sub], k + 1
+        else:
+            q_start = q0.copy()
+            _sample_one(q_start, vs, q_cmd, T, ta, td, aa, vc, ad, dt, q0, v0)
+            for j in range(n):
+                q0[j] = min(max(q0[j], lower[j]), upper[j])
+    return out, max_steps + 1
+
+
+def walk(
+    start: np.ndarray,
+    via: np.ndarray,
+    goal: np.ndarray,
+    switch: int,
+    step: np.ndarray,
+    dt: float,
+    max_steps: int,
+    samples: int,
+) -> tuple[np.ndarray, int]:
+    """The lower controller's setpoints while a streamed joint target walks, from `start` at rest,
+    toward `via` for `switch` control periods of dt, then toward `goal`, at most `step` per period
+    (every joint in proportion, clipped to the arm's range), the segment re-planned from the moving
+    setpoint every period (LowerController.command). Returns (setpoints, steps): `samples` per period,
+    and the periods until the setpoint rests on the goal (max_steps + 1 if it does not within them).
+    Six joints, the arm's limits (params), finite float inputs: the caller validates."""
+    f = np.ascontiguousarray
+    return _walk(
+        f(start, float), f(via, float), f(goal, float), int(switch), f(step, float), JOINT_LOWER, JOINT_UPPER,
+        V_MAX, A_MAX, float(dt), CONTROL_TICK, int(max_steps), int(samples),
+    )  # fmt: skip
 
 
 def brake(
@@ -455,13 +572,21 @@ def brake(
 def _rate_along(dist: np.ndarray, v0: np.ndarray, tol: float = 1e-4) -> float | None:
     """s' if v0 = dist * s' with s' > 0 (moving along the line toward q1), else None. The tolerance
     admits states that went through float32 (the serial link) and are still on the line."""
-    moving = np.abs(dist) > 1e-9  # below this the per-joint law is the better conditioned one
-    if not moving.any() or np.any(v0[~moving] != 0.0) or np.any(dist[~moving] != 0.0):
+    total, count = 0.0, 0
+    for j in range(dist.shape[0]):
+        if abs(dist[j]) > 1e-9:  # below this the per-joint law is the better conditioned one
+            total += v0[j] / dist[j]
+            count += 1
+        elif v0[j] != 0.0 or dist[j] != 0.0:
+            return None
+    if count == 0:
         return None
-    rates = v0[moving] / dist[moving]
-    rate = float(np.mean(rates))
-    if rate <= 0.0 or np.max(np.abs(rates - rate)) > tol * rate:
+    rate = total / count
+    if rate <= 0.0:
         return None
+    for j in range(dist.shape[0]):
+        if abs(dist[j]) > 1e-9 and abs(v0[j] / dist[j] - rate) > tol * rate:
+            return None
     return rate
 
 
