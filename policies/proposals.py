@@ -1,8 +1,9 @@
 """Planner-free picking on DragonFruitPick-v1: at the first step, K (via-point, switch) candidates
 from a proposer (uniform draws, or a trained network on the observation), one decision of
 policies.via_decision, then the joint target walks toward the via-point and on to the goal (the exact
-IK of the camera's cut pose). The uniform proposer is the reference a network must beat with the same
-K and the same check."""
+IK of the camera's cut pose). Where no candidate keeps clear of the seen branches the arm holds still
+and the policy reports that it gave up, rather than drive the straight line into a branch. The
+uniform proposer is the reference a network must beat with the same K and the same check."""
 
 from __future__ import annotations
 
@@ -86,7 +87,8 @@ class ProposalPolicy:
         d = c.decide(start, goal, vias, switches)
         self.goal, self.start, self.decision = goal, start, d
         self._stats = {
-            "unreachable": not exact,
+            # no exact IK, or no candidate keeps clear: the arm holds (a policy that gave up, eval.episodes)
+            "unreachable": not exact or not d.clear,
             "straight": d.straight and d.clear,
             "via": not d.straight,
             "no_clear_candidate": not d.clear,
@@ -117,10 +119,13 @@ class ProposalPolicy:
         return c.decide(start, goal, vias, switches), goal
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Toward the via-point for `switch` steps, then toward the goal."""
+        """Toward the via-point for `switch` steps, then toward the goal; nothing where no candidate
+        kept clear: the arm does not drive into a branch it sees."""
         if self.view is None:
             raise RuntimeError(f"{self.name}: call reset(view) before act()")
         d = self.decision if self.decision is not None else self.decide(obs)
+        if not d.clear:
+            return np.zeros(P.N_JOINTS)
         target = d.via if self._step < d.switch else self.goal
         self._step += 1
         v = self.view

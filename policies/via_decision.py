@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from envs.robot import params as P
@@ -50,12 +51,25 @@ def coarse_to_fine(n: int) -> np.ndarray:
 
 def thin(samples: np.ndarray, step: float) -> np.ndarray:
     """The samples where the largest joint's travel along the path passes a multiple of `step`, and the last."""
-    if len(samples) < 2:
-        return samples
-    travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(samples, axis=0)).max(axis=1))])
-    cell = np.floor(travel / step)
-    keep = np.flatnonzero(np.diff(cell) > 0) + 1
-    return samples[np.append(keep[keep < len(samples) - 1], len(samples) - 1)]
+    return samples[_thin(np.ascontiguousarray(samples, float), float(step))] if len(samples) > 1 else samples
+
+
+@numba.njit(cache=True, nogil=True)
+def _thin(samples: np.ndarray, step: float) -> np.ndarray:
+    n, m = samples.shape
+    keep = np.empty(n, np.int64)
+    k, travel, cell = 0, 0.0, 0.0
+    for i in range(1, n):
+        d = 0.0
+        for j in range(m):
+            d = max(d, abs(samples[i, j] - samples[i - 1, j]))
+        travel += d
+        c = np.floor(travel / step)
+        if (c > cell and i < n - 1) or i == n - 1:
+            keep[k] = i
+            k += 1
+        cell = c
+    return keep[:k]
 
 
 class ViaChecker:

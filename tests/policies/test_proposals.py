@@ -112,3 +112,18 @@ def test_cycle_moves_are_checked_and_dodge_a_branch_on_the_place_pose():
     rec = EpisodeRunner("blend_random32", cycle=True).run(0, 300000)
     assert rec.success and rec.cycle is not None
     assert {"p2", "p3"} <= set(rec.cycle.stages) and rec.cycle.stages["p2"].motion_s > 0
+
+
+def test_without_a_clear_candidate_the_arm_holds_and_gives_up():
+    from eval.episodes import EpisodeRunner
+
+    pol = ProposalPolicy(uniform_proposals, 1, "one")
+    runner = EpisodeRunner("blend_random8", mix="heavy", policy=pol)
+    held = 0
+    for i in range(12):
+        rec = runner.run(i, 500 + i)
+        if rec.policy_stats["no_clear_candidate"]:
+            held += 1
+            assert rec.policy_stats["unreachable"] and rec.failure == "unreachable"
+            assert not rec.collision and np.array_equal(runner.env.q_cmd, pol.start)  # it never moved
+    assert held >= 2
