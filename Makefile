@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint bench train train-plain-v1 train-proposal report paper eval-baselines clean
+.PHONY: demo test lint bench train train-plain-v1 train-proposal report report-proposal paper eval-baselines clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "need $(PY) on PATH"; exit 2; }
@@ -64,6 +64,10 @@ COMPARED := scripted,rrt_connect,rrt_connect_best4,rrt_connect_checked,rrt_conne
 ANALYZED := rrt_connect rrt_connect_checked_best4 $(SHIPPED)
 # the planner-free via-point baselines (uniform proposals), the reference of a learned proposer (issue 15)
 VIA := via_random8,via_random32,via_random2048
+# the planner-free proposal policy on v1 (issue 15), its network before PPO, and uniform proposals at
+# the same K and larger: the network's and PPO's shares, same seeds, same decision
+PROPOSAL := proposal_ppo8
+PLANNER_FREE := blend_random8,blend_random32,blend_random2048,$(PROPOSAL)_pretrain,$(PROPOSAL)
 report: $(STAMP)
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix default --seed 1 --out docs/reports/eval_default
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix heavy --seed 2 --out docs/reports/eval_heavy
@@ -75,6 +79,18 @@ report: $(STAMP)
 	$(BIN)/python -m eval --policy $(SHIPPED) --episodes 60 --cycle --seed 3 --out docs/reports/cycle
 	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50 --noisy 20
 	$(BIN)/python -m training.report --run runs/$(SHIPPED) --eval docs/reports/eval_default docs/reports/eval_heavy
+	$(MAKE) --no-print-directory report-proposal
+
+# The planner-free policy's reports (after `make train-proposal` for its model card)
+report-proposal: $(STAMP)
+	$(BIN)/python -m eval --compare $(PLANNER_FREE) --episodes 500 --mix default --seed 1 --out docs/reports/proposal_default
+	$(BIN)/python -m eval --compare $(PLANNER_FREE) --episodes 500 --mix heavy --seed 2 --out docs/reports/proposal_heavy
+	$(BIN)/python -m eval --compare blend_random8,$(PROPOSAL) --episodes 500 --mix default --seed 5 --out docs/reports/proposal_holdout
+	$(BIN)/python -m eval.failures docs/reports/proposal_default/$(PROPOSAL) --draws 0
+	$(BIN)/python -m eval.failures docs/reports/proposal_heavy/$(PROPOSAL) --draws 0
+	$(BIN)/python -m eval --policy $(PROPOSAL) --episodes 500 --cycle --seed 3 --out docs/reports/cycle_proposal
+	$(BIN)/python -m eval.deploy_check --policy $(PROPOSAL) --scenes 50 --noisy 20 --out docs/reports/deploy_check_proposal
+	$(BIN)/python -m training.proposal_report --run runs/$(PROPOSAL) --eval docs/reports/proposal_default docs/reports/proposal_heavy docs/reports/proposal_holdout --beside docs/reports/plain_ppo_v1/learning_curve.csv
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

@@ -2,7 +2,7 @@
 
 Run as::
 
-    .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner]
+    .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner,decision]
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHES = ("robot", "trapezoid", "env", "deploy", "vecenv", "planner")
+BENCHES = ("robot", "trapezoid", "env", "deploy", "vecenv", "planner", "decision")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
             "env": ["--steps", "500"],
             "vecenv": ["--steps", "2048"],
             "planner": ["--scenes", "10"],
+            "decision": ["--scenes", "20"],
         }
         mod.main(quick.get(name, []) if args.quick else [])
     return 0

@@ -11,6 +11,8 @@ from policies.learned import load_policy
 from policies.registry import ZOO_DIR, zoo_entries
 
 ROOT = Path(__file__).resolve().parents[2]
+#: Where each kind of shipped policy's committed default-mix evaluation lives.
+REPORTS = {"via": ROOT / "docs" / "reports" / "proposal_default"}
 REPORT = ROOT / "docs" / "reports" / "eval_default"
 
 
@@ -22,10 +24,31 @@ def test_the_zoo_ships_a_policy():
 def test_shipped_policy_replays_its_committed_evaluation(name):
     policy = load_policy(ZOO_DIR / name / "policy.npz")
     card = (ZOO_DIR / name / "MODEL_CARD.md").read_text()
-    assert f"| steps | {policy.meta['steps']:,} |" in card
-    detail = json.loads((REPORT / name / "results.json").read_text())["episodes_detail"]
+    if policy.kind == "via":
+        assert name.endswith("_pretrain") or f"| candidates K | {policy.via.k} |" in card
+    else:
+        assert f"| steps | {policy.meta['steps']:,} |" in card
+    detail = json.loads((REPORTS.get(policy.kind, REPORT) / name / "results.json").read_text())["episodes_detail"]
     recorded = detail[:2] + [r for r in detail if r["bucket"] == "heavy"][:2]
     runner = EpisodeRunner(name)
     for rec in recorded:
         got = runner.run(rec["index"], rec["seed"])
         assert (got.success, got.failure, got.steps) == (rec["success"], rec["failure"], rec["steps"]), rec["index"]
+
+
+def test_the_planner_free_policy_runs_without_ompl():
+    """The shipped planner-free policy evaluates with OMPL made unimportable, and no planner is built."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['ompl'] = None\n"
+        "from eval.episodes import EpisodeRunner\n"
+        "rec = EpisodeRunner('proposal_ppo8', mix='heavy').run(0, 7)\n"
+        "loaded = [m for m in sys.modules if sys.modules[m] is not None]\n"
+        "assert not any(m.startswith(('ompl', 'policies.planner')) for m in loaded)\n"
+        "print(rec.success, rec.policy_stats['via'])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "True"], out.stdout  # a heavy scene, solved through a via-point

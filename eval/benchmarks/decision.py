@@ -1,0 +1,77 @@
+"""Cost of a planner-free decision (policies/proposals.py) on heavy DragonFruitPick-v1 scenes: the
+exact IK, the proposal network's forward pass with the numpy loader, and the whole decision (IK,
+network, predictions, checks) with the shipped network and with uniform proposals at the same K; each
+beside one env step measured in the same run, so that the ratios compare across machines.
+
+    .venv/bin/python -m eval.benchmarks.decision [--scenes 100] [--policy proposal_ppo8] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from envs.config import PickConfig
+from envs.picking import DragonFruitPickV1Env
+from eval.stats import describe
+from policies.proposals import ProposalPolicy, uniform_proposals
+from policies.registry import make_policy
+
+
+def _time(f, n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f()
+    return (time.perf_counter() - t0) / n
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    """Measure, print and return the costs [s] (mean, p95) and their ratios to one env step."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=100, help="heavy scenes (default 100)")
+    ap.add_argument("--policy", default="proposal_ppo8", help="the proposal policy (zoo name or .npz)")
+    ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
+    args = ap.parse_args(argv)
+    if args.scenes < 1:
+        ap.error(f"--scenes {args.scenes}, expected >= 1")
+    net_policy = make_policy(args.policy)
+    k = net_policy.via.k
+    policies = {"network": net_policy, "uniform": ProposalPolicy(uniform_proposals, k, f"uniform{k}")}
+    env = DragonFruitPickV1Env(PickConfig(mix="heavy"))
+    times: dict[str, list[float]] = {"ik": [], "network": [], "decision_network": [], "decision_uniform": []}
+    steps = []
+    for seed in range(args.scenes):
+        for name, pol in policies.items():
+            obs, _ = env.reset(seed=seed)
+            pol.set_episode_seed(seed)
+            pol.reset(env)
+            pol.act(obs)
+            times[f"decision_{name}"].append(pol.stats()["decision_time"])
+        via, cam = net_policy.via, env.camera_target
+        q = np.asarray(cam.q, float)
+        times["ik"].append(_time(lambda: via.ik.solve(q, cam.point, cam.approach, cam.roll_ref), 5))
+        times["network"].append(_time(lambda: net_policy.mlp(obs), 20))
+        t0 = time.perf_counter()
+        env.step(np.zeros(6))
+        steps.append(time.perf_counter() - t0)
+    step = float(np.mean(steps))
+    res: dict[str, float] = {"env_step_s": step}
+    print(f"{args.scenes} heavy scenes, K = {k}; one env step {step * 1e3:.3f} ms in this run")
+    for name, ts in times.items():
+        d = describe(ts)
+        res[f"{name}_mean_s"], res[f"{name}_p95_s"] = d["mean"], d["p95"]
+        print(
+            f"  {name:18s} mean {d['mean'] * 1e3:7.3f} ms  p95 {d['p95'] * 1e3:7.3f} ms  "
+            f"(x{d['mean'] / step:.2f} / x{d['p95'] / step:.2f} of an env step)"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    main()
