@@ -4,6 +4,8 @@ apart; other draws of the policy's random planner (OMPL's seed, where the policy
 unlucky path from a scene with no path that fits the time limit. Each failure gets one verdict:
 
 - "target out of reach": the camera's estimate of the cut pose has no IK solution;
+- "no clear proposal": a planner-free policy (policies.proposals) found none of its K candidates clear
+  of the branches it sees, held and gave up, and does so with the oracle camera too;
 - "perception": it fails as evaluated, and succeeds when the camera sees every branch;
 - "planner draw": it succeeds with another planner seed (and the camera as evaluated);
 - "not fixed": neither helps (the policy's own limit, or no path that fits the episode);
@@ -29,7 +31,7 @@ from policies.base import seed_episode
 
 #: Planner seed of draw k (1..) of an episode with env seed s: s + k * DRAW_STRIDE.
 DRAW_STRIDE = 7_777_777
-VERDICTS = ("target out of reach", "perception", "planner draw", "not fixed", "not reproduced")
+VERDICTS = ("target out of reach", "perception", "no clear proposal", "planner draw", "not fixed", "not reproduced")
 
 
 def _draw_seed(seed: int, k: int) -> int:
@@ -90,10 +92,12 @@ def _verdict(r: EpisodeRecord, got: dict[str, Any]) -> dict:
     drawn_times = [t for d in draws if (t := _path_time(d)) is not None]
     if replay.success or replay.failure != r.failure:
         verdict = "not reproduced"
-    elif r.failure == "unreachable":
+    elif r.failure == "unreachable" and not r.policy_stats.get("no_clear_candidate"):
         verdict = "target out of reach"
     elif oracle.success:
         verdict = "perception"
+    elif r.policy_stats.get("no_clear_candidate"):
+        verdict = "no clear proposal"
     elif any(d.success for d in draws):
         verdict = "planner draw"
     else:
