@@ -21,9 +21,14 @@ from policies.via_motion import MAX_SWITCH
 
 #: Uniform candidates of a picking cycle's placement and return moves (the network proposes the approach).
 CYCLE_K = 256
-#: Lift (J2) shifts [m] tried, in order, where a seen branch is on a cycle move's goal pose: the claws stay
-#: over the same spot (J1, J3-J6 unchanged), the fruit drops from another height.
-LIFT_SHIFTS = (0.0, -0.08, 0.08, -0.16, 0.16, -0.24, 0.24)
+#: (J1 [rad], lift J2 [m]) shifts tried, nearest first, where a seen branch is on a cycle move's goal
+#: pose: the arm turns a little over the collection box, or the fruit drops from another height.
+GOAL_SHIFTS = tuple(
+    sorted(
+        ((j1, lift) for j1 in (0.0, -0.15, 0.15, -0.3, 0.3) for lift in (0.0, -0.08, 0.08, -0.16, 0.16, -0.24, 0.24)),
+        key=lambda s: (abs(s[0]) / 0.15 + abs(s[1]) / 0.08, s),
+    )
+)
 
 #: proposer(obs, start, goal, k, rng) -> (vias (k, 6), switches (k,))
 Proposer = Callable[[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
@@ -103,16 +108,18 @@ class ProposalPolicy:
 
     def plan_move(self, start: np.ndarray, goal: np.ndarray) -> tuple[Decision, np.ndarray]:
         """(decision, goal) of a move of the picking cycle after the cut (placement p2, return p3): the
-        goal, or where a seen branch is on it the first of its LIFT_SHIFTS that keeps the margin; then
+        goal, or where a seen branch is on it the first of its GOAL_SHIFTS that keeps the margin; then
         the same decision as the approach's, straight or the fastest clear of CYCLE_K uniform
         candidates, against the scene the camera saw."""
         c = self.checker
         c.load(self.view)
         start, goal = np.asarray(start, float), np.asarray(goal, float)
-        for shift in LIFT_SHIFTS:
+        for j1, lift in GOAL_SHIFTS:
             g = goal.copy()
-            g[1] += shift
-            if P.JOINT_LOWER[1] <= g[1] <= P.JOINT_UPPER[1] and c.scene.keeps_clear(g, c.margin):
+            g[0] += j1
+            g[1] += lift
+            inside = bool(np.all(g >= P.JOINT_LOWER) and np.all(g <= P.JOINT_UPPER))
+            if inside and c.scene.keeps_clear(g, c.margin):
                 goal = g
                 break
         vias, switches = uniform_proposals(None, start, goal, CYCLE_K, self._rng)

@@ -20,6 +20,9 @@ from policies.viapoint import CHECK_STEP
 #: Margin [m] of the decision's second pass, where no candidate keeps the full one: the servos track
 #: the setpoints within 5 mrad (tests/policies/test_via_motion.py), a few millimetres at the claws.
 FALLBACK_MARGIN = 0.006
+#: Margins [m] tried, largest first, near an end closer than the full margin to something seen: as much
+#: room for the servos' tracking error as that end leaves.
+NEAR_MARGINS = (0.003, 0.001)
 #: Joint distance [rad, m] from an end closer than the margin to something seen within which a path need
 #: only not touch: the pick pose's stem grows from a branch, a few centimetres off.
 RELAX = 0.05
@@ -87,14 +90,14 @@ class ViaChecker:
 
     def clear(self, samples: np.ndarray, zones: "Zones") -> bool:
         """The setpoints of `samples`, thinned to one per CHECK_STEP of the largest joint's motion (the
-        last one kept), keep the zones' margin from everything seen, and touch nothing within RELAX of a
+        last one kept), keep the zones' margin from everything seen, and its near margin within RELAX of a
         relaxed end: checked coarse to fine, the first hit ends it."""
         samples = thin(samples, CHECK_STEP)
         near = zones.near(samples)
         s = self.scene
         touches, data = s.h.arm_touches_world, s.data
         try:
-            for margin, part in ((zones.margin, samples[~near]), (0.0, samples[near])):
+            for margin, part in ((zones.margin, samples[~near]), (zones.near_margin, samples[near])):
                 n = len(part)
                 if not n:
                     continue
@@ -110,14 +113,14 @@ class ViaChecker:
 
     def zones(self, start: np.ndarray, goal: np.ndarray, margin: float | None = None) -> "Zones":
         """`margin` (None: the checker's) along the path; none near an end that is itself closer to
-        something seen (the pick pose beside the stem's own branch, the fruit)."""
+        something seen (the pick pose beside the stem's own branch, the fruit) than the margin: there the
+        largest of NEAR_MARGINS that end keeps, or none."""
         m = self.margin if margin is None else float(margin)
         keeps = self.scene.keeps_clear
-        return Zones(
-            m,
-            None if keeps(start, m) else np.asarray(start, float),
-            None if keeps(goal, m) else np.asarray(goal, float),
-        )
+        ends = [None if keeps(e, m) else np.asarray(e, float) for e in (start, goal)]
+        relaxed = [e for e in ends if e is not None]
+        near = next((n for n in NEAR_MARGINS if n < m and all(keeps(e, n) for e in relaxed)), 0.0)
+        return Zones(m, ends[0], ends[1], near if relaxed else 0.0)
 
     def predict(self, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray) -> list:
         """The predicted (setpoints, steps) of every candidate."""
@@ -172,12 +175,13 @@ class ViaChecker:
 
 @dataclass(frozen=True)
 class Zones:
-    """What a path keeps: `margin` [m] from everything seen, and only no contact within RELAX of the
+    """What a path keeps: `margin` [m] from everything seen, and only `near_margin` within RELAX of the
     ends given (None: the margin holds there too)."""
 
     margin: float
     start: np.ndarray | None = None
     goal: np.ndarray | None = None
+    near_margin: float = 0.0  # kept within RELAX of a relaxed end
 
     @property
     def relaxed(self) -> str:

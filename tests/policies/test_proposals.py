@@ -107,7 +107,7 @@ def test_cycle_moves_are_checked_and_dodge_a_branch_on_the_place_pose():
     pol.act(obs)
     assert not pol.checker.scene.keeps_clear(P.Q_PLACE, 0.0)
     d, goal = pol.plan_move(pol.goal, P.Q_PLACE)
-    assert goal[1] != P.Q_PLACE[1] and np.array_equal(np.delete(goal, 1), np.delete(P.Q_PLACE, 1))
+    assert not np.array_equal(goal, P.Q_PLACE) and np.array_equal(goal[2:], P.Q_PLACE[2:])
     assert pol.checker.scene.keeps_clear(goal, pol.checker.margin) and d.clear
     rec = EpisodeRunner("blend_random32", cycle=True).run(0, 300000)
     assert rec.success and rec.cycle is not None
