@@ -14,7 +14,8 @@ from pathlib import Path
 
 import yaml
 
-from training.report import _eval_rows, plot_curve, read_curve
+from envs.scene.occlusion import BUCKETS
+from training.report import _eval_rows, plot_curve, plt, read_curve
 
 
 def _machine() -> str:
@@ -62,7 +63,7 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
         f"| seed | {config['seed']} |",
         "",
         f"Reproduce: `make train-proposal` (`python -m training.proposal_train --config {src} --out {run}`), "
-        f"then `python -m training.proposal_report --run {run}`.",
+        f"then `make report-proposal` (its evaluations, then this card).",
         "",
         "## Learning curve",
         "",
@@ -93,6 +94,23 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
     return "\n".join(L) + "\n"
 
 
+def plot_beside(runs: dict[str, list[dict]], path: Path) -> None:
+    """Success per occlusion bucket against wall time [min] for several runs (one panel per bucket)."""
+    fig, axes = plt.subplots(1, len(BUCKETS), figsize=(11, 3.4), sharey=True)
+    for ax, b in zip(axes, BUCKETS):
+        for label, rows in runs.items():
+            ax.plot([r["wall_s"] / 60 for r in rows], [r[f"success_{b}"] for r in rows], marker="o", label=label)
+        ax.set_title(b, fontsize=10)
+        ax.set_xlabel("wall time [min], 2 CPU cores")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success (deterministic eval)")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[-1].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line; 2 if the run's files cannot be read."""
     ap = argparse.ArgumentParser(prog="python -m training.proposal_report", description=__doc__.splitlines()[0])
@@ -100,8 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))
     ap.add_argument("--eval", type=Path, nargs="*", default=[], help="eval --compare output dirs to include")
     ap.add_argument("--note", default="", help="a paragraph for the card (results, caveats)")
+    ap.add_argument("--note-file", type=Path, help="the paragraph from a file instead")
+    ap.add_argument(
+        "--beside", type=Path, nargs="*", default=[], help="other runs' learning_curve.csv to draw beside this one"
+    )
+    ap.add_argument("--beside-out", type=Path, default=Path("docs/reports/curves_v1.png"))
     args = ap.parse_args(argv)
     try:
+        note = args.note_file.read_text().strip() if args.note_file else args.note
         summary = json.loads((args.run / "summary.json").read_text())
         config = yaml.safe_load((args.run / "config.yaml").read_text())
         curve = read_curve(args.run / "learning_curve.csv")
@@ -116,12 +140,16 @@ def main(argv: list[str] | None = None) -> int:
     shutil.copy2(args.run / "policy_pretrain.npz", abl / "policy.npz")
     plot_curve(curve, dest / "learning_curve.png", f"{name}: success per occlusion bucket (v1 episodes)")
     (dest / "learning_curve.csv").write_text((args.run / "learning_curve.csv").read_text())
-    (dest / "MODEL_CARD.md").write_text(model_card(summary, config, curve, args.eval, args.note))
+    (dest / "MODEL_CARD.md").write_text(model_card(summary, config, curve, args.eval, note))
     (abl / "MODEL_CARD.md").write_text(
         f"# {name}_pretrain\n\nThe ablation of [{name}](../{name}/MODEL_CARD.md): its network after the regression "
         "onto the demonstrations, before PPO (the learning curve's row at 0). Same decision, same K, same check: "
         f"what it scores against {name} is PPO's share.\n"
     )
+    if args.beside:
+        runs = {name: curve, **{p.parent.name: read_curve(p) for p in args.beside}}
+        plot_beside(runs, args.beside_out)
+        print(f"wrote {args.beside_out}")
     print(f"shipped {name} -> {dest} (and its ablation {abl})")
     return 0
 

@@ -55,12 +55,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         q = np.asarray(cam.q, float)
         times["ik"].append(_time(lambda: via.ik.solve(q, cam.point, cam.approach, cam.roll_ref), 5))
         times["network"].append(_time(lambda: net_policy.mlp(obs), 20))
-        t0 = time.perf_counter()
-        env.step(np.zeros(6))
-        steps.append(time.perf_counter() - t0)
+        steps.append(_time(lambda: env.step(np.zeros(6)), 5))  # the arm holds: 5 steady steps
     step = float(np.mean(steps))
     res: dict[str, float] = {"env_step_s": step}
-    print(f"{args.scenes} heavy scenes, K = {k}; one env step {step * 1e3:.3f} ms in this run")
+    print(f"{args.scenes} heavy scenes, K = {k}; an env step (the arm at rest) {step * 1e3:.3f} ms in this run")
     for name, ts in times.items():
         d = describe(ts)
         res[f"{name}_mean_s"], res[f"{name}_p95_s"] = d["mean"], d["p95"]
