@@ -15,7 +15,7 @@ from pathlib import Path
 import yaml
 
 from envs.scene.occlusion import BUCKETS
-from training.report import _eval_rows, plot_curve, plt, read_curve
+from training.report import _eval_rows, curve_table, plot_curve, plt, read_curve
 
 
 def _machine() -> str:
@@ -70,16 +70,8 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
         f"Real DragonFruitPick-v1 episodes of the policy as it stood ({config['curve_episodes']} per bucket, fixed "
         "seeds). Steps: PPO's one-step decisions; the row at 0 is the regression onto the demonstrations alone.",
         "",
-        "| decisions | wall [min] | none | partial | heavy | all |",
-        "| --- | --- | --- | --- | --- | --- |",
+        *curve_table(curve, "decisions"),
     ]
-    for r in curve:
-        L.append(
-            f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {r['success_none']:.2f} | {r['success_partial']:.2f} | "
-            f"{r['success_heavy']:.2f} | {r['success_all']:.2f} |"
-        )
-    if curve:
-        L += ["", "![learning curve](learning_curve.png)", ""]
     if roll:
         a, b = roll[0], roll[-1]
         L += [

@@ -46,6 +46,17 @@ def plot_curve(rows: list[dict[str, float]], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def curve_table(curve: list[dict[str, float]], x: str) -> list[str]:
+    """The learning curve as Markdown rows (x: the first column's name), and its plot's link."""
+    L = [f"| {x} | wall [min] | none | partial | heavy | all |", "| --- | --- | --- | --- | --- | --- |"]
+    for r in curve:
+        L.append(
+            f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {r['success_none']:.2f} | {r['success_partial']:.2f} | "
+            f"{r['success_heavy']:.2f} | {r['success_all']:.2f} |"
+        )
+    return L + (["", "![learning curve](learning_curve.png)", ""] if curve else [])
+
+
 def _eval_rows(eval_dirs: list[Path]) -> list[str]:
     lines = []
     for d in eval_dirs:
@@ -103,16 +114,8 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
         "",
         f"Deterministic evaluation during training ({cfg['eval_episodes']} episodes per bucket on fixed seeds):",
         "",
-        "| steps | wall [min] | none | partial | heavy | all |",
-        "| --- | --- | --- | --- | --- | --- |",
+        *curve_table(curve, "steps"),
     ]
-    for r in curve:
-        L.append(
-            f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {r['success_none']:.2f} | {r['success_partial']:.2f} | "
-            f"{r['success_heavy']:.2f} | {r['success_all']:.2f} |"
-        )
-    if curve:
-        L += ["", "![learning curve](learning_curve.png)", ""]
     if last:
         L += [f"Final training-time evaluation: {last['success_all']:.2f} over all buckets.", ""]
     ev = _eval_rows(eval_dirs)
