@@ -5,7 +5,7 @@ unlucky path from a scene with no path that fits the time limit. Each failure ge
 
 - "target out of reach": the camera's estimate of the cut pose has no IK solution;
 - "no clear proposal": a planner-free policy (policies.proposals) found none of its K candidates clear
-  of the branches it sees, held and gave up, and does so with the oracle camera too;
+  of the branches it sees, held and gave up, and does not succeed with the oracle camera either;
 - "perception": it fails as evaluated, and succeeds when the camera sees every branch;
 - "planner draw": it succeeds with another planner seed (and the camera as evaluated);
 - "not fixed": neither helps (the policy's own limit, or no path that fits the episode);
@@ -92,7 +92,9 @@ def _verdict(r: EpisodeRecord, got: dict[str, Any]) -> dict:
     drawn_times = [t for d in draws if (t := _path_time(d)) is not None]
     if replay.success or replay.failure != r.failure:
         verdict = "not reproduced"
-    elif r.failure == "unreachable" and not r.policy_stats.get("no_clear_candidate"):
+    elif r.failure == "unreachable" and (
+        not r.policy_stats.get("no_clear_candidate") or not r.policy_stats.get("ik_exact", True)
+    ):
         verdict = "target out of reach"
     elif oracle.success:
         verdict = "perception"

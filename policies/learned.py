@@ -90,7 +90,7 @@ def _read(path: Path) -> tuple[dict[str, Any], MLP]:
     for (W, b), (W2, _) in zip(layers, layers[1:]):
         if W.shape[0] != b.shape[0] or W2.shape[1] != W.shape[0]:
             raise PolicyFileError(f"{path}: layer shapes do not chain ({W.shape} -> {W2.shape})")
-    out = int(meta.get("action_dim", 6))  # 6 joint actions; a via policy's K x 7 candidates
+    out = meta_int(path, meta, "action_dim") if "action_dim" in meta else 6  # a via policy's K x 7 candidates
     if layers[-1][0].shape[0] != out:
         raise PolicyFileError(f"{path}: output size {layers[-1][0].shape[0]}, expected {out} (the header's action_dim)")
     if (
@@ -174,9 +174,12 @@ class LearnedPolicy:
             raise PolicyFileError(f"{path}: unknown policy kind {self.kind!r}")
 
     def set_episode_seed(self, seed: int) -> None:
-        """Seed the planner underneath a residual policy (the network itself is deterministic)."""
+        """Seed the planner underneath a residual policy, or a via policy's draws for its picking-cycle
+        moves (the network itself is deterministic)."""
         if self.composer is not None:
             self.composer.planner.set_episode_seed(seed)
+        if self.via is not None:
+            self.via.set_episode_seed(seed)
 
     def reset(self, view: RobotView) -> None:
         """Plan the residual's path for the new detection (a direct policy keeps no state).

@@ -92,8 +92,10 @@ class ProposalPolicy:
         d = c.decide(start, goal, vias, switches)
         self.goal, self.start, self.decision = goal, start, d
         self._stats = {
-            # no exact IK, or no candidate keeps clear: the arm holds (a policy that gave up, eval.episodes)
+            # the cut pose has no exact IK (the goal is the nearest reachable pose), or no candidate keeps
+            # clear (the arm holds): a policy that gave up (eval.episodes)
             "unreachable": not exact or not d.clear,
+            "ik_exact": exact,
             "straight": d.straight and d.clear,
             "via": not d.straight,
             "no_clear_candidate": not d.clear,
@@ -110,7 +112,9 @@ class ProposalPolicy:
         """(decision, goal) of a move of the picking cycle after the cut (placement p2, return p3): the
         goal, or where a seen branch is on it the first of its GOAL_SHIFTS that keeps the margin; then
         the same decision as the approach's, straight or the fastest clear of CYCLE_K uniform
-        candidates, against the scene the camera saw."""
+        candidates, against the scene the camera saw. Unlike the approach it never holds: the fruit is
+        in the claws, so where nothing keeps clear the move runs straight (and the cycle records the
+        contact)."""
         c = self.checker
         c.load(self.view)
         start, goal = np.asarray(start, float), np.asarray(goal, float)

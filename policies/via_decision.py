@@ -24,7 +24,7 @@ FALLBACK_MARGIN = 0.006
 #: room for the servos' tracking error as that end leaves.
 NEAR_MARGINS = (0.003, 0.001)
 #: Joint distance [rad, m] from an end closer than the margin to something seen within which a path need
-#: only not touch: the pick pose's stem grows from a branch, a few centimetres off.
+#: keep only the near margin (NEAR_MARGINS): the pick pose's stem grows from a branch, a few cm off.
 RELAX = 0.05
 #: Joint-space span [rad, m] of a proposal's offset in [-1, 1] from the start-goal midpoint: the whole
 #: range, so that every via-point within the joint limits has a code.
@@ -41,7 +41,7 @@ class Decision:
     steps: int
     straight: bool
     clear: bool  # False: no candidate kept clear (the straight line runs anyway)
-    margin: float  # kept from the seen branches [m]: the full one, or FALLBACK_MARGIN
+    margin: float  # kept from the seen branches [m]: the full one, or FALLBACK_MARGIN (also when none kept clear)
     relaxed: str  # the ends near which no margin was kept (Zones.relaxed)
     checked: int  # candidates checked (the straight line included)
 
@@ -53,7 +53,9 @@ def coarse_to_fine(n: int) -> np.ndarray:
 
 
 def thin(samples: np.ndarray, step: float) -> np.ndarray:
-    """The samples where the largest joint's travel along the path passes a multiple of `step`, and the last."""
+    """The samples where the path's travel (summed over samples, each sample's largest joint step)
+    passes a multiple of `step`, and the last: consecutive kept samples are at most `step` plus one
+    sample's step apart."""
     return samples[_thin(np.ascontiguousarray(samples, float), float(step))] if len(samples) > 1 else samples
 
 
@@ -114,7 +116,7 @@ class ViaChecker:
     def zones(self, start: np.ndarray, goal: np.ndarray, margin: float | None = None) -> "Zones":
         """`margin` (None: the checker's) along the path; none near an end that is itself closer to
         something seen (the pick pose beside the stem's own branch, the fruit) than the margin: there the
-        largest of NEAR_MARGINS that end keeps, or none."""
+        largest of NEAR_MARGINS that every such end keeps, or none."""
         m = self.margin if margin is None else float(margin)
         keeps = self.scene.keeps_clear
         ends = [None if keeps(e, m) else np.asarray(e, float) for e in (start, goal)]
@@ -157,7 +159,7 @@ class ViaChecker:
         start, goal = np.asarray(start, float), np.asarray(goal, float)
         line, steps = self.motion.predict(start, goal, goal, 0)
         preds, checked = None, 0
-        for margin in (self.margin, min(self.margin, FALLBACK_MARGIN)):
+        for margin in dict.fromkeys((self.margin, min(self.margin, FALLBACK_MARGIN))):  # one pass if equal
             zones = self.zones(start, goal, margin)
             checked += 1
             if self.clear(line, zones):
@@ -202,7 +204,10 @@ class Zones:
 def decode(raw: np.ndarray, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A network's K x 7 outputs as candidates: via = start-goal midpoint + clip(raw[:6]) * OFFSET_SPAN
     (within the joint ranges), switch from clip(raw[6]) in [-1, 1] to [1, MAX_SWITCH] steps."""
-    a = np.clip(np.asarray(raw, float).reshape(-1, 7), -1.0, 1.0)
+    raw = np.asarray(raw, float)
+    if raw.size == 0 or raw.size % 7:
+        raise ValueError(f"raw has {raw.size} values, expected K x 7 (6 via coordinates and a switch per candidate)")
+    a = np.clip(raw.reshape(-1, 7), -1.0, 1.0)
     mid = 0.5 * (np.asarray(start, float) + np.asarray(goal, float))
     vias = np.clip(mid + a[:, :6] * OFFSET_SPAN, P.JOINT_LOWER, P.JOINT_UPPER)
     return vias, switch_steps(0.5 * (a[:, 6] + 1.0))

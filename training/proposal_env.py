@@ -17,6 +17,8 @@ from envs.config import PickConfig
 from envs.picking import ENV_CLASSES
 from policies.via_decision import ViaChecker, Zones, decode
 
+#: Scenes drawn per reset before the env gives up on a mix that blocks no straight line.
+MAX_DRAWS = 200
 #: Predicted time [s] at which a clear decision earns 1 + 0 (faster earns more, slower less).
 T_REF = 10.0
 
@@ -38,6 +40,7 @@ class SceneSource:
     that env seed if the straight line to its exact IK goal meets a seen branch, else None."""
 
     def __init__(self, mix: str = "obstructed"):
+        self.mix = mix
         self.env = ENV_CLASSES["v1"](PickConfig(mix=mix))
         self.checker = ViaChecker(self.env.step_size, self.env.config.control_dt)
         self.ik = ExactIK(self.checker.scene.model)
@@ -86,11 +89,16 @@ class ProposalEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """The next blocked scene: its first v1 observation."""
         super().reset(seed=seed)
-        while True:
+        for _ in range(MAX_DRAWS):
             s = self.seed_base + int(self.np_random.integers(1 << 30))
             scene = self.source.blocked(s)
             if scene is not None:
                 break
+        else:
+            raise RuntimeError(
+                f"ProposalEnv: no blocked scene in {MAX_DRAWS} draws of mix {self.source.mix!r}; "
+                "use a mix with partial or heavy scenes"
+            )
         self.scene = scene
         return scene.obs.astype(np.float32), {"scene_seed": s}
 

@@ -31,6 +31,19 @@ class LabelSettings:
     spread: float = 0.1
     pool: int = 16
 
+    def validate(self) -> None:
+        """ValueError naming the first bad setting."""
+        for name in ("uniform", "labels", "pool"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"proposal config field 'labels.{name}' = {v!r}, expected a positive integer")
+        if not isinstance(self.refine, int) or self.refine < 0:
+            raise ValueError(f"proposal config field 'labels.refine' = {self.refine!r}, expected an integer >= 0")
+        for name in ("sigma", "spread"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 <= v <= 2:
+                raise ValueError(f"proposal config field 'labels.{name}' = {v!r}, expected a number in [0, 2]")
+
 
 def diverse(codes: np.ndarray, steps: np.ndarray, n: int, spread: float) -> np.ndarray:
     """Indices of up to n candidates, fastest first, each `spread` or more (largest of its via

@@ -31,8 +31,9 @@ from training.export import export_ppo
 from training.proposal_env import ProposalEnv
 from training.proposal_labels import LabelSettings, collect
 
-#: Env seeds: demonstrations, PPO's scenes and the curve's episodes never share one, nor do they meet
-#: the evaluation's (eval.episodes: seed * 100003 + i for the small report seeds).
+#: Env seeds: demonstrations, PPO's scenes and the curve's episodes draw from ranges 2^30 wide above
+#: these bases, which overlap: a scene may rarely appear twice (about one shared seed per run, harmless
+#: for training). None meets the evaluation's (eval.episodes: seed * 100003 + i, small report seeds).
 LABEL_SEED_BASE = 10_000_000
 PPO_SEED_BASE = 20_000_000
 CURVE_SEED_BASE = 30_000_000
@@ -66,10 +67,20 @@ class ProposalConfig:
             raise ValueError(f"{path}: expected a mapping of settings, got {type(raw).__name__}")
         cfg = dataclass_from_dict(cls, raw, {"labels": LabelSettings, "ppo": PPOConfig}, "proposal config")
         cfg.ppo.validate()
-        for name in ("k", "label_seeds", "pretrain_epochs", "ppo_steps", "curve_every", "workers"):
+        ints = ("k", "label_seeds", "pretrain_epochs", "pretrain_batch", "ppo_steps", "curve_every", "curve_episodes")
+        for name in (*ints, "workers"):
             v = getattr(cfg, name)
-            if not isinstance(v, int) or v < (0 if name in ("ppo_steps", "pretrain_epochs") else 1):
+            if (
+                not isinstance(v, int)
+                or isinstance(v, bool)
+                or v < (0 if name in ("ppo_steps", "pretrain_epochs") else 1)
+            ):
                 raise ValueError(f"proposal config field {name!r} = {v!r}, expected a positive integer")
+        for name in ("pretrain_lr", "precision_weight", "time_weight"):
+            v = getattr(cfg, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v < 1e3:
+                raise ValueError(f"proposal config field {name!r} = {v!r}, expected a number >= 0")
+        cfg.labels.validate()
         return cfg
 
 
@@ -217,6 +228,11 @@ def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
     seeds = [int(s) for s in LABEL_SEED_BASE + rng.choice(1 << 30, cfg.label_seeds, replace=False)]
     data = collect(seeds, cfg.labels, cfg.workers, progress)
     t_labels = time.perf_counter() - t0
+    if len(data["obs"]) < 2:
+        raise ValueError(
+            f"{len(data['obs'])} of {len(seeds)} scenes got a demonstration: raise label_seeds or labels.uniform, "
+            f"or use a mix with blocked scenes (labels.mix = {cfg.labels.mix!r})"
+        )
     np.savez_compressed(out / "labels.npz", **data)
     print(
         f"labels: {len(data['obs'])} scenes labelled of {int(data['blocked'])} blocked, "

@@ -42,6 +42,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     k = net_policy.via.k
     policies = {"network": net_policy, "uniform": ProposalPolicy(uniform_proposals, k, f"uniform{k}")}
     env = DragonFruitPickV1Env(PickConfig(mix="heavy"))
+    for pol in policies.values():  # warm-up: the compiled code's cache is loaded on first use
+        obs, _ = env.reset(seed=args.scenes)
+        pol.reset(env)
+        pol.act(obs)
     times: dict[str, list[float]] = {"ik": [], "network": [], "decision_network": [], "decision_uniform": []}
     steps = []
     for seed in range(args.scenes):

@@ -40,7 +40,7 @@ def test_straight_when_clear_and_checked_via_points_when_blocked():
             d, c = pol.decision, pol.checker
             start = pol.start
             samples, n = c.motion.predict(start, d.via, pol.goal, d.switch)
-            zones = c.zones(pol.start, pol.goal)
+            zones = c.zones(pol.start, pol.goal, d.margin)
             assert c.clear(samples, zones) and n == d.steps and d.relaxed == zones.relaxed
             assert not c.clear(c.motion.predict(start, pol.goal, pol.goal, 0)[0], zones)  # the line was blocked
             # only a branch the camera missed can be touched on a checked path
@@ -65,8 +65,8 @@ def test_proposals_decode_and_encode():
     inside = np.all(np.abs(encode(vias[2:], sw[2:], start, goal)) < 1, axis=1)
     np.testing.assert_allclose(v2[inside], vias[2:][inside], atol=1e-12)
     assert np.array_equal(s2, sw[2:])
-    with pytest.raises(ValueError):
-        decode(np.zeros(13), start, goal)  # not K x 7
+    with pytest.raises(ValueError, match="13 values, expected K x 7"):
+        decode(np.zeros(13), start, goal)
 
 
 def test_thinning_and_check_order():
@@ -127,3 +127,17 @@ def test_without_a_clear_candidate_the_arm_holds_and_gives_up():
             assert rec.policy_stats["unreachable"] and rec.failure == "unreachable"
             assert not rec.collision and np.array_equal(runner.env.q_cmd, pol.start)  # it never moved
     assert held >= 2
+
+
+def test_a_shipped_via_policy_seeds_its_cycle_draws_per_episode():
+    env = DragonFruitPickV1Env()
+    pol = make_policy("proposal_ppo8")
+    draws = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=300010)
+        seed_episode(pol, 300010)
+        pol.reset(env)
+        pol.act(obs)
+        d, goal = pol.plan_move(pol.via.goal, P.Q_PLACE)
+        draws.append((d.via.tolist(), d.switch, goal.tolist()))
+    assert draws[0] == draws[1]

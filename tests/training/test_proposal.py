@@ -43,7 +43,10 @@ def test_proposal_env_rewards_and_bad_action():
     with pytest.raises(ValueError, match="expected 56 finite values"):
         env.step(np.full(56, np.nan))
     _, r, term, trunc, info = env.step(np.zeros(56))
-    assert term and not trunc and (r == 0.0) != info["clear"] and (r == 0.0 or r >= 1.0)
+    assert term and not trunc and (r == 0.0) != info["clear"]
+    if info["clear"]:  # the decision's reward: full or half, by the margin kept, for the path's time
+        t = info["predicted_time"]
+        assert r == pytest.approx(1 + (T_REF - t) / T_REF) or r == pytest.approx(0.5 * (1 + (T_REF - t) / T_REF))
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(np.zeros(56))
 
@@ -68,7 +71,9 @@ def test_smoke_run_learns_and_ships_a_planner_free_policy(tmp_path):
     s = train(ProposalConfig.load(p), tmp_path / "run", progress=False)
     losses = [e["train_loss"] for e in s["pretrain"]]
     assert losses[-1] < 0.5 * losses[0]  # the regression learns the demonstrations
-    assert s["ppo_decisions"] >= 128 and s["ppo"] and 0.0 <= s["ppo"][-1]["clear_rate"] <= 1.0
+    assert s["ppo_decisions"] >= 128 and s["ppo"]
+    # the regressed proposals already clear most blocked scenes in PPO's first rollout
+    assert s["ppo"][0]["clear_rate"] > 0.3 and s["ppo"][0]["mean_predicted_time"] > 0
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["scenes_labelled"] == s["scenes_labelled"] > 10
     pol = make_policy(str(tmp_path / "run" / "policy.npz"))
     assert pol.kind == "via" and pol.env_version == "v1"
@@ -79,3 +84,16 @@ def test_smoke_run_learns_and_ships_a_planner_free_policy(tmp_path):
     pol.reset(env)
     a = pol.act(obs)
     assert a.shape == (6,) and np.all(np.abs(a) <= 1) and "decision_time" in pol.stats()
+
+
+def test_bad_label_settings_and_a_mix_without_blocked_scenes(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("labels: {labels: 0}\n")
+    with pytest.raises(ValueError, match="'labels.labels' = 0"):
+        ProposalConfig.load(p)
+    p.write_text("pretrain_batch: 0\n")
+    with pytest.raises(ValueError, match="'pretrain_batch' = 0"):
+        ProposalConfig.load(p)
+    env = ProposalEnv(k=2, mix="clear")
+    with pytest.raises(RuntimeError, match="no blocked scene in 200 draws of mix 'clear'"):
+        env.reset(seed=0)
