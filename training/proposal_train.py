@@ -39,6 +39,12 @@ PPO_SEED_BASE = 20_000_000
 CURVE_SEED_BASE = 30_000_000
 
 
+#: The shipped recipe (make train-proposal); named in errors.
+DEFAULT_CONFIG = "training/configs/proposal_ppo8.yaml"
+#: What a finished or interrupted run leaves in its directory.
+RUN_FILES = ("config.yaml", "labels.npz", "policy_pretrain.npz", "learning_curve.csv", "policy.npz", "summary.json")
+
+
 @dataclass
 class ProposalConfig:
     """The whole recipe; every random choice flows from `seed`."""
@@ -62,7 +68,9 @@ class ProposalConfig:
     @classmethod
     def load(cls, path: str | Path) -> "ProposalConfig":
         """From YAML; ValueError naming an unknown or bad field."""
-        raw = yaml.safe_load(Path(path).read_text()) or {}
+        raw = yaml.safe_load(Path(path).read_text())
+        if raw is None:
+            raise ValueError(f"{path} is empty: a proposal config names at least its run (see {DEFAULT_CONFIG})")
         if not isinstance(raw, dict):
             raise ValueError(f"{path}: expected a mapping of settings, got {type(raw).__name__}")
         cfg = dataclass_from_dict(cls, raw, {"labels": LabelSettings, "ppo": PPOConfig}, "proposal config")
@@ -298,8 +306,11 @@ def _plain(cfg: ProposalConfig) -> dict:
 def main(argv: list[str] | None = None) -> int:
     """The command line: exit 0, or 2 with the config's error."""
     ap = argparse.ArgumentParser(prog="python -m training.proposal_train", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", required=True, help="YAML recipe (training/configs/proposal_ppo8.yaml)")
+    ap.add_argument("--config", required=True, help=f"YAML recipe ({DEFAULT_CONFIG})")
     ap.add_argument("--out", required=True, help="run directory (policy.npz, learning_curve.csv, summary.json)")
+    ap.add_argument(
+        "--force", action="store_true", help="start over in a directory that holds a run (deletes its files)"
+    )
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     try:
@@ -307,7 +318,23 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    s = train(cfg, Path(a.out), progress=not a.no_progress)
+    out = Path(a.out)
+    held = [n for n in RUN_FILES if (out / n).exists()]
+    if held:
+        if not a.force:
+            print(
+                f"error: {out} already holds a run ({', '.join(held)}): --force deletes it and starts over",
+                file=sys.stderr,
+            )
+            return 2
+        print(f"--force: deleting the run in {out} ({', '.join(held)})", file=sys.stderr)
+        for n in held:
+            (out / n).unlink()
+    try:
+        s = train(cfg, out, progress=not a.no_progress)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(
         f"wrote {a.out}/policy.npz: {s['scenes_labelled']} demonstrations, "
         f"{s['ppo_decisions']} PPO decisions, {s['wall_s']:.0f} s"

@@ -97,3 +97,20 @@ def test_bad_label_settings_and_a_mix_without_blocked_scenes(tmp_path):
     env = ProposalEnv(k=2, mix="clear")
     with pytest.raises(RuntimeError, match="no blocked scene in 200 draws of mix 'clear'"):
         env.reset(seed=0)
+
+
+def test_cli_refuses_an_empty_config_and_a_used_run_directory(tmp_path, capsys):
+    from training.proposal_train import main
+
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("")
+    assert main(["--config", str(empty), "--out", str(tmp_path / "r")]) == 2
+    assert "is empty" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy.npz").write_bytes(b"x")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("name: x\n")
+    assert main(["--config", str(cfg), "--out", str(run)]) == 2
+    assert "already holds a run (policy.npz): --force" in capsys.readouterr().err
+    assert (run / "policy.npz").read_bytes() == b"x"  # nothing lost
