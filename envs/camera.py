@@ -168,6 +168,10 @@ class ExactIK:
         mujoco.mj_kinematics(self.model, d)
         return d.site_xpos[self.site] - BASE, d.site_xmat[self.site].reshape(3, 3)
 
+    def solve_target(self, target: Target) -> tuple[np.ndarray, bool]:
+        """solve() for a camera report, from its own joint estimate: (joints, exact)."""
+        return self.solve(np.asarray(target.q, float), target.point, target.approach, target.roll_ref)
+
     def solve(
         self, q: np.ndarray, point: np.ndarray, approach: np.ndarray, roll_ref: np.ndarray
     ) -> tuple[np.ndarray, bool]:

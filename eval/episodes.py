@@ -40,8 +40,9 @@ import time
 import numpy as np
 
 from envs.jsonable import jsonable
+from envs.task import joint_target
 from eval.records import CycleRecord, EpisodeRecord, StageRecord
-from policies.base import seed_episode
+from policies.base import seed_episode, toward
 
 SEED_STRIDE = 100003
 FAILURE_REASONS = ("collision", "unreachable", "target_lost", "timeout", "other")
@@ -201,9 +202,6 @@ class EpisodeRunner:
             """A checked via-point move (policies.via_decision.Decision) to `goal`, stepped as the env
             steps it: the joint target walks toward the via-point, then the goal, re-planned every
             period; (its record, the goal)."""
-            from envs.task import joint_target
-            from policies.base import toward
-
             energy, peak, hit = np.zeros(6), np.zeros(6), False
             q_cmd, step = np.asarray(ctrl.setpoint()[0], float), env.step_size
             for k in range(d.steps):

@@ -85,7 +85,7 @@ class ProposalPolicy:
         t0 = time.perf_counter()
         v, c = self.view, self.checker
         cam = v.camera_target
-        goal, exact = self.ik.solve(np.asarray(cam.q, float), cam.point, cam.approach, cam.roll_ref)
+        goal, exact = self.ik.solve_target(cam)
         start = np.asarray(v.q_cmd, float).copy()
         c.load(v)
         vias, switches = self.proposer(obs, start, goal, self.k, self._rng)

@@ -50,7 +50,7 @@ class SceneSource:
         """The scene of `seed` if its straight line is blocked and its cut pose has an exact IK."""
         obs, _ = self.env.reset(seed=int(seed))
         cam = self.env.camera_target
-        goal, exact = self.ik.solve(np.asarray(cam.q, float), cam.point, cam.approach, cam.roll_ref)
+        goal, exact = self.ik.solve_target(cam)
         if not exact:
             return None
         c = self.checker

@@ -230,7 +230,7 @@ def _vec_env(cfg: ProposalConfig):
 def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
     """The recipe (module doc); returns the summary written to out/summary.json."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.yaml").write_text(yaml.safe_dump(_plain(cfg), sort_keys=False))
+    (out / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     t0 = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
     seeds = [int(s) for s in LABEL_SEED_BASE + rng.choice(1 << 30, cfg.label_seeds, replace=False)]
@@ -296,11 +296,6 @@ def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
-
-
-def _plain(cfg: ProposalConfig) -> dict:
-    d = asdict(cfg)
-    return d
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -71,23 +71,13 @@ def _law(q0, v0, q1, duration, t_acc, t_dec, a_acc, v_cruise, a_dec, t, acc):
         T = duration[i]
         for s in range(k):
             ts = t[i, s]
-            tc = min(max(ts, 0.0), T)
-            for j in range(n):
-                if ts > T:
-                    q[i, s, j] = q1[i, j]
-                    qd[i, s, j] = 0.0
-                    continue
-                ta, td = t_acc[i, j], t_dec[i, j]
-                tau1 = min(tc, ta)  # time spent in phase 1
-                tau23 = max(tc - ta, 0.0)  # ... in phases 2 and 3
-                tau3 = max(tc - td, 0.0)  # ... in phase 3
-                aa, ad = a_acc[i, j], a_dec[i, j]
-                q[i, s, j] = (
-                    q0[i, j] + tau1 * (v0[i, j] + (0.5 * aa) * tau1) + v_cruise[i, j] * tau23 + (0.5 * ad) * tau3 * tau3
-                )
-                qd[i, s, j] = v0[i, j] + aa * tau1 + ad * tau3
-                if acc:
-                    qdd[i, s, j] = aa if tc < ta else (ad if tc >= td else 0.0)
+            _sample_one(
+                q0[i], v0[i], q1[i], T, t_acc[i], t_dec[i], a_acc[i], v_cruise[i], a_dec[i], ts, q[i, s], qd[i, s]
+            )
+            if acc and ts <= T:
+                tc = max(ts, 0.0)
+                for j in range(n):
+                    qdd[i, s, j] = a_acc[i, j] if tc < t_acc[i, j] else (a_dec[i, j] if tc >= t_dec[i, j] else 0.0)
     return q, qd, qdd
 
 

@@ -56,8 +56,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             pol.act(obs)
             times[f"decision_{name}"].append(pol.stats()["decision_time"])
         via, cam = net_policy.via, env.camera_target
-        q = np.asarray(cam.q, float)
-        times["ik"].append(_time(lambda: via.ik.solve(q, cam.point, cam.approach, cam.roll_ref), 5))
+        times["ik"].append(_time(lambda: via.ik.solve_target(cam), 5))
         times["network"].append(_time(lambda: net_policy.mlp(obs), 20))
         steps.append(_time(lambda: env.step(np.zeros(6)), 5))  # the arm holds: 5 steady steps
     step = float(np.mean(steps))
