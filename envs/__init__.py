@@ -24,10 +24,15 @@ ENV_ID = "DragonFruitPick-v0"
 ENV_IDS = {"v0": ENV_ID, "v1": "DragonFruitPick-v1"}
 _SUFFIX = {"v0": "", "v1": "V1"}
 
+from envs.config import PickConfig  # noqa: E402
+
+# Keyword arguments of gym.make / gym.make_vec are PickConfig fields (`mix="heavy"`, `vision={...}`).
+# max_episode_steps is the env's own horizon, `max_steps`: Gymnasium's TimeLimit cuts at the same step.
 for _version, _id in ENV_IDS.items():
     if _id not in gym.registry:
         gym.register(
             id=_id,
             entry_point=f"envs.picking:DragonFruitPick{_SUFFIX[_version]}Env",
             vector_entry_point=f"envs.vector:DragonFruitPick{_SUFFIX[_version]}VectorEnv",
+            max_episode_steps=PickConfig.max_steps,
         )

@@ -177,8 +177,15 @@ class DragonFruitPickEnv(gym.Env):
 
     ## Arguments
 
-    `DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from
-    YAML); unknown fields and values out of range are ValueErrors naming the field. Angles in rad, lengths in m, times in s.
+    `DragonFruitPickEnv(config, **fields)`: a `PickConfig` or a dict of its fields (envs.config, loadable
+    from YAML), with keyword fields on top: `gym.make(id, mix="heavy", vision={"dropout": 0.1})`
+    (a nested mapping updates the keys it names). Unknown fields and values out of range are ValueErrors
+    naming the field. Angles in rad, lengths in m, times in s.
+
+    The spec's `max_episode_steps` is the default `max_steps` (150): gym.make's
+    TimeLimit and the env truncate at the same step. `gym.make(id, max_episode_steps=N)` cuts episodes
+    at N with Gymnasium's TimeLimit; `time_left` in the observation still counts toward `max_steps`, so
+    pass `max_steps=N` too to shorten both (`gym.make_vec` maps `max_episode_steps` onto `max_steps`).
 
     | Field | Default | Meaning |
     |---|---|---|
@@ -234,14 +241,8 @@ class DragonFruitPickEnv(gym.Env):
     #: The observation's version (envs.observation.LAYOUTS): what a policy file records it was trained on.
     version = "v0"
 
-    def __init__(self, config: PickConfig | dict | None = None, render_mode: str | None = None):
-        if config is None:
-            config = PickConfig()
-        elif isinstance(config, dict):
-            config = PickConfig.from_dict(config)
-        elif not isinstance(config, PickConfig):
-            raise ValueError(f"config must be a PickConfig or a dict, got {type(config).__name__}")
-        self.config = config.validate()
+    def __init__(self, config: PickConfig | dict | None = None, render_mode: str | None = None, **fields: Any):
+        self.config = PickConfig.with_fields(config, fields)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}, expected one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
@@ -645,8 +646,15 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
 
     ## Arguments
 
-    `DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from
-    YAML); unknown fields and values out of range are ValueErrors naming the field. Angles in rad, lengths in m, times in s.
+    `DragonFruitPickEnv(config, **fields)`: a `PickConfig` or a dict of its fields (envs.config, loadable
+    from YAML), with keyword fields on top: `gym.make(id, mix="heavy", vision={"dropout": 0.1})`
+    (a nested mapping updates the keys it names). Unknown fields and values out of range are ValueErrors
+    naming the field. Angles in rad, lengths in m, times in s.
+
+    The spec's `max_episode_steps` is the default `max_steps` (150): gym.make's
+    TimeLimit and the env truncate at the same step. `gym.make(id, max_episode_steps=N)` cuts episodes
+    at N with Gymnasium's TimeLimit; `time_left` in the observation still counts toward `max_steps`, so
+    pass `max_steps=N` too to shorten both (`gym.make_vec` maps `max_episode_steps` onto `max_steps`).
 
     | Field | Default | Meaning |
     |---|---|---|

@@ -66,7 +66,8 @@ VERSIONS = (
 _FIELD = re.compile(r"^    (\w+): [^=]+?=\s*(.+?)(?:\s+#\s*(.*))?$")
 
 
-def _table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+def md_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    """A Markdown table's lines."""
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     return out + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
 
@@ -100,7 +101,8 @@ def field_docs(cls: type) -> dict[str, tuple[str, str]]:
     return out
 
 
-def _config_rows(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
+def config_rows(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
+    """(`field`, default, meaning) per field of a config dataclass, from its source and comments."""
     docs, default = field_docs(cls), cls()
     rows = []
     for f in dataclasses.fields(cls):
@@ -146,7 +148,9 @@ def reference(version: str = "v0") -> str:
                 f"{P.JOINT_LOWER[j]:.4g} .. {P.JOINT_UPPER[j]:.4g} {unit}",
             )
         )
-    L += _table(("Num", "Joint target step of", "Min", "Max", "Step at 1 (`action_step`)", "Joint range"), rows) + [""]
+    L += md_table(("Num", "Joint target step of", "Min", "Max", "Step at 1 (`action_step`)", "Joint range"), rows) + [
+        ""
+    ]
     L += [
         "## Observation Space",
         "",
@@ -162,14 +166,14 @@ def reference(version: str = "v0") -> str:
     for name, size, meaning, unit, scaling in layout:
         rows.append((f"{i}" if size == 1 else f"{i}-{i + size - 1}", f"`{name}`", meaning, unit, scaling))
         i += size
-    L += _table(("Num", "Name", "Observation", "Unit", "Scaling"), rows) + [""]
+    L += md_table(("Num", "Name", "Observation", "Unit", "Scaling"), rows) + [""]
     L += [
         "## Rewards",
         "",
         "The reward is the plain sum of the terms (`info['reward_terms']`); weights are `RewardConfig` fields.",
         "",
     ]
-    L += _table(
+    L += md_table(
         ("Term", "Weight (default)", "Paid"),
         [(f"`{t}`", f"`reward.{f}` = {getattr(w, f):g}", when) for t, f, when in REWARD_TERMS],
     ) + [""]
@@ -193,24 +197,30 @@ def reference(version: str = "v0") -> str:
         "",
     ]
     L += ["## Info", "", "reset() and step() return the same keys.", ""]
-    L += _table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in INFO_KEYS]) + [""]
+    L += md_table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in INFO_KEYS]) + [""]
     L += [
         "## Arguments",
         "",
-        "`DragonFruitPickEnv(config)`: a `PickConfig` or a dict of its fields (envs.config, loadable from",
-        "YAML); unknown fields and values out of range are ValueErrors naming the field. "
-        "Angles in rad, lengths in m, times in s.",
+        "`DragonFruitPickEnv(config, **fields)`: a `PickConfig` or a dict of its fields (envs.config, loadable",
+        'from YAML), with keyword fields on top: `gym.make(id, mix="heavy", vision={"dropout": 0.1})`',
+        "(a nested mapping updates the keys it names). Unknown fields and values out of range are ValueErrors",
+        "naming the field. Angles in rad, lengths in m, times in s.",
+        "",
+        f"The spec's `max_episode_steps` is the default `max_steps` ({PickConfig.max_steps}): gym.make's",
+        "TimeLimit and the env truncate at the same step. `gym.make(id, max_episode_steps=N)` cuts episodes",
+        "at N with Gymnasium's TimeLimit; `time_left` in the observation still counts toward `max_steps`, so",
+        "pass `max_steps=N` too to shorten both (`gym.make_vec` maps `max_episode_steps` onto `max_steps`).",
         "",
     ]
-    rows = _config_rows(PickConfig) + _config_rows(VisionConfig, "vision.") + _config_rows(RewardConfig, "reward.")
-    L += _table(("Field", "Default", "Meaning"), rows) + [""]
+    rows = config_rows(PickConfig) + config_rows(VisionConfig, "vision.") + config_rows(RewardConfig, "reward.")
+    L += md_table(("Field", "Default", "Meaning"), rows) + [""]
     L += [
         "## Reset Options",
         "",
         "`reset(seed=..., options={...})`; an unknown key is a ValueError. envs.task.World.reset draws the episode.",
         "",
     ]
-    L += _table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in RESET_OPTIONS]) + [""]
+    L += md_table(("Key", "Type", "Meaning"), [(f"`{k}`", t, m) for k, t, m in RESET_OPTIONS]) + [""]
     L += [
         "Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() "
         "is a RuntimeError.",
