@@ -30,16 +30,16 @@ class PPOConfig:
     """stable-baselines3 PPO settings under their names there; net_arch: hidden widths of the policy
     and value networks."""
 
-    n_steps: int = 1024
-    batch_size: int = 256
-    n_epochs: int = 5
-    learning_rate: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    log_std_init: float = -1.0
-    net_arch: list[int] = field(default_factory=lambda: [256, 256])
+    n_steps: int = 1024  # env steps per sub-env per rollout (the rollout is n_steps x n_envs)
+    batch_size: int = 256  # minibatch size of each gradient step
+    n_epochs: int = 5  # passes over each rollout
+    learning_rate: float = 3e-4  # Adam's step size
+    gamma: float = 0.99  # discount per control step (0.1 s)
+    gae_lambda: float = 0.95  # GAE's bias-variance trade-off
+    clip_range: float = 0.2  # PPO's ratio clip
+    ent_coef: float = 0.0  # entropy bonus weight
+    log_std_init: float = -1.0  # initial log std of the Gaussian actions (-1: std 0.37 of the largest step)
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])  # hidden widths, policy and value nets
 
     def validate(self) -> None:
         """ValueError naming the first setting outside its range."""
@@ -67,12 +67,12 @@ class CurriculumConfig:
     """Obstructed share of the training mix: starts at `start`, rises by `step` whenever the recent
     success rate reaches `threshold`, up to `end`."""
 
-    enabled: bool = True
-    start: float = 0.1
-    end: float = 0.5
-    step: float = 0.1
-    threshold: float = 0.8
-    window: int = 100  # episodes
+    enabled: bool = True  # false: the env's own mix throughout
+    start: float = 0.1  # obstructed share (partial + heavy) at the start
+    end: float = 0.5  # largest obstructed share
+    step: float = 0.1  # rise of the share per promotion
+    threshold: float = 0.8  # recent success rate that promotes
+    window: int = 100  # episodes of the recent success rate
 
     def validate(self) -> None:
         """ValueError for a share outside [0, 1], start above end, or a window outside [1, 100000] episodes."""
@@ -88,9 +88,9 @@ class TrainConfig:
     """One training run, the fields of a YAML file in training/configs/: steps, seed, vector env, the
     residual's composition, curriculum, evaluation."""
 
-    total_steps: int = 600_000
-    seed: int = 0
-    n_envs: int = 2
+    total_steps: int = 600_000  # env steps of the whole run (rounded up to whole rollouts, said at the start)
+    seed: int = 0  # every random choice of the run flows from it (env seeds, network init, PPO's sampling)
+    n_envs: int = 2  # sub-environments stepped together
     #: "batched": training.sb3_vec over envs.vector (one process, the physics on `threads` threads);
     #: "dummy" / "subproc": SB3's DummyVecEnv / SubprocVecEnv of single envs (eval.benchmarks.vecenv
     #: measures the three). A batched and a dummy run with the same seed train the same policy.
@@ -100,8 +100,9 @@ class TrainConfig:
     #: the env version trained on (envs.ENV_IDS: v0, or v1 with the camera's detections); the policy
     #: file records it. The residual composes over v0's observation only.
     env_version: str = "v0"
+    #: the network corrects the RRT-Connect planner's action (policies/residual.py) instead of acting alone
     residual: bool = True
-    residual_scale: float = 0.5
+    residual_scale: float = 0.5  # largest correction, in action units
     #: corner rule of the planner under the residual (policies/residual.py): "loose" (passed nearby,
     #: the first policies), "strict" (the baseline's own: a zero correction is then the baseline) or
     #: "checked" (passed nearby where the line to the next waypoint keeps the planner's margin)
@@ -118,12 +119,13 @@ class TrainConfig:
     residual_plans: int = 1
     #: reward progress along the planner's path instead of the straight line (training/wrappers.py)
     path_shaping: bool = False
-    eval_every: int = 50_000
+    eval_every: int = 50_000  # env steps between per-bucket evaluations (eval/success_* in TensorBoard)
     eval_episodes: int = 30  # per bucket
-    checkpoint_every: int = 50_000
-    name: str = "ppo_residual"
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    checkpoint_every: int = 50_000  # env steps between checkpoints (--resume continues from the last)
+    name: str = "ppo_residual"  # the run's and the exported policy's name
+    ppo: PPOConfig = field(default_factory=PPOConfig)  # SB3 PPO's settings (PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)  # obstructed share over training
+    #: the environment's config fields (PickConfig; docs/env.md lists them), on top of its defaults
     env: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> "TrainConfig":
