@@ -12,8 +12,8 @@ $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "need $(PY) on PATH"; exit 2; }
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[train,test,ray]"
-	@$(MAKE) --no-print-directory gl
+	$(BIN)/python -m pip install -q -e ".[train,test,ray,viz]"
+	@$(MAKE) --no-print-directory gl browser
 	touch $(STAMP)
 
 # Headless rendering: Mesa's EGL (llvmpipe). Installed from Debian's packages when missing.
@@ -24,6 +24,16 @@ gl:
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 >/dev/null) \
 	      || echo "warning: could not install Mesa EGL; rendering tests will fail"; \
 	  else echo "warning: Mesa EGL missing (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri)"; fi; \
+	fi
+
+# The replay's browser test (tests/eval/test_replay.py) opens the page in Debian's chromium.
+.PHONY: browser
+browser:
+	@if ! command -v chromium >/dev/null; then \
+	  if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	      || echo "warning: could not install chromium; the replay's browser test will fail"; \
+	  else echo "warning: chromium missing (apt-get install chromium)"; fi; \
 	fi
 
 demo: $(STAMP)
