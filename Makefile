@@ -6,13 +6,13 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint bench train train-plain-v1 train-proposal report report-proposal paper eval-baselines clean
+.PHONY: demo test lint bench train train-plain-v1 train-proposal report report-proposal paper eval-baselines clean zoo3
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "need $(PY) on PATH"; exit 2; }
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[train,test,ray,viz]"
+	$(BIN)/python -m pip install -q -e ".[train,test,ray,viz,zoo]"
 	@$(MAKE) --no-print-directory gl browser
 	touch $(STAMP)
 
@@ -63,6 +63,14 @@ train-plain-v1: $(STAMP)
 # The planner-free policy (issue 15): demonstrations, regression, PPO on the one-step proposal (~25 min)
 train-proposal: $(STAMP)
 	$(BIN)/python -m training.proposal_train --config training/configs/proposal_ppo8.yaml --out runs/proposal_ppo8
+
+# rl-zoo3: each SB3 algorithm of training/configs/rl_zoo3/ on one env, logs under runs/zoo3 (compare:
+# tensorboard --logdir runs/zoo3/tb); ZOO_STEPS=300 for a quick check. --conf-file is needed: without
+# it rl-zoo3 silently trains its `default` entry.
+ZOO_ALGOS ?= ppo a2c sac td3
+ZOO_ENV ?= DragonFruitPick-v0
+zoo3: $(STAMP)
+	for a in $(ZOO_ALGOS); do $(BIN)/python -m rl_zoo3.train --algo $$a --env $(ZOO_ENV) --gym-packages envs --conf-file training/configs/rl_zoo3/$$a.yml -f runs/zoo3 -tb runs/zoo3/tb --seed 0 --device cpu --num-threads 1 --eval-episodes 20 $(if $(ZOO_STEPS),-n $(ZOO_STEPS)) || exit 1; done
 
 # The committed reports: 500-episode comparisons at the default and heavy mixes (both baselines, the
 # planner with 4 attempts, the shipped policy's planner alone as its ablation, the one-attempt

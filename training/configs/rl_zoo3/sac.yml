@@ -1,0 +1,26 @@
+# rl-zoo3 hyperparameters (its hyperparams/<algo>.yml format) for SAC on the picking env (actions
+# Box [-1, 1]^6):
+#   python -m rl_zoo3.train --algo sac --env DragonFruitPick-v0 --gym-packages envs \
+#     --conf-file training/configs/rl_zoo3/sac.yml -f runs/zoo3
+# --conf-file is required (rl-zoo3's own sac.yml has no entry for this env: it would train `default`).
+# rl-zoo3's MuJoCo SAC settings (SB3's defaults, 10k random steps first) with the [256, 256]
+# networks of the PPO configs and observation normalization (SB3 stores raw observations in the
+# replay buffer and normalizes them when sampling).
+DragonFruitPick-v0: &plain-sac
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  normalize: "dict(norm_obs=True, norm_reward=False, clip_obs=10.0)"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'occlusion_bucket', 'collision'))"
+  learning_starts: 10000
+  buffer_size: 1000000
+  batch_size: 256
+  learning_rate: !!float 3e-4
+  gamma: 0.99
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: 'auto'
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+DragonFruitPick-v1:
+  <<: *plain-sac
