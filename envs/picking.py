@@ -525,8 +525,23 @@ class DragonFruitPickEnv(gym.Env):
                         "render_mode='human' needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set: "
                         "use render_mode='rgb_array' (python -m envs.view renders an episode to MP4)"
                     )
-                from mujoco import viewer  # imported only for human mode
+                import warnings
 
+                import glfw  # the viewer's GLFW: imported only for human mode
+                from mujoco import viewer
+
+                # a display that cannot be opened ends the process the same way, inside the viewer's
+                # thread: try GLFW here first, where a failure is an exception
+                with warnings.catch_warnings(record=True) as why:
+                    warnings.simplefilter("always")
+                    opened = glfw.init()
+                if not opened:
+                    said = "; ".join(str(w.message) for w in why) or "no reason given"
+                    raise RuntimeError(
+                        f"render_mode='human' could not open a window on DISPLAY={os.environ.get('DISPLAY')} "
+                        f"(GLFW: {said}): use render_mode='rgb_array' (python -m envs.view renders to MP4)"
+                    )
+                glfw.terminate()  # the viewer initializes GLFW itself
                 self._viewer = viewer.launch_passive(self.model, self.data)
             self._viewer.sync()
         return None

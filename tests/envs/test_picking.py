@@ -4,6 +4,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -252,6 +253,27 @@ def test_human_rendering_without_a_display_raises_a_clear_error(tmp_path):
     run = [sys.executable, "-c", code]
     out = subprocess.run(run, capture_output=True, text=True, timeout=120, cwd=tmp_path, env=bare)
     assert out.returncode == 0 and "RAISED render_mode='human' needs a display" in out.stdout, out.stderr[-2000:]
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_human_rendering_on_a_display_that_cannot_be_opened_raises_a_clear_error(tmp_path):
+    """DISPLAY set but no X server behind it (a stale DISPLAY, ssh without X forwarding) also ended
+    Python inside the viewer's thread (exit 1, no exception, MUJOCO_LOG.TXT)."""
+    code = (
+        "from envs.picking import DragonFruitPickEnv\n"
+        "env = DragonFruitPickEnv(render_mode='human')\n"
+        "env.reset(seed=0)\n"
+        "try:\n    env.render()\nexcept RuntimeError as e:\n    print('RAISED', e)\n"
+    )
+    display = ":4917"  # no X server listens there
+    assert not Path(f"/tmp/.X11-unix/X{display[1:]}").exists()
+    env = {k: v for k, v in os.environ.items() if k != "WAYLAND_DISPLAY"} | {"DISPLAY": display}
+    run = [sys.executable, "-c", code]
+    out = subprocess.run(run, capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
+    assert out.returncode == 0 and "RAISED render_mode='human' could not open a window" in out.stdout, (
+        out.stdout + out.stderr[-2000:]
+    )
+    assert f"DISPLAY={display}" in out.stdout
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
