@@ -20,7 +20,7 @@ SHIPPED = "ppo_best4"
 def main(argv: list[str] | None = None) -> int:
     """`make demo`: the shipped policy (if in the zoo) and both baselines on the same episodes, then
     the paper's tables, into --out; 2 on a bad --episodes."""
-    ap = argparse.ArgumentParser(prog="python -m eval.demo", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m eval.demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default runs/demo)")
     ap.add_argument("--episodes", type=int, default=300, help="episodes per policy (default 300)")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")

@@ -845,7 +845,7 @@ def summary(res: dict, exp: StageExperiment, ws: list[WorkspaceReport]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """`make paper`: the reproductions of the paper's tables and figures as JSON, Markdown and plots in --out."""
-    ap = argparse.ArgumentParser(prog="python -m eval.paper", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m eval.paper", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("docs/reports"), help="output folder (default docs/reports)")
     ap.add_argument(
         "--samples", type=int, default=1_000_000, help="workspace samples besides the paper's 10^4 (default 10^6)"

@@ -105,7 +105,7 @@ def plot_beside(runs: dict[str, list[dict]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; 2 if the run's files cannot be read."""
-    ap = argparse.ArgumentParser(prog="python -m training.proposal_report", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m training.proposal_report", description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", type=Path, required=True, help="proposal run directory")
     ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))
     ap.add_argument("--eval", type=Path, nargs="*", default=[], help="eval --compare output dirs to include")

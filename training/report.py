@@ -127,7 +127,7 @@ def model_card(summary: dict, curve: list[dict[str, float]], eval_dirs: list[Pat
 def main(argv: list[str] | None = None) -> int:
     """`python -m training.report`: ship a finished run into the zoo (policy file, curve, model card);
     2 if the run's files cannot be read."""
-    ap = argparse.ArgumentParser(prog="python -m training.report", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m training.report", description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", type=Path, required=True, help="training run directory")
     ap.add_argument("--zoo", type=Path, default=Path("policies/zoo"))
     ap.add_argument("--eval", type=Path, nargs="*", default=[], help="eval --compare output dirs to include")

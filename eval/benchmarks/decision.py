@@ -31,7 +31,7 @@ def _time(f, n: int) -> float:
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     """Measure, print and return the costs [s] (mean, p95) and their ratios to one env step."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", type=int, default=100, help="heavy scenes (default 100)")
     ap.add_argument("--policy", default="proposal_ppo8", help="the proposal policy (zoo name or .npz)")
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")

@@ -176,7 +176,7 @@ def policy_time(spec: str, steps: int) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Segment and telemetry rates over the link per baud (paced and raw pty), the nominal line load
     and the policy's time per step; printed, and returned as the results dict."""
-    ap = argparse.ArgumentParser(prog="python -m eval.benchmarks.deploy", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m eval.benchmarks.deploy", description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", default="scripted", help="policy spec for the inference timing (policies.registry)")
     ap.add_argument("--seconds", type=float, default=2.0, help="measuring window per link run")
     ap.add_argument("--steps", type=int, default=300, help="policy steps timed")

@@ -114,7 +114,7 @@ def measure(steps: int = 2000) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     """Print measure()'s numbers (as JSON with --json) and return them."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)

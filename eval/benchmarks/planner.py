@@ -23,7 +23,7 @@ ATTEMPTS = (1, 2, 4)
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     """Measure, print and return mean planning time [s] and path time [s] per number of attempts."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", type=int, default=40, help="heavy scenes (default 40)")
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = ap.parse_args(argv)

@@ -111,7 +111,7 @@ def format_table(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> list[dict]:
     """Run the robot benchmarks, print the table (and write the rows to --json); returns the rows."""
     ap = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--quick", action="store_true", help="fewer samples (workspace at 10^5), for a smoke run")
     ap.add_argument("--json", type=Path, help="also write the rows to this JSON file")

@@ -52,7 +52,7 @@ def _ruckig_inputs(q0: np.ndarray, q1: np.ndarray) -> list[InputParameter]:
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     """Measure, print and return the timings (µs per segment) and their ratios to ruckig."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer segments and repeats")
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = ap.parse_args(argv)

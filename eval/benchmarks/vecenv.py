@@ -112,7 +112,7 @@ def measure(steps: int = 8192, repeats: int = 3) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     """Print measure()'s throughputs with their ratios to Reacher (PPO) and 1 thread (vector env)."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=8192, help="env steps timed per PPO setup (whole rollouts)")
     args = ap.parse_args(argv)
     r = measure(args.steps)
