@@ -208,7 +208,7 @@ class TrainConfig:
             raw = yaml.safe_load(path.read_text())
         except yaml.YAMLError as e:
             raise ValueError(f"{path}: not valid YAML: {e}") from None
-        if raw is None:
+        if raw is None or raw == {}:  # no text, only comments, or `{}`: not a full default run
             raise ValueError(
                 f"{path} is empty: a training config names at least its run (see training/configs/ppo.yaml)"
             )

@@ -69,7 +69,7 @@ class ProposalConfig:
     def load(cls, path: str | Path) -> "ProposalConfig":
         """From YAML; ValueError naming an unknown or bad field."""
         raw = yaml.safe_load(Path(path).read_text())
-        if raw is None:
+        if raw is None or raw == {}:  # no text, only comments, or `{}`: not a full default run
             raise ValueError(f"{path} is empty: a proposal config names at least its run (see {DEFAULT_CONFIG})")
         if not isinstance(raw, dict):
             raise ValueError(f"{path}: expected a mapping of settings, got {type(raw).__name__}")

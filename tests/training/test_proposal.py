@@ -103,9 +103,10 @@ def test_cli_refuses_an_empty_config_and_a_used_run_directory(tmp_path, capsys):
     from training.proposal_train import main
 
     empty = tmp_path / "empty.yaml"
-    empty.write_text("")
-    assert main(["--config", str(empty), "--out", str(tmp_path / "r")]) == 2
-    assert "is empty" in capsys.readouterr().err
+    for text in ("", "{}\n"):  # an empty mapping too: it started a full default run
+        empty.write_text(text)
+        assert main(["--config", str(empty), "--out", str(tmp_path / "r")]) == 2
+        assert "is empty" in capsys.readouterr().err
     run = tmp_path / "run"
     run.mkdir()
     (run / "policy.npz").write_bytes(b"x")

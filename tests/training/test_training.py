@@ -220,9 +220,11 @@ def test_training_into_a_folder_with_a_run_needs_resume_or_force(run_dir, tmp_pa
     assert seen["left"] == [] and "deleting the run" in capsys.readouterr().err
 
 
-def test_an_empty_config_file_is_refused(tmp_path, capsys):
+@pytest.mark.parametrize("text", ["", "# nothing set yet\n", "{}\n"])
+def test_an_empty_config_file_is_refused(tmp_path, capsys, text):
+    """An empty config (no text, only comments, or an empty mapping) started a full default run."""
     cfg = tmp_path / "empty.yaml"
-    cfg.write_text("")
+    cfg.write_text(text)
     assert main(["--config", str(cfg), "--out", str(tmp_path / "never")]) == 2
     assert "empty" in capsys.readouterr().err and not (tmp_path / "never").exists()
 
