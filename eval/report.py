@@ -241,14 +241,15 @@ def write_compare(cmp: dict, results: dict[str, dict], out: Path) -> None:
 
 
 def print_summary(res: dict, file: TextIO = sys.stdout) -> None:
-    """One line per policy: success with its interval, by bucket, collisions, failures, cycle."""
+    """One line per policy: success with its interval, by bucket, the contact rate (any contact,
+    successes included: not the `collision` failures), failures, cycle."""
     lo, hi = res["success_ci95"]
     buckets = ", ".join(f"{b} {100 * v['success_rate']:.0f} % (n={v['episodes']})" for b, v in res["by_bucket"].items())
     parts = [
         f"{res['policy']}: success {100 * res['success_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] "
         f"over {res['episodes']} episodes",
         "by bucket " + buckets,
-        f"collision {100 * res['collision_rate']:.1f} %, mean time {res['mean_time_s']:.2f} s",
+        f"contact rate {100 * res['collision_rate']:.1f} %, mean time {res['mean_time_s']:.2f} s",
         "failures " + (", ".join(f"{k} {v}" for k, v in res["failures"].items()) or "none"),
     ]
     if res.get("planning_time"):

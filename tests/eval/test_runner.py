@@ -141,6 +141,20 @@ def test_results_files_and_keys(runs):
     assert "| success rate |" in (runs["dir"] / "a" / "summary.md").read_text()
 
 
+def test_summary_line_says_contact_rate_apart_from_collision_failures(runs):
+    """The line python -m eval prints said "collision 16.7 %" (any contact, successes included)
+    beside "failures collision 2", as the comparison table did."""
+    import io
+
+    from eval.report import print_summary
+
+    buf = io.StringIO()
+    print_summary(runs["a"], file=buf)
+    line = buf.getvalue()
+    assert f"contact rate {100 * runs['a']['collision_rate']:.1f} %" in line, line
+    assert "; collision " not in line, line
+
+
 def test_same_seed_same_results(runs):
     assert strip_timing(runs["a"]) == strip_timing(runs["b"])
 
