@@ -118,7 +118,8 @@ def _run(argv: list[str]) -> int:
 
         policy = make_policy(args.policy)
     except Exception as e:  # noqa: BLE001 - every loader failure is a bad --policy
-        return _fail(f"policy {args.policy!r}: {_one_line(e)}")
+        msg = _one_line(e)  # the name once: the loader's message usually names it already
+        return _fail(msg if args.policy in msg else f"policy {args.policy!r}: {msg}")
     try:
         if args.target_json is not None:
             source = FileTarget(args.target_json)

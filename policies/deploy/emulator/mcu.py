@@ -67,6 +67,10 @@ class Emulator:
         self.ctrl = world.controller
         self.dt = float(self.model.opt.timestep)
         self.tick = float(self.ctrl.tick)
+        # The motion law's first call in a process loads its compiled code (~0.3 s): here, before the
+        # port opens, not on the first SEGMENT, where it stalled the loop past the watchdog.
+        hold = np.clip(self.ctrl.hold, P.JOINT_LOWER, P.JOINT_UPPER)
+        plan(hold, hold, v0=np.zeros(N_JOINTS), tick=self.tick).sample(0.0)
         cam = world.camera.report
         self.camera_target = Target(*(np.array(x, float) for x in (cam.point, cam.approach, cam.roll_ref, cam.q)))
         self.seen_layout = world.episode.seen_layout()

@@ -404,6 +404,7 @@ def test_cli_bad_input_exits_2_with_one_line(emulator, tmp_path: Path, capsys) -
     assert rc == 2 and "bad.npz" in err and len(err.strip().splitlines()) == 1
     rc, _, err = _cli(["--policy", "no_such_policy", "--port", "/dev/null", *target], capsys)
     assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert err.count("no_such_policy") == 1, err  # not "policy 'x': unknown policy 'x'"
     rc, _, err = _cli(["--policy", "scripted", "--port", "/dev/null", "--target", "1 2 3"], capsys)
     assert rc == 2 and "7" in err
     # an unreachable target, found once the link is up: the arm is told to stop

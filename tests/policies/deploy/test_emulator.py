@@ -356,6 +356,38 @@ def test_cli_serves_until_sigterm_and_reports(tmp_path: Path) -> None:
     assert "emulator:" in last and "faults seen none; the host went quiet with the arm at rest" in last, last
 
 
+def test_cli_first_segment_trips_no_watchdog(tmp_path: Path) -> None:
+    """A fresh emulator process loaded the motion law's compiled code on the first SEGMENT (0.3 s):
+    the loop stalled past the watchdog, and every normal run ended with faults seen {'WATCHDOG': 2}."""
+    out = tmp_path / "run.json"
+    proc = subprocess.Popen(
+        [PY, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        port = proc.stdout.readline().split()[1]
+        proc.stdout.readline()  # TARGET
+        host = RawHost(port)
+        try:
+            host.open_session()
+            assert wait_for(lambda: len(host.telemetry()) > 3)
+            host.send(p.SegmentCmd.to(np.asarray(host.latest().q, float) + 0.02 * AWAY))
+            assert wait_for(lambda: host.latest().last_applied_seq > 0, timeout=5)
+            assert wait_for(lambda: host.latest().state != p.McuState.MOVING, timeout=10)
+        finally:
+            host.close()
+        time.sleep(0.4)  # the host leaves with the arm at rest: the normal end of a run
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rep = json.loads(out.read_text())
+    assert rep["segments"]["applied"] == 1 and rep["faults"]["seen"] == {"WATCHDOG": 1}, rep["events"]
+    assert rep["events"]["watchdog_at_rest"] == 1, rep["events"]  # the one at the end, none on the move
+    assert "faults seen none" in proc.stdout.read()
+
+
 def test_cli_rejects_bad_options() -> None:
     r = subprocess.run([PY, "-m", "policies.deploy.emulator", "--scene-seed", "0", "--corrupt", "2"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
