@@ -95,7 +95,7 @@ report: $(STAMP)
 	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_default/$$p --draws 8 || exit 1; done
 	for p in $(ANALYZED); do $(BIN)/python -m eval.failures docs/reports/eval_heavy/$$p --draws 4 || exit 1; done
 	$(BIN)/python -m eval --policy $(SHIPPED) --episodes 60 --cycle --seed 3 --out docs/reports/cycle
-	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50 --noisy 20
+	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50 --noisy 20 --out docs/reports/deploy_check
 	$(BIN)/python -m training.report --run runs/$(SHIPPED) --eval docs/reports/eval_default docs/reports/eval_heavy
 	$(MAKE) --no-print-directory report-proposal
 

@@ -40,11 +40,15 @@ def view_arguments(prog: str, description: str) -> argparse.ArgumentParser:
 
 
 def check_view_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """argparse errors (exit 2) for a negative seed or a frame rate below 1."""
+    """argparse errors (exit 2) for a negative seed, a frame rate below 1 or an --out that cannot be made."""
     if args.seed < 0:
         ap.error(f"--seed {args.seed}: expected an integer >= 0")
     if args.fps < 1:
         ap.error(f"--fps {args.fps}: expected an integer >= 1")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        ap.error(f"--out {args.out}: cannot create the folder ({e.strerror})")
 
 
 def render_episode(

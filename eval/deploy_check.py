@@ -21,7 +21,8 @@ controller's watchdog (150 ms) or the link's staleness guard to stop the arm, wh
 never does. Such a run is flagged "disturbed" and rerun (--retries, not with injected faults); the
 report lists the reruns and what stayed disturbed.
 
-Writes docs/reports/deploy_check.json and .md (or --out PREFIX.{json,md}) with both success rates
+Writes runs/deploy_check.json and .md (or --out PREFIX.{json,md}; `make report` writes the committed
+docs/reports/deploy_check) with both success rates
 (Wilson 95 % intervals), their agreement and the per-scene results, and prints a summary.
 """
 
@@ -39,7 +40,7 @@ from eval.episodes import episode_seed
 from eval.stats import rate
 from policies.base import seed_episode
 
-DEFAULT_OUT = Path("docs/reports/deploy_check")
+DEFAULT_OUT = Path("runs/deploy_check")  # the committed report is make report's --out
 #: The noisy line of `--noisy` (issue 12): per byte, per frame, s per frame and direction.
 NOISY = {"corrupt": 0.01, "drop": 0.05, "latency": 0.02}
 

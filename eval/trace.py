@@ -16,6 +16,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from envs.task import ArmContacts
 from eval.episodes import EpisodeRunner
 from eval.records import EpisodeRecord
 
@@ -54,6 +55,7 @@ class _Recorder:
     def __init__(self, env):
         self.env = env
         self.scratch = mujoco.MjData(env.model)
+        self.touching = ArmContacts(env.model, self.scratch, env.handles, env.config)  # the contract's pairs
         self.pos: list[np.ndarray] = []
         self.quat: list[np.ndarray] = []
         self.tcp: list[np.ndarray] = []
@@ -76,9 +78,7 @@ class _Recorder:
         self.pos.append(d.geom_xpos.copy())
         self.quat.append(quat)
         self.tcp.append(d.site_xpos[self.tcp_site].copy())
-        arm = env.handles.is_arm_geom
-        touch = [i for i in range(d.ncon) if arm[d.contact.geom1[i]] != arm[d.contact.geom2[i]]]
-        self.contacts.append(np.array([d.contact.pos[i] for i in touch]).reshape(-1, 3))
+        self.contacts.append(np.array([d.contact.pos[i] for i in self.touching.pairs()]).reshape(-1, 3))
         steps = int(env.contact_steps)
         self.contact_step.append(steps > self._contact_steps)
         self._contact_steps = steps
@@ -89,9 +89,9 @@ def _roles(env, names: list[str]) -> list[str]:
     m, h = env.model, env.handles
     seen = env.contacts.seen_branch
     used = len(env.scene.layout.branches)
-    role = []
+    role, arm = [], set(h.arm_geoms.tolist())
     for g in range(m.ngeom):
-        if h.is_arm_geom[g]:
+        if g in arm:
             role.append("arm")
         elif g in (h.fruit_geom, h.stem_geom):
             role.append("fruit")

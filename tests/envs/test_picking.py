@@ -277,10 +277,17 @@ def test_human_rendering_on_a_display_that_cannot_be_opened_raises_a_clear_error
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
-@pytest.mark.parametrize("bad, needle", [(["--seed", "-1"], "--seed -1"), (["--fps", "0"], "--fps 0")])
+@pytest.mark.parametrize(
+    "bad, needle",
+    [
+        (["--seed", "-1"], "--seed -1"),
+        (["--fps", "0"], "--fps 0"),
+        (["--out", "/proc/forbidden"], "--out /proc/forbidden: cannot create the folder"),
+    ],
+)
 def test_view_cli_refuses_bad_options_in_one_line(tmp_path, bad, needle):
     out = subprocess.run(
-        [sys.executable, "-m", "envs.view", *bad, "--out", str(tmp_path)], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "envs.view", "--out", str(tmp_path), *bad], capture_output=True, text=True, timeout=120
     )
     err = out.stderr.strip()
     assert out.returncode == 2 and needle in err and "Traceback" not in err, err

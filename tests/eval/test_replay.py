@@ -105,7 +105,8 @@ def test_chromium_shows_the_arm_and_the_slider_moves_it(trace, tmp_path):
     a, b = _arm_pixels(first), _arm_pixels(last)
     assert len(a) > 300 and len(b) > 300, (len(a), len(b))
     assert np.linalg.norm(a.mean(0) - b.mean(0)) > 10  # the arm is drawn where the step puts it
-    hsv = rgb_to_hsv(last / 255.0)
+    # the scene, left of the GUI panel (its legend has a square of each colour)
+    hsv = rgb_to_hsv(last[:, 40 : int(0.6 * last.shape[1])] / 255.0)
     hue, sat = hsv[..., 0] * 360, hsv[..., 1]
-    assert ((hue > 110) & (hue < 150) & (sat > 0.3)).sum() > 200  # detected branches, green
-    assert ((hue > 235) & (hue < 260) & (sat > 0.3)).sum() > 50  # the branch it missed, violet
+    assert ((hue > 100) & (hue < 150) & (sat > 0.2)).sum() > 1000  # detected branches, green
+    assert ((hue > 230) & (hue < 265) & (sat > 0.15)).sum() > 300  # the branch it missed, violet (0.85 opaque)
