@@ -180,13 +180,16 @@ class PickConfig:
     def with_fields(cls, config: "PickConfig | dict | None", fields: dict[str, Any]) -> "PickConfig":
         """`config` (a PickConfig, a dict of its fields, or None for the defaults) with `fields` on top,
         validated as from_dict validates: how gym.make's keyword arguments reach the env. A nested
-        `vision` or `reward` mapping in `fields` updates only the keys it names."""
+        `vision` or `reward` mapping in `fields` updates only the keys it names; a VisionConfig or
+        RewardConfig replaces the whole."""
         if config is not None and not isinstance(config, (cls, dict)):
             raise ValueError(f"config must be a PickConfig or a dict, got {type(config).__name__}")
         if not fields and isinstance(config, cls):
             return config.validate()
         raw = dataclasses.asdict(config) if isinstance(config, cls) else dict(config or {})
         for key, value in fields.items():
+            if isinstance(value, (VisionConfig, RewardConfig)):
+                value = dataclasses.asdict(value)
             nested = key in ("vision", "reward") and isinstance(raw.get(key), dict) and isinstance(value, dict)
             raw[key] = {**raw[key], **value} if nested else value
         return cls.from_dict(raw)

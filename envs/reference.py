@@ -206,10 +206,12 @@ def reference(version: str = "v0") -> str:
         "(a nested mapping updates the keys it names). Unknown fields and values out of range are ValueErrors",
         "naming the field. Angles in rad, lengths in m, times in s.",
         "",
-        f"The spec's `max_episode_steps` is the default `max_steps` ({PickConfig.max_steps}): gym.make's",
-        "TimeLimit and the env truncate at the same step. `gym.make(id, max_episode_steps=N)` cuts episodes",
-        "at N with Gymnasium's TimeLimit; `time_left` in the observation still counts toward `max_steps`, so",
-        "pass `max_steps=N` too to shorten both (`gym.make_vec` maps `max_episode_steps` onto `max_steps`).",
+        f"Two horizons, both {PickConfig.max_steps} steps by default: the config's `max_steps` (the env truncates",
+        "there, and `time_left` in the observation counts toward it) and the spec's `max_episode_steps`",
+        "(gym.make's TimeLimit on top). `gym.make(id, max_episode_steps=N)` cuts episodes at N; `max_steps=N`",
+        "shortens both; a longer episode needs both (`gym.make(id, max_steps=N, max_episode_steps=N)`), or",
+        "TimeLimit still cuts at the spec's. `gym.make_vec` has no TimeLimit: a `max_episode_steps` other than",
+        "the spec's sets `max_steps`.",
         "",
     ]
     rows = config_rows(PickConfig) + config_rows(VisionConfig, "vision.") + config_rows(RewardConfig, "reward.")

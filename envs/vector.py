@@ -153,8 +153,9 @@ class DragonFruitPickVectorEnv(VectorEnv):
     """`num_envs` DragonFruitPickEnv stepped in one call, their physics on `num_threads` threads.
 
     `config`: a PickConfig or dict for every sub-environment (each validated as the single env does);
-    keyword `fields` update it, as gym.make_vec passes them. `max_episode_steps` (gym.make_vec passes
-    the spec's) sets `max_steps`; a different `max_steps` given beside it is a ValueError.
+    keyword `fields` update it, as gym.make_vec passes them. `max_episode_steps` other than the
+    spec's (which gym.make_vec passes when none is given) sets `max_steps`; a third value of
+    `max_steps` beside it is a ValueError.
     `num_threads`: threads for the physics (default: the machine's cores, at most num_envs).
     `autoreset_mode`: Gymnasium's AutoresetMode (or its value): NEXT_STEP (default) resets a done
     sub-environment on the following step; SAME_STEP resets it at once and puts its last observation
@@ -177,11 +178,13 @@ class DragonFruitPickVectorEnv(VectorEnv):
         **fields: Any,
     ):
         config = PickConfig.with_fields(config, fields)
-        if max_episode_steps is not None and max_episode_steps != config.max_steps:
-            if config.max_steps != PickConfig.max_steps:
+        # gym.make_vec passes the spec's max_episode_steps (the default max_steps) unless it is given:
+        # only another value is the caller's, and it must agree with a max_steps the caller set
+        if max_episode_steps is not None and max_episode_steps != PickConfig.max_steps:
+            if config.max_steps not in (PickConfig.max_steps, max_episode_steps):
                 raise ValueError(
                     f"max_episode_steps = {max_episode_steps!r} and config field 'max_steps' = {config.max_steps} "
-                    "disagree: give one (gym.make_vec passes the spec's max_episode_steps unless it is given)"
+                    "disagree: give one"
                 )
             config = PickConfig.with_fields(config, {"max_steps": max_episode_steps})
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:

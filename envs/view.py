@@ -40,11 +40,15 @@ def view_arguments(prog: str, description: str) -> argparse.ArgumentParser:
 
 
 def check_view_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """argparse errors (exit 2) for a negative seed, a frame rate below 1 or an --out that cannot be made."""
+    """argparse errors (exit 2) for a negative seed or a frame rate below 1."""
     if args.seed < 0:
         ap.error(f"--seed {args.seed}: expected an integer >= 0")
     if args.fps < 1:
         ap.error(f"--fps {args.fps}: expected an integer >= 1")
+
+
+def make_out(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Create --out (once the rest of the input is known good); an argparse error (exit 2) if it cannot be."""
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -108,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     check_view_arguments(ap, args)
     if imageio_missing(prog):
         return 2
+    make_out(ap, args)
     env = DragonFruitPickEnv(PickConfig(), render_mode="rgb_array")
     options = {"bucket": args.bucket} if args.bucket else None
     info, steps = render_episode(

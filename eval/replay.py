@@ -10,6 +10,7 @@ against the record (eval/trace.py). Ctrl-C stops the server.
 from __future__ import annotations
 
 import argparse
+import socket
 import sys
 import threading
 import time
@@ -81,7 +82,8 @@ class Replay:
     # -- scene ------------------------------------------------------------------------------------
     def _build_scene(self) -> None:
         t, scene = self.trace, self.server.scene
-        moving = np.ptp(t.pos, axis=0).max(axis=1) > 0  # geoms that move during the episode
+        # geoms that move or turn during the episode
+        moving = (np.ptp(t.pos, axis=0).max(axis=1) > 0) | (np.ptp(t.quat, axis=0).max(axis=1) > 0)
         for g, role in enumerate(t.role):
             if role == "hidden" or t.geom_rgba[g, 3] == 0:
                 continue
@@ -175,6 +177,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--episode {args.episode}: expected an index >= 0")
     if not 1 <= args.port <= 65535:
         ap.error(f"--port {args.port}: expected 1..65535")
+    try:  # viser would hang in its own thread on a name that does not resolve or an address not ours
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind((socket.gethostbyname(args.host), 0))
+    except OSError as e:
+        ap.error(f"--host {args.host}: not an address of this machine ({e.strerror or e})")
     try:
         trace = trace_run_episode(args.run_dir, args.episode)
     except (ValueError, FileNotFoundError, PolicyUnavailableError) as e:

@@ -68,7 +68,6 @@ class _Recorder:
         """Record the current step: geom poses, TCP, contact points and the contact flag."""
         env, m, d = self.env, self.env.model, self.scratch
         d.qpos[:] = env.data.qpos
-        d.qpos[:6] = env.q
         d.mocap_pos[:], d.mocap_quat[:] = env.data.mocap_pos, env.data.mocap_quat
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
@@ -153,8 +152,12 @@ def load_results(run_dir: Path | str) -> dict:
         res = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(res, dict) or not {"policy_spec", "mix", "episodes_detail"} <= set(res):
-        raise ValueError(f"{path}: expected the results of python -m eval (policy_spec, mix, episodes_detail)")
+    keys = ("policy", "policy_spec", "mix", "episodes_detail")
+    rows = res.get("episodes_detail") if isinstance(res, dict) else None
+    if not isinstance(rows, list) or not all(k in res for k in keys) or not all("index" in r for r in rows):
+        raise ValueError(f"{path}: expected the results of python -m eval ({', '.join(keys)}, indexed episodes)")
+    if not rows:
+        raise ValueError(f"{path}: the run has no episodes")
     return res
 
 

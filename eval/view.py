@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from envs.view import check_view_arguments, imageio_missing, render_episode, summary_line, view_arguments
+from envs.view import check_view_arguments, imageio_missing, make_out, render_episode, summary_line, view_arguments
 from eval.episodes import EpisodeRunner, env_version
 from policies.registry import PolicyUnavailableError, make_policy
 
@@ -18,7 +18,7 @@ def main(argv: list[str] | None = None) -> int:
     """Render one policy episode under --out; exit status 2 for bad input."""
     prog = "python -m eval.view"
     ap = view_arguments(prog, __doc__.splitlines()[0])
-    ap.add_argument("--policy", required=True, help="a policy name (python -m eval --help lists them) or a .npz file")
+    ap.add_argument("--policy", required=True, help="a policy name (a wrong one lists them) or a .npz file")
     ap.add_argument("--mix", default="default", help="occlusion mix the scene is drawn from (default: default)")
     args = ap.parse_args(argv)
     check_view_arguments(ap, args)
@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, PolicyUnavailableError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
+    make_out(ap, args)
     runner = EpisodeRunner(args.policy, args.mix, env=env, policy=policy)
     options = {"bucket": args.bucket} if args.bucket else None
     info, steps = render_episode(env, lambda: runner.begin(0, args.seed, options), runner.act, args.out, args.fps)

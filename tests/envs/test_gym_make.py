@@ -79,7 +79,29 @@ def test_make_vec_maps_max_episode_steps_and_fields():
         _, _, term, trunc, _ = vec.step(np.zeros((2, 6), np.float32))
     assert np.all(trunc | term)
     vec.close()
-    with pytest.raises(ValueError, match="max_episode_steps = 150 and config field 'max_steps' = 200 disagree"):
-        gym.make_vec(
-            "DragonFruitPick-v0", num_envs=1, vectorization_mode="vector_entry_point", config={"max_steps": 200}
-        )
+    # the spec's max_episode_steps (gym.make_vec passes it when none is given) leaves max_steps alone
+    kw = {"num_envs": 1, "vectorization_mode": "vector_entry_point", "num_threads": 1}
+    assert gym.make_vec("DragonFruitPick-v0", **kw, max_steps=200).envs[0].config.max_steps == 200
+    with pytest.raises(ValueError, match="max_episode_steps = 90 and config field 'max_steps' = 200 disagree"):
+        gym.make_vec("DragonFruitPick-v0", **kw, max_episode_steps=90, config={"max_steps": 200})
+
+
+def _length(env) -> int:
+    env.reset(seed=0)
+    steps, done = 0, False
+    while not done:
+        _, _, term, trunc, _ = env.step(np.zeros(6, np.float32))
+        steps, done = steps + 1, term or trunc
+    return steps
+
+
+def test_a_longer_episode_needs_both_horizons():
+    assert _length(gym.make("DragonFruitPick-v0", mix="clear", max_steps=160)) == 150  # TimeLimit: the spec's
+    assert _length(gym.make("DragonFruitPick-v0", mix="clear", max_steps=160, max_episode_steps=160)) == 160
+
+
+def test_nested_configs_may_be_given_whole():
+    from envs.config import VisionConfig
+
+    env = gym.make("DragonFruitPick-v0", vision=VisionConfig.perfect())
+    assert env.unwrapped.config.vision == VisionConfig.perfect()

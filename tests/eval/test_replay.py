@@ -58,6 +58,7 @@ def test_a_record_the_code_no_longer_reproduces_is_refused(tmp_path):
         ([str(REPORTS / "eval_heavy")], "is a comparison: give one policy's folder"),
         ([str(RUN), "--episode", "500"], "episode 500: the run"),
         ([str(RUN), "--episode", "-1"], "--episode -1: expected an index >= 0"),
+        ([str(RUN), "--host", "nosuch.invalid"], "--host nosuch.invalid: not an address of this machine"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
@@ -94,12 +95,22 @@ def _arm_pixels(image: np.ndarray) -> np.ndarray:
     return np.argwhere(mask)
 
 
+def _shot_with_arm(port: int, path: Path, tries: int = 3) -> np.ndarray:
+    """A screenshot, taken again (up to `tries`) while it shows no arm: chromium's virtual-time budget
+    does not wait for viser's websocket, which on a loaded machine may deliver the scene after it."""
+    for _ in range(tries):
+        image = _screenshot(port, path)
+        if len(_arm_pixels(image)) > 300:
+            break
+    return image
+
+
 def test_chromium_shows_the_arm_and_the_slider_moves_it(trace, tmp_path):
     server = replay.Replay(trace, port=_free_port())
     try:
-        first = _screenshot(server.port, tmp_path / "first.png")
+        first = _shot_with_arm(server.port, tmp_path / "first.png")
         server.show(trace.steps)
-        last = _screenshot(server.port, tmp_path / "last.png")
+        last = _shot_with_arm(server.port, tmp_path / "last.png")
     finally:
         server.stop()
     a, b = _arm_pixels(first), _arm_pixels(last)
@@ -110,3 +121,23 @@ def test_chromium_shows_the_arm_and_the_slider_moves_it(trace, tmp_path):
     hue, sat = hsv[..., 0] * 360, hsv[..., 1]
     assert ((hue > 100) & (hue < 150) & (sat > 0.2)).sum() > 1000  # detected branches, green
     assert ((hue > 230) & (hue < 265) & (sat > 0.15)).sum() > 300  # the branch it missed, violet (0.85 opaque)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("{not json", "not valid JSON"),
+        (
+            '{"policy_spec": "scripted", "mix": "default", "episodes_detail": []}',
+            "expected the results of python -m eval",
+        ),
+        (
+            '{"policy": "s", "policy_spec": "scripted", "mix": "default", "episodes_detail": []}',
+            "the run has no episodes",
+        ),
+    ],
+)
+def test_a_malformed_results_file_is_named_not_a_traceback(tmp_path, content, message):
+    (tmp_path / "results.json").write_text(content)
+    with pytest.raises(ValueError, match=message):
+        trace_run_episode(tmp_path, 0)

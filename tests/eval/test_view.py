@@ -37,6 +37,9 @@ def test_bad_policy_and_options_are_one_line_and_exit_2(tmp_path):
         err = out.stderr.strip()
         assert out.returncode == 2 and needle in err and "Traceback" not in err, err
     assert not (tmp_path / "scene.png").exists()
+    bad = tmp_path / "never"
+    subprocess.run([sys.executable, "-m", "eval.view", "--policy", "nosuch", "--out", str(bad)], capture_output=True)
+    assert not bad.exists()  # the folder is made only for good input
 
 
 def test_envs_view_points_a_policy_to_eval_view(tmp_path):
