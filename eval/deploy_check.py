@@ -1,6 +1,7 @@
 """Deployment check: a policy's success in the simulation and through the deployment stack, scene by scene.
 
     python -m eval.deploy_check --policy SPEC --scenes 50 [--seed 0] [--mix default] [--time-scale 2]
+                                [--firmware python|c]
 
 Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.episodes' seeds). Each scene runs
 
@@ -11,6 +12,9 @@ Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.episodes'
              environment's control grid from the first segment on: the true V-cut pose within the
              tolerances, no contact in the last control period, no hard contact before, within the
              env's max_steps * control_dt. The run ends there (or at the time limit).
+
+`--firmware c` puts the C firmware core (policies/deploy/firmware/core, the code the STM32 runs) in the
+emulator's place of its Python state machine; the pty, the arm and the verdict stay the same.
 
 The emulator runs `--time-scale` times faster than the wall clock (the physics is the same); the host
 keeps step with the controller's clock. Faults can be injected (--corrupt, --drop, --latency), and
@@ -46,7 +50,7 @@ NOISY = {"corrupt": 0.01, "drop": 0.05, "latency": 0.02}
 
 
 def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, corrupt: float = 0.0, drop: float = 0.0,
-                 latency: float = 0.0, policy: Any = None) -> dict[str, Any]:  # fmt: skip
+                 latency: float = 0.0, policy: Any = None, firmware: str = "python") -> dict[str, Any]:  # fmt: skip
     """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts."""
     from envs.config import PickConfig
     from policies.deploy.emulator import Emulator, EmulatorConfig
@@ -67,6 +71,7 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
             latency=latency,
             fault_seed=seed,
             env_version=getattr(policy, "env_version", "v0"),  # the twin's camera is the policy's env's
+            firmware=firmware,
         )
     )
     error = None
@@ -139,6 +144,7 @@ def check(
     latency: float = 0.0,
     progress: bool = True,
     retries: int = 2,
+    firmware: str = "python",
 ) -> dict[str, Any]:
     """Run both sides on `scenes` scenes; the results structure that main() writes."""
     from envs import ENV_IDS
@@ -162,7 +168,8 @@ def check(
         env_rec = runner.run(i, s)
         reruns = 0
         while True:
-            dep = run_deployed(spec, mix, s, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency)
+            dep = run_deployed(spec, mix, s, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency,
+                               firmware=firmware)  # fmt: skip
             # with injected faults, stalls are part of the test; otherwise a disturbed run is rerun
             if not dep["disturbed"] or reruns >= retries or corrupt or drop or latency:
                 break
@@ -197,6 +204,7 @@ def check(
         "seed": seed,
         "mix": mix,
         "time_scale": time_scale,
+        "firmware": firmware,
         "faults": {"corrupt": corrupt, "drop": drop, "latency": latency},
         "env": rate(k_env, n),
         "deployed": rate(k_dep, n),
@@ -242,7 +250,8 @@ def _section(res: dict[str, Any]) -> list[str]:
     lines = [
         f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`), each run in "
         f"{res.get('env_id', 'DragonFruitPick-v0')} and through "
-        f"the STM32 emulator + host adapter over a pty (time scale {res['time_scale']}, faults {res['faults']}).",
+        f"the STM32 emulator + host adapter over a pty (time scale {res['time_scale']}, faults {res['faults']}"
+        f"{', the C firmware core' if res.get('firmware') == 'c' else ''}).",
         "",
         "| | success |",
         "| --- | --- |",
@@ -304,6 +313,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--retries", type=int, default=2, help="reruns of a deployed run disturbed by a host stall (no faults injected)"
     )
+    ap.add_argument(
+        "--firmware",
+        default="python",
+        choices=("python", "c"),
+        help="the emulator's MCU: its Python state machine or the C firmware core (compiled on first use)",
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output prefix (default {DEFAULT_OUT})")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -325,11 +340,13 @@ def main(argv: list[str] | None = None) -> int:
             args.latency,
             progress=not args.no_progress,
             retries=args.retries,
+            firmware=args.firmware,
         )
         if args.noisy:
             res["noisy"] = check(
-                args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress
-            )
+                args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress,
+                firmware=args.firmware,
+            )  # fmt: skip
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2

@@ -50,6 +50,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-line-rate", action="store_true", help="do not pace bytes at the baud rate")
     ap.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
+    ap.add_argument(
+        "--firmware",
+        default="python",
+        choices=("python", "c"),
+        help="the MCU's brain: this package's Python state machine, or the C firmware core "
+        "(policies/deploy/firmware/core, compiled on first use)",
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"run report written on exit (default {DEFAULT_OUT})")
     ap.add_argument(
         "--target-out",
@@ -69,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             scene_seed=args.scene_seed, mix=args.mix, vision=args.vision, env_version=args.env_version,
             time_scale=args.time_scale,
             corrupt=args.corrupt, drop=args.drop, latency=args.latency, line_rate=not args.no_line_rate,
-            baud=args.baud, fault_seed=args.fault_seed,
+            baud=args.baud, fault_seed=args.fault_seed, firmware=args.firmware,
         ).validate()  # fmt: skip
         em = Emulator(cfg)
     except (ValueError, RuntimeError, OSError) as e:

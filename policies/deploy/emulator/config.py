@@ -53,7 +53,14 @@ class EmulatorConfig:
     limit_margin: tuple[float, ...] = (0.02, 0.005, 0.02, 0.02, 0.02, 0.02)  # rad (J2: m)
     over_torque_time: float = 0.1  # s at the torque limit before OVER_TORQUE
     fault_seed: int = 0
-    firmware: int = FIRMWARE
+    #: HANDSHAKE_ACK's firmware build number
+    firmware_build: int = FIRMWARE
+    #: the MCU's brain: "python" (this package's state machine) or "c" (the firmware core,
+    #: policies/deploy/firmware/core, built and loaded by c_core; the emulator keeps the pty and the arm)
+    firmware: str = "python"
+    #: physics step [s], a whole number of 1 ms ticks (None: the model's, 2 ms); 1 ms runs the Python
+    #: MCU on every controller tick, as the firmware does (the differential test of the two)
+    physics_dt: float | None = None
 
     def validate(self) -> "EmulatorConfig":
         """Check every option (ValueError naming the first bad one); returns self, so that it chains."""
@@ -73,6 +80,20 @@ class EmulatorConfig:
                 raise ValueError(f"{name} = {v!r}: expected a probability in [0, 1]")
         if not (math.isfinite(self.latency) and 0.0 <= self.latency <= 10.0):
             raise ValueError(f"latency = {self.latency!r}: expected seconds in [0, 10]")
+        if self.firmware not in ("python", "c"):
+            raise ValueError(f"firmware = {self.firmware!r}: expected 'python' or 'c'")
+        if self.firmware == "c" and not (self.rx_buffer <= 4096 and self.queue_size <= 16):
+            raise ValueError(
+                f"rx_buffer = {self.rx_buffer!r}, queue_size = {self.queue_size!r}: the firmware core holds at most "
+                "4096 bytes (DP_RX_CAP) and 16 queued segments (DP_QUEUE_MAX)"
+            )
+        if not (isinstance(self.firmware_build, int) and 0 <= self.firmware_build <= 0xFFFFFFFF):
+            raise ValueError(f"firmware_build = {self.firmware_build!r}: expected an integer in 0..2**32-1")
+        if self.physics_dt is not None and not (
+            isinstance(self.physics_dt, float) and 1 <= round(self.physics_dt / 1e-3) <= 10
+            and abs(self.physics_dt / 1e-3 - round(self.physics_dt / 1e-3)) < 1e-9
+        ):  # fmt: skip
+            raise ValueError(f"physics_dt = {self.physics_dt!r}: expected None or 1..10 whole ms")
         if self.baud is not None and not (isinstance(self.baud, int) and self.baud > 0):
             raise ValueError(f"baud = {self.baud!r}: expected a positive integer or None")
         for name in ("estop_decel", "over_torque_time", "max_tx_backlog"):

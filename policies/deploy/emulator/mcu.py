@@ -49,7 +49,16 @@ from policies.deploy.emulator.wire import Wire
 # --- the emulator ---------------------------------------------------------------------------------
 class Emulator:
     """The MCU stand-in: a pty, a scene, a LowerController and the protocol. Use start()/stop() or as
-    a context manager; `port` is the path the host opens."""
+    a context manager; `port` is the path the host opens. With firmware "c" the instance is a
+    c_mcu.CoreEmulator: the C firmware core decides the protocol, this class keeps the pty and the arm."""
+
+    def __new__(cls, config: EmulatorConfig | None = None, **overrides: Any) -> Emulator:
+        """An Emulator, or a CoreEmulator for firmware "c"."""
+        if cls is Emulator and overrides.get("firmware", (config or EmulatorConfig()).firmware) == "c":
+            from policies.deploy.emulator.c_mcu import CoreEmulator
+
+            return super().__new__(CoreEmulator)
+        return super().__new__(cls)
 
     def __init__(self, config: EmulatorConfig | None = None, **overrides: Any) -> None:
         cfg = config if config is not None else EmulatorConfig()
@@ -65,6 +74,8 @@ class Emulator:
         self.scene = world.episode.scene
         self.model, self.data, self.handles = world.model, world.data, world.handles
         self.ctrl = world.controller
+        if cfg.physics_dt is not None:
+            self.model.opt.timestep = self.ctrl.dt = cfg.physics_dt
         self.dt = float(self.model.opt.timestep)
         self.tick = float(self.ctrl.tick)
         # The motion law's first call in a process loads its compiled code (~0.3 s): here, before the
@@ -208,8 +219,8 @@ class Emulator:
             self.poll(now)
             # sleep until something is due
             due = min(wire.next_due(), now + 0.01)
-            if self._next_tel is not None:
-                due = min(due, self._wall0 + self._next_tel * self.dt / self.cfg.time_scale)
+            if (wake := self._next_wake()) is not None:
+                due = min(due, self._wall0 + wake * self.dt / self.cfg.time_scale)
             if (deadline := self._watchdog_deadline()) is not None:
                 due = min(due, deadline)
             timeout = max(0.0, due - time.monotonic())
@@ -226,6 +237,10 @@ class Emulator:
                     return
                 if data:
                     wire.received(data, time.monotonic())
+
+    def _next_wake(self) -> int | None:
+        """The physics step the loop must run by (the next telemetry), None: no such deadline."""
+        return self._next_tel
 
     def begin(self, wall0: float) -> None:
         """Start the controller's clock at wall time `wall0` (the thread does; a test driving poll()
@@ -312,6 +327,7 @@ class Emulator:
     def _physics(self, n: int) -> None:
         ctrl = self.ctrl
         stats = ctrl.advance(n * self.dt, on_contact=self._on_contact)
+        self._tick_clock()
         self.steps += n
         self.energy += stats.energy
         np.maximum(self.peak_torque, stats.peak_torque, out=self.peak_torque)
@@ -331,6 +347,21 @@ class Emulator:
             if ctrl.segment is None:
                 self._stop_seg = None
         self._monitor(n)
+
+    def _tick_clock(self) -> None:
+        """The segment's clock in whole ticks, as the firmware counts it (docs/protocol.md: t from the
+        integer tick count). The controller sums its steps in floating point; past about 1 s the sum
+        falls a few ulp short of the duration, and the segment (and STOPPING or MOVING in telemetry,
+        and the start of the next queued one) ran one physics step past its last tick."""
+        ctrl = self.ctrl
+        seg = ctrl.segment
+        if seg is None:
+            return
+        ctrl.t_seg = round(ctrl.t_seg / self.tick) * self.tick
+        if ctrl.t_seg >= seg.duration - 1e-6 * self.tick:
+            ctrl.hold = seg.q1.copy()
+            ctrl.segment = ctrl.queue.popleft() if ctrl.queue else None
+            ctrl.t_seg = 0.0
 
     def _on_contact(self) -> bool:
         """After a physics step with contacts: the arm touching the world, classified as the
@@ -461,7 +492,7 @@ class Emulator:
         self._next_tel = self.steps + self.tel_steps
         self.session = True
         self._wd_last = wall
-        self._send(p.HandshakeAck(ack_seq=seq, n_joints=N_JOINTS, tick=self.tick, firmware=self.cfg.firmware))
+        self._send(p.HandshakeAck(ack_seq=seq, n_joints=N_JOINTS, tick=self.tick, firmware=self.cfg.firmware_build))
 
     def _configure(self, seq: int, msg: p.Config) -> None:
         if not self.session:
