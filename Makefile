@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e ".[train,test,ray,viz,zoo]"
-	@$(MAKE) --no-print-directory gl browser
+	@$(MAKE) --no-print-directory gl browser arm
 	touch $(STAMP)
 
 # Headless rendering: Mesa's EGL (llvmpipe). Installed from Debian's packages when missing.
@@ -35,6 +35,20 @@ browser:
 	      || echo "warning: could not install chromium; the replay's browser test will fail"; \
 	  else echo "warning: chromium missing (apt-get install chromium)"; fi; \
 	fi
+
+# The STM32 firmware (issue 18): Debian's Cortex-M toolchain and QEMU, for `make firmware` and its tests.
+.PHONY: arm firmware
+arm:
+	@if ! command -v arm-none-eabi-gcc >/dev/null || ! command -v qemu-system-arm >/dev/null; then \
+	  if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm >/dev/null) \
+	      || echo "warning: could not install the ARM toolchain and QEMU; the firmware tests will fail"; \
+	  else echo "warning: ARM toolchain or QEMU missing (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)"; fi; \
+	fi
+
+# The firmware core's host library (for the emulator) and the Cortex-M4F image, into build/firmware/ (docs/firmware.md)
+firmware: $(STAMP)
+	$(MAKE) -C policies/deploy/firmware all PY=$(abspath $(BIN)/python)
 
 demo: $(STAMP)
 	$(BIN)/python -m eval.demo

@@ -2,7 +2,7 @@
 
 Run as::
 
-    .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner,decision]
+    .venv/bin/python -m eval.bench [--quick] [--only robot,trapezoid,env,deploy,vecenv,planner,decision,firmware]
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHES = ("robot", "trapezoid", "env", "deploy", "vecenv", "planner", "decision")
+BENCHES = ("robot", "trapezoid", "env", "deploy", "vecenv", "planner", "decision", "firmware")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
             "vecenv": ["--steps", "2048"],
             "planner": ["--scenes", "10"],
             "decision": ["--scenes", "20"],
+            "firmware": ["--repeats", "2"],
         }
         mod.main(quick.get(name, []) if args.quick else [])
     return 0
