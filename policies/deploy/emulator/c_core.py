@@ -31,7 +31,18 @@ ROOT = Path(__file__).resolve().parents[3]
 CORE_DIR = ROOT / "policies" / "deploy" / "firmware" / "core"
 BUILD_DIR = ROOT / "build" / "firmware"
 LIB = BUILD_DIR / "libdpcore.so"
-CFLAGS = ("-std=c99", "-O2", "-fPIC", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow", "-Wdouble-promotion")
+CFLAGS = (
+    "-std=c99",
+    "-O2",
+    "-fPIC",
+    "-ffp-contract=off",
+    "-Wall",
+    "-Wextra",
+    "-Werror",
+    "-pedantic",
+    "-Wshadow",
+    "-Wdouble-promotion",
+)
 N = 6
 MAX_JOINTS = 16
 

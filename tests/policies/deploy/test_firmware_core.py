@@ -390,3 +390,35 @@ def test_over_torque_after_its_time_at_the_limit() -> None:
         core.tick()
     assert core.faults & p.Fault.OVER_TORQUE and core.state == p.McuState.FAULT
     assert core.stats()["faults_seen"]["OVER_TORQUE"] == 1
+
+
+@pytest.mark.parametrize("where", ["q", "qd", "tau"])
+def test_a_non_finite_drive_reading_never_reaches_the_setpoint(where: str) -> None:
+    """A NaN or an infinity from the drives is kept out (it would pass every comparison and clip): the
+    setpoint holds where it was, fault MOTOR latches and stays until the drives read finite again."""
+    core = CCore()
+    session(core, hold=P.Q_PRE_PICK)
+    core.feedback(P.Q_PRE_PICK, np.zeros(6), np.zeros(6))
+    core.tick()
+    before = core.setpoint()[0].copy()
+    for bad in (np.nan, np.inf):
+        reading = {"q": np.array(P.Q_PRE_PICK, float), "qd": np.zeros(6), "tau": np.zeros(6)}
+        reading[where][2] = bad
+        core.feedback(reading["q"], reading["qd"], reading["tau"])
+        core.tick()
+        assert core.faults & p.Fault.MOTOR and core.state == p.McuState.FAULT
+        np.testing.assert_array_equal(core.setpoint()[0], before)
+        core.rx(p.encode(p.Clear(), 9))
+        core.tick()
+        assert replies(core.tx())[-1].msg.reason == p.NackReason.FAULT_ACTIVE
+    core.feedback(P.Q_PRE_PICK, np.zeros(6), np.zeros(6))
+    core.rx(p.encode(p.Clear(), 10))
+    core.tick()
+    assert isinstance(replies(core.tx())[-1].msg, p.Ack) and core.state == p.McuState.IDLE
+
+
+def test_a_bad_first_reading_sets_no_hold() -> None:
+    core = CCore()
+    core.feedback(np.full(6, np.nan), np.zeros(6), np.zeros(6))
+    core.tick()
+    assert np.all(np.isfinite(core.setpoint()[0])) and core.faults & p.Fault.MOTOR

@@ -142,8 +142,19 @@ int dp_core_set_hold(dp_core_t *c, const float q[N])
     return dp_core_set_hold_ff(c, q, zero);
 }
 
+/* x is a number and not an infinity (without math.h: NaN fails x == x, an infinity x - x == 0). */
+static int finite_f(float x) { return x == x && x - x == 0.0f; }
+
 void dp_core_feedback(dp_core_t *c, const float q[N], const float qd[N], const float tau[N])
 {
+    int j, ok = 1;
+    for (j = 0; j < N; j++) {
+        ok = ok && finite_f(q[j]) && finite_f(qd[j]) && finite_f(tau[j]);
+    }
+    c->fb_bad = (uint8_t)!ok;
+    if (!ok) { /* a bad reading never reaches the hold, the setpoint or the monitor's comparisons */
+        return;
+    }
     memcpy(c->fb_q, q, sizeof c->fb_q);
     memcpy(c->fb_qd, qd, sizeof c->fb_qd);
     memcpy(c->fb_tau, tau, sizeof c->fb_tau);
@@ -489,10 +500,10 @@ static void monitor(dp_core_t *c)
 {
     uint16_t bits = 0u;
     int j, at_limit = 0;
-    if (!c->have_feedback) {
+    if (!c->have_feedback && !c->fb_bad) {
         return;
     }
-    for (j = 0; j < N; j++) {
+    for (j = 0; j < N && c->have_feedback; j++) {
         float q = c->fb_q[j], e = q - c->set_q[j];
         if (q < c->mon_lo[j] || q > c->mon_hi[j]) {
             bits |= DP_F_POSITION_LIMIT;
@@ -510,7 +521,7 @@ static void monitor(dp_core_t *c)
     } else {
         c->torque_ticks = 0u;
     }
-    bits |= c->drive_active;
+    bits |= c->drive_active | (c->fb_bad ? DP_F_MOTOR : 0u);
     bits &= (uint16_t)~c->faults;
     if (bits) {
         raise_fault(c, bits);
@@ -624,7 +635,7 @@ static void clear(dp_core_t *c, const dp_msg_t *m)
     for (j = 0; j < N; j++) {
         out = out || c->fb_q[j] < c->mon_lo[j] || c->fb_q[j] > c->mon_hi[j];
     }
-    if (out || c->drive_active) {
+    if (out || c->drive_active || c->fb_bad) {
         nack(c, m->seq, DP_MSG_CLEAR, DP_R_FAULT_ACTIVE);
         return;
     }

@@ -203,6 +203,7 @@ struct dp_core {
     float hb_period;
     uint32_t tel_ticks, tel_next;
     uint8_t tel_on, wd_on, have_feedback, stop_live;
+    uint8_t fb_bad; /* the last feedback had a non-finite value: kept out, fault MOTOR until a finite one */
     uint32_t wd_last, wd_after;                      /* watchdog: last valid frame, ticks to a trip */
     float cfg_v_max[DP_N_JOINTS], cfg_a_max[DP_N_JOINTS], cfg_q_min[DP_N_JOINTS], cfg_q_max[DP_N_JOINTS];
     dp_ff run_a_max[DP_N_JOINTS];                    /* a_max the motion runs under (STOP brakes with it) */
