@@ -26,7 +26,7 @@ from typing import Any
 
 from envs.jsonable import jsonable
 from eval.pool import run_tasks
-from eval.records import EpisodeRecord
+from eval.records import EpisodeRecord, load_results
 from policies.base import seed_episode
 
 #: Planner seed of draw k (1..) of an episode with env seed s: s + k * DRAW_STRIDE.
@@ -163,12 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-    path = args.dir / "results.json"
     try:
-        results: dict[str, Any] = json.loads(path.read_text())
-        for key in ("policy", "policy_spec", "mix", "seed", "episodes", "episodes_detail"):
-            if key not in results:
-                raise ValueError(f"{path} has no {key!r}: expected the results.json of python -m eval")
+        results = load_results(args.dir)
         if args.draws < 0:
             raise ValueError(f"--draws must be >= 0, got {args.draws}")
     except (OSError, ValueError) as e:  # json.JSONDecodeError is a ValueError

@@ -14,12 +14,39 @@ policy stats' `planning_time`; `strip_timing` removes them.
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from envs.jsonable import jsonable
 
 TIMING_KEYS = frozenset({"wall", "wall_s", "planning_time"})
+#: what every results.json of one policy holds (eval.failures and eval.replay read them)
+RESULTS_KEYS = ("policy", "policy_spec", "mix", "seed", "episodes", "episodes_detail")
+
+
+def load_results(run_dir: Path | str) -> dict[str, Any]:
+    """One policy's results.json (`python -m eval --out DIR`); ValueError naming the path and what is
+    wrong: missing (with a hint for a comparison's folder), not JSON, a key or an episode index missing."""
+    run_dir = Path(run_dir)
+    path = run_dir / "results.json"
+    if not path.is_file():
+        hint = ""
+        if (run_dir / "compare.json").is_file():
+            subs = sorted(p.name for p in run_dir.iterdir() if (p / "results.json").is_file())
+            hint = f"; {run_dir} is a comparison: give one policy's folder, one of {subs}"
+        raise ValueError(f"{path} not found: expected the folder of one policy's evaluation{hint}")
+    try:
+        res = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    for key in RESULTS_KEYS:
+        if not isinstance(res, dict) or key not in res:
+            raise ValueError(f"{path} has no {key!r}: expected the results of python -m eval")
+    if not isinstance(res["episodes_detail"], list) or not all("index" in r for r in res["episodes_detail"]):
+        raise ValueError(f"{path}: expected the results of python -m eval (a list of indexed episodes)")
+    return res
 
 
 def strip_timing(obj: Any) -> Any:

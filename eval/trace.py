@@ -9,7 +9,6 @@ the code or the policy file changed since the run, and is an error naming what d
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from envs.task import ArmContacts
 from eval.episodes import EpisodeRunner
-from eval.records import EpisodeRecord
+from eval.records import EpisodeRecord, load_results
 
 #: record fields a re-run must reproduce for the replay to be the run's episode
 CHECKED = ("success", "steps", "contact_steps", "hard_collision", "failure")
@@ -137,33 +136,11 @@ def trace_episode(runner: EpisodeRunner, index: int, seed: int, title: str = "")
     )
 
 
-def load_results(run_dir: Path | str) -> dict:
-    """A run directory's results.json (one policy's `python -m eval --out DIR`); ValueError naming
-    the path when it is missing or not a policy's results."""
-    run_dir = Path(run_dir)
-    path = run_dir / "results.json"
-    if not path.is_file():
-        hint = ""
-        if (run_dir / "compare.json").is_file():
-            subs = sorted(p.name for p in run_dir.iterdir() if (p / "results.json").is_file())
-            hint = f"; {run_dir} is a comparison: give one policy's folder, one of {subs}"
-        raise ValueError(f"{path} not found: expected the folder of one policy's evaluation{hint}")
-    try:
-        res = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
-    keys = ("policy", "policy_spec", "mix", "episodes_detail")
-    rows = res.get("episodes_detail") if isinstance(res, dict) else None
-    if not isinstance(rows, list) or not all(k in res for k in keys) or not all("index" in r for r in rows):
-        raise ValueError(f"{path}: expected the results of python -m eval ({', '.join(keys)}, indexed episodes)")
-    if not rows:
-        raise ValueError(f"{path}: the run has no episodes")
-    return res
-
-
 def trace_run_episode(run_dir: Path | str, episode: int) -> EpisodeTrace:
     """Re-run episode `episode` (its index in the run) of a run directory and check it against the record."""
     res = load_results(run_dir)
+    if not res["episodes_detail"]:
+        raise ValueError(f"{Path(run_dir) / 'results.json'}: the run has no episodes")
     rows = {int(r["index"]): r for r in res["episodes_detail"]}
     if episode not in rows:
         raise ValueError(f"episode {episode}: the run {run_dir} has episodes 0..{len(rows) - 1}")

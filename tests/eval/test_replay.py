@@ -132,7 +132,8 @@ def test_chromium_shows_the_arm_and_the_slider_moves_it(trace, tmp_path):
             "expected the results of python -m eval",
         ),
         (
-            '{"policy": "s", "policy_spec": "scripted", "mix": "default", "episodes_detail": []}',
+            '{"policy": "s", "policy_spec": "scripted", "mix": "default", "seed": 0, "episodes": 0, '
+            '"episodes_detail": []}',
             "the run has no episodes",
         ),
     ],
