@@ -106,12 +106,10 @@ void dp_core_init(dp_core_t *c, dp_crc_fn crc)
     c->hb_period = 0.05f;
     c->tel_ticks = 20u;
     {
-        static const float a_lo[N] = {2.16319362e-09f, -1.49011614e-09f, 2.16319362e-09f,
-                                      2.16319362e-09f, 2.16319362e-09f, 2.16319362e-09f}; /* A_MAX - float32 */
         static const float zero[N] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
         int j;
         for (j = 0; j < N; j++) {
-            c->run_a_max[j] = ff_quick(DP_ARM_A_MAX[j], a_lo[j]);
+            c->run_a_max[j] = ff_quick(DP_ARM_A_MAX[j], DP_ARM_A_MAX_LO[j]);
         }
         (void)dp_core_set_hold_ff(c, DP_Q_PRE_PICK, zero);
         c->hold_set = 0u;

@@ -1,6 +1,8 @@
 /* The arm's constants (envs/robot/params.py, Table 1 of the paper and the fitted limits) and the
- * protocol's tolerances, as the core compares them. Generated from params.py with NumPy: each bound is
- * the float32 that makes a float32 comparison decide as the emulator's float64 comparison does. */
+ * protocol's tolerances, as the core compares them, written from params.py with NumPy: each bound is
+ * the float32 that makes a float32 comparison decide as the emulator's float64 comparison does.
+ * tests/policies/deploy/test_firmware_params.py derives every value again from params.py and the
+ * emulator's tolerances: a change there fails it until this file follows. */
 #ifndef DP_PARAMS_H
 #define DP_PARAMS_H
 
@@ -25,6 +27,9 @@ static const float DP_ARM_V_MAX[DP_N_JOINTS] = {0.52359879f, 0.100000001f, 0.523
                                                 0.52359879f, 0.52359879f, 0.52359879f};
 static const float DP_ARM_A_MAX[DP_N_JOINTS] = {0.279252678f, 0.100000001f, 0.279252678f,
                                                 0.279252678f, 0.279252678f, 0.279252678f};
+/* A_MAX minus its float32 above: the float-float acceleration a stop brakes with before any CONFIG. */
+static const float DP_ARM_A_MAX_LO[DP_N_JOINTS] = {2.16319362e-09f, -1.49011614e-09f, 2.16319362e-09f,
+                                                   2.16319362e-09f, 2.16319362e-09f, 2.16319362e-09f};
 /* CONFIG is refused (BAD_VALUE) past these: v_max, a_max <= (1 + 1e-4) x the drives', q_min >=
  * lower - 1e-6 - 1e-6 |lower|, q_max <= upper + 1e-6 + 1e-6 |upper| (checks.config_refusal). */
 static const float DP_CFG_V_MAX[DP_N_JOINTS] = {0.523651123f, 0.100009993f, 0.523651123f,
