@@ -82,26 +82,25 @@ class _Recorder:
         self._contact_steps = steps
 
 
-def _roles(env, names: list[str]) -> list[str]:
+def _roles(env) -> list[str]:
     """Each geom's role in the picture (EpisodeTrace.role)."""
     m, h = env.model, env.handles
-    seen = env.contacts.seen_branch
+    seen, branch = env.contacts.seen_branch, env.contacts.geom_branch  # the contract's geom -> branch index
     used = len(env.scene.layout.branches)
+    row = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "row")
     role, arm = [], set(h.arm_geoms.tolist())
     for g in range(m.ngeom):
+        b = int(branch[g])
         if g in arm:
             role.append("arm")
         elif g in (h.fruit_geom, h.stem_geom):
             role.append("fruit")
-        elif h.is_branch_geom[g]:
-            b = int(np.argwhere(h.branch_geoms == g)[0, 0])
+        elif b >= 0:
             role.append("hidden" if b >= used else "seen" if seen[b] else "unseen")
         elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
             role.append("ground")
-        elif m.geom_bodyid[g] == mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "row"):
-            role.append("row")
         else:
-            role.append("other")
+            role.append("row" if m.geom_bodyid[g] == row else "other")
     return role
 
 
@@ -122,7 +121,7 @@ def trace_episode(runner: EpisodeRunner, index: int, seed: int, title: str = "")
         geom_type=m.geom_type.copy(),
         geom_size=m.geom_size.copy(),
         geom_rgba=m.geom_rgba.copy(),
-        role=_roles(env, names),
+        role=_roles(env),
         names=names,
         pos=np.array(rec.pos),
         quat=np.array(rec.quat),
