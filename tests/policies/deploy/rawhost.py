@@ -3,9 +3,15 @@
 
 from __future__ import annotations
 
+import json
+import signal
 import struct
+import subprocess
+import sys
 import threading
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import serial
@@ -111,3 +117,28 @@ class RawHost:
         self.beating.set()
         seq = self.send(CONFIG)
         assert isinstance(self.reply(seq), p.Ack)
+
+
+def emulator_cli(out: Path, args: list[str], session: Callable[[RawHost], None]) -> tuple[dict, str, list[str]]:
+    """Run `python -m policies.deploy.emulator ARGS --out OUT`, open one session with a RawHost and run
+    `session(host)`, leave the line quiet past the watchdog (0.4 s, over 3 heartbeat periods), then
+    SIGTERM; (the run report, the rest of stdout, its PORT and TARGET lines)."""
+    cmd = [sys.executable, "-m", "policies.deploy.emulator", *args, "--out", str(out)]
+    root = Path(__file__).resolve().parents[3]
+    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        head = [proc.stdout.readline(), proc.stdout.readline()]  # PORT /dev/pts/N, TARGET path
+        host = RawHost(head[0].split()[1])
+        try:
+            host.open_session()
+            assert wait_for(lambda: len(host.telemetry()) > 3)
+            session(host)
+        finally:
+            host.close()
+        time.sleep(0.4)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return json.loads(out.read_text()), proc.stdout.read(), head

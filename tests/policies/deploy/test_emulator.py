@@ -7,7 +7,6 @@ The emulator runs in-process (a thread) at a time scale above 1 with the real ph
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ from policies.deploy import protocol as p
 from policies.deploy.emulator import limit_violation
 from policies.deploy.link import Link
 
-from rawhost import AWAY, CONFIG, RawHost, raw_frame, segment_payload
+from rawhost import AWAY, CONFIG, RawHost, emulator_cli, raw_frame, segment_payload
 from waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -323,35 +322,14 @@ def test_line_rate_follows_the_port_baud(emulator) -> None:
 # --- CLI ----------------------------------------------------------------------------------------------
 def test_cli_serves_until_sigterm_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "run.json"
-    proc = subprocess.Popen(
-        [PY, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--time-scale", "2",
-         "--out", str(out)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        line = proc.stdout.readline()
-        assert line.startswith("PORT /dev/"), line
-        port = line.split()[1]
-        target = Path(proc.stdout.readline().split()[1])
-        twin = json.loads(target.read_text())
-        assert set(twin["target"]) == {"point", "approach", "roll_ref", "q"} and "branches" in twin["layout"]
-        host = RawHost(port)
-        try:
-            host.open_session()
-            assert wait_for(lambda: len(host.telemetry()) > 3)
-        finally:
-            host.close()
-        time.sleep(0.4)  # > 3 heartbeat periods: the watchdog trips
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    rep = json.loads(out.read_text())
+    args = ["--scene-seed", "2", "--mix", "clear", "--time-scale", "2"]
+    rep, last, (port_line, target_line) = emulator_cli(out, args, lambda host: None)
+    assert port_line.startswith("PORT /dev/"), port_line
+    twin = json.loads(Path(target_line.split()[1]).read_text())
+    assert set(twin["target"]) == {"point", "approach", "roll_ref", "q"} and "branches" in twin["layout"]
     assert rep["scene_seed"] == 2 and rep["sessions"] == 1
     assert rep["faults"]["seen"].get("WATCHDOG") == 1  # the host left without a word
     assert rep["target"]["reached"] is False and rep["segments"]["applied"] == 0
-    last = proc.stdout.read()
     # a host that leaves the arm at rest is the normal end of a run, not a fault of it
     assert "emulator:" in last and "faults seen none; the host went quiet with the arm at rest" in last, last
 
@@ -359,33 +337,16 @@ def test_cli_serves_until_sigterm_and_reports(tmp_path: Path) -> None:
 def test_cli_first_segment_trips_no_watchdog(tmp_path: Path) -> None:
     """A fresh emulator process loaded the motion law's compiled code on the first SEGMENT (0.3 s):
     the loop stalled past the watchdog, and every normal run ended with faults seen {'WATCHDOG': 2}."""
-    out = tmp_path / "run.json"
-    proc = subprocess.Popen(
-        [PY, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--out", str(out)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        port = proc.stdout.readline().split()[1]
-        proc.stdout.readline()  # TARGET
-        host = RawHost(port)
-        try:
-            host.open_session()
-            assert wait_for(lambda: len(host.telemetry()) > 3)
-            host.send(p.SegmentCmd.to(np.asarray(host.latest().q, float) + 0.02 * AWAY))
-            assert wait_for(lambda: host.latest().last_applied_seq > 0, timeout=5)
-            assert wait_for(lambda: host.latest().state != p.McuState.MOVING, timeout=10)
-        finally:
-            host.close()
-        time.sleep(0.4)  # the host leaves with the arm at rest: the normal end of a run
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    rep = json.loads(out.read_text())
+
+    def one_segment(host: RawHost) -> None:
+        host.send(p.SegmentCmd.to(np.asarray(host.latest().q, float) + 0.02 * AWAY))
+        assert wait_for(lambda: host.latest().last_applied_seq > 0, timeout=5)
+        assert wait_for(lambda: host.latest().state != p.McuState.MOVING, timeout=10)
+
+    rep, last, _ = emulator_cli(tmp_path / "run.json", ["--scene-seed", "2", "--mix", "clear"], one_segment)
     assert rep["segments"]["applied"] == 1 and rep["faults"]["seen"] == {"WATCHDOG": 1}, rep["events"]
     assert rep["events"]["watchdog_at_rest"] == 1, rep["events"]  # the one at the end, none on the move
-    assert "faults seen none" in proc.stdout.read()
+    assert "faults seen none" in last
 
 
 def test_cli_rejects_bad_options() -> None:

@@ -4,10 +4,6 @@
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import sys
-import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -20,7 +16,7 @@ import test_safety as ts
 from policies.deploy import protocol as p
 from policies.deploy.emulator import Emulator
 
-from rawhost import AWAY, RawHost
+from rawhost import AWAY, RawHost, emulator_cli
 from waiting import wait_for
 
 #: pty tests that see the MCU only through its frames, telemetry, applied-segment log and report
@@ -73,31 +69,14 @@ def test_deploy_check_with_the_c_core(tmp_path: Path) -> None:
 def test_cli_with_the_c_core(tmp_path: Path) -> None:
     """python -m policies.deploy.emulator --firmware c: a session, telemetry, the watchdog when the host
     leaves, and the run report from the core's counters."""
-    out = tmp_path / "run.json"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "policies.deploy.emulator", "--scene-seed", "2", "--mix", "clear", "--time-scale", "2",
-         "--firmware", "c", "--out", str(out)],
-        cwd=te.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        port = proc.stdout.readline().split()[1]
-        proc.stdout.readline()  # TARGET
-        host = RawHost(port)
-        try:
-            host.open_session()
-            assert wait_for(lambda: len(host.telemetry()) > 3)
-            seq = host.send(p.SegmentCmd.to(np.asarray(host.latest().q, float) + 0.02 * AWAY))
-            assert wait_for(lambda: host.latest().last_applied_seq == seq, timeout=5)
-            assert wait_for(lambda: host.latest().state == p.McuState.IDLE, timeout=10)
-        finally:
-            host.close()
-        time.sleep(0.4)  # > 3 heartbeat periods: the watchdog trips
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    rep = json.loads(out.read_text())
+
+    def one_segment(host: RawHost) -> None:
+        seq = host.send(p.SegmentCmd.to(np.asarray(host.latest().q, float) + 0.02 * AWAY))
+        assert wait_for(lambda: host.latest().last_applied_seq == seq, timeout=5)
+        assert wait_for(lambda: host.latest().state == p.McuState.IDLE, timeout=10)
+
+    args = ["--scene-seed", "2", "--mix", "clear", "--time-scale", "2", "--firmware", "c"]
+    rep, _, _ = emulator_cli(tmp_path / "run.json", args, one_segment)
     assert rep["config"]["firmware"] == "c" and rep["sessions"] == 1 and rep["segments"]["applied"] == 1
     assert rep["faults"]["seen"] == {"WATCHDOG": 1} and rep["events"]["watchdog_at_rest"] == 1
     assert rep["frames"]["frames"] >= 4 and rep["telemetry_sent"] > 3 and rep["frames"]["crc_error"] == 0
