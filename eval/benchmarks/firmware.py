@@ -1,4 +1,4 @@
-"""Firmware benchmark: the Cortex-M4F image's flash and RAM use against the STM32F407ZGT6 (1 MB / 192 KB),
+"""Firmware benchmark: the Cortex-M4F image's flash and RAM use against the STM32F407ZGT6 (1 MB, 128 KB SRAM),
 and the worst-case time of one 1 kHz tick against its 1 ms budget, measured on the host build and stated
 for the target.
 
@@ -44,7 +44,9 @@ from pathlib import Path
 from typing import Any
 
 FLASH_BYTES = 1024 * 1024
-RAM_BYTES = 192 * 1024
+#: the 128 KB SRAM block the linker script puts .data, .bss and the stack in (the chip's 192 KB counts
+#: the 64 KB CCM too, which the image leaves free)
+RAM_BYTES = 128 * 1024
 HCLK_HZ = 168e6
 TICK_S = 1e-3
 TICKS = 10_000  # the stream's length: what bench/tick_bench_target.c runs (BENCH_TICKS)
@@ -233,7 +235,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     res: dict[str, Any] = {"size": s, "host": {}}
     print(
         f"flash {s['flash_bytes']:,} B of {FLASH_BYTES // 1024} KB ({s['flash_fraction']:.2%}), "
-        f"RAM {s['ram_bytes']:,} B of {RAM_BYTES // 1024} KB ({s['ram_fraction']:.2%}): "
+        f"RAM {s['ram_bytes']:,} B of the {RAM_BYTES // 1024} KB SRAM ({s['ram_fraction']:.2%}): "
         f"{s['ram_static_bytes']:,} B data+bss, {s['stack_bytes']:,} B stack",
         flush=True,
     )
