@@ -21,6 +21,23 @@ INFO_FLAGS = (
 )
 
 
+def _clearance_mask() -> np.ndarray:
+    from envs.observation import CLEARANCE_GEOMS, OBS_DIM, obs_slice
+
+    mask = np.zeros(OBS_DIM, bool)
+    for g in CLEARANCE_GEOMS:
+        mask[obs_slice(f"clearance_{g}")] = True
+    return mask
+
+
+#: The clearances come from MuJoCo's convex distance solver, exact only to its tolerance
+#: (opt.ccd_tolerance, 1e-6 m per call): its last digits differ between CPUs (an AMD EPYC moved one
+#: distance of the scripted clear episode by 1.4e-6 m, 4.7e-6 in the observation's scaling). Their
+#: distances and unit directions are held to 1e-4: a direction to a point known to 2e-6 m, 2 cm away.
+CLEARANCE = _clearance_mask()
+CLEARANCE_ATOL = 1e-4
+
+
 def _episode(env, seed, act, steps, on_reset=None):
     obs, info = env.reset(seed=seed)
     if on_reset is not None:
@@ -68,7 +85,11 @@ def test_v0_replays_the_recorded_values():
         g = got[name]
         assert len(g["reward"]) == len(rec["reward"]), name
         np.testing.assert_allclose(g["reward"], rec["reward"], rtol=1e-7, atol=1e-9, err_msg=name)
-        np.testing.assert_allclose(np.array(g["obs"]), np.array(rec["obs"]), rtol=1e-6, atol=1e-7, err_msg=name)
+        got_obs, rec_obs = np.array(g["obs"]), np.array(rec["obs"])
+        np.testing.assert_allclose(got_obs[:, ~CLEARANCE], rec_obs[:, ~CLEARANCE], rtol=1e-6, atol=1e-7, err_msg=name)
+        np.testing.assert_allclose(
+            got_obs[:, CLEARANCE], rec_obs[:, CLEARANCE], rtol=0, atol=CLEARANCE_ATOL, err_msg=f"{name} clearances"
+        )
         for a, b in zip(g["info"], rec["info"]):
             n = len(INFO_FLOATS)
             np.testing.assert_allclose(a[:n], b[:n], rtol=1e-7, atol=1e-9, err_msg=name)
