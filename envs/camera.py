@@ -1,9 +1,15 @@
 """The depth camera's model: which branches it detects (ray casts from the camera), and its report
 of the cut pose: a per-episode bias, per-step jitter, dropouts that grow with the occlusion of the
 view (the last report is held), and a guessed stem direction when the stem is hidden.
-docs/env.md (Camera) has the numbers; envs.config.VisionConfig holds them."""
+docs/env.md (Camera) has the numbers; envs.config.VisionConfig holds them.
+
+With PickConfig.detection="live" the camera also captures a Frame every control step (capture()):
+the branches it sees from its mount in the current geometry, the arm occluding as well as the
+branches, and how much of the fruit the two hide (which drives that step's dropout)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -12,7 +18,7 @@ from envs.config import VisionConfig
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot.model import joint_ids
-from envs.scene.orchard import GROUP_BRANCH, Layout, SceneHandles
+from envs.scene.orchard import GROUP_ARM, GROUP_BRANCH, Fruit, Layout, SceneHandles
 from envs.scene.sampler import BASE
 from envs.target import Target
 
@@ -24,6 +30,26 @@ MAX_AGE = 10
 #: value of the TCP Jacobian below which every report is solved exactly instead.
 _IK_DAMPING = 1e-6
 _NEAR_SINGULAR = 0.05
+#: Geom groups that block the camera's rays: at reset the branches only (v0's detection), live
+#: the arm as well
+_BRANCH_GROUPS = np.zeros(6, dtype=np.uint8)
+_BRANCH_GROUPS[GROUP_BRANCH] = 1
+_LIVE_GROUPS = _BRANCH_GROUPS.copy()
+_LIVE_GROUPS[GROUP_ARM] = 1
+_RAY_T = np.array(RAY_POINTS)[:, None]
+#: view_fraction's rim angles, their cos and sin computed as it does (scalar by scalar)
+_RIM_COS = np.array([[np.cos(t)] for t in np.linspace(0, 2 * np.pi, 6, endpoint=False)])
+_RIM_SIN = np.array([[np.sin(t)] for t in np.linspace(0, 2 * np.pi, 6, endpoint=False)])
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One live camera frame (Camera.capture): the layout it was captured from (the geometry at the
+    time), which of its branches the camera saw, and the fraction of its fruit view blocked."""
+
+    layout: Layout
+    seen: np.ndarray  # bool, one per branch of `layout`
+    view: float  # fraction of the fruit's view rays that the arm or a branch blocks (view_fraction's rays)
 
 
 class Camera:
@@ -47,6 +73,12 @@ class Camera:
         self._ik = ExactIK(model) if exact_ik else None
         self._q0, self._err0 = np.zeros(6), np.zeros(6)  # the joints of the pose with error _err0
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "depth_camera")
+        self._geom_branch = np.full(model.ngeom, -1)  # pool branch of each wing geom, -1 elsewhere
+        for b, geoms in enumerate(handles.branch_geoms):
+            self._geom_branch[geoms] = b
+        #: the last rays cast: (layout or fruit, camera position, rays), reused while both are the same
+        self._branch_rays: tuple = (None, None, [])
+        self._view_rays: tuple = (None, None, np.zeros((0, 3)))
         self.report: Target | None = None  # the latest report (held through dropouts)
         self.valid = 0.0  # 1.0 if this step's frame had a detection
         self.age = 0  # control steps since the last detection
@@ -60,20 +92,55 @@ class Camera:
 
     def detect(self, layout: Layout) -> np.ndarray:
         """Wing geoms of the branches the camera sees (a ray to the branch centre or either end hits it)."""
+        seen = self.sees(layout, arm=False)
+        return np.array(self.handles.branch_geoms[: len(seen)][seen].ravel(), dtype=int)
+
+    def sees(self, layout: Layout, arm: bool = True) -> np.ndarray:
+        """Per branch of `layout`: the camera sees it (a ray to one of its RAY_POINTS hits that branch
+        first); `arm`: the arm's geoms block the rays too (the live camera), else only branches do."""
+        m, d = self.model, self.data
+        cam, rays = self._rays(layout)
+        seen = np.zeros(len(layout.branches), bool)
+        geomid = np.zeros(1, dtype=np.int32)
+        group = _LIVE_GROUPS if arm else _BRANCH_GROUPS
+        for b, vecs in enumerate(rays):
+            for vec in vecs:
+                if mujoco.mj_ray(m, d, cam, vec, group, 1, -1, geomid) >= 0 and self._geom_branch[geomid[0]] == b:
+                    seen[b] = True
+                    break
+        return seen
+
+    def view_occlusion(self, fruit: Fruit, arm: bool = True) -> float:
+        """envs.scene.occlusion.view_fraction of `fruit` from the camera (the same 9 rays): the fraction
+        that a branch or, with `arm`, an arm geom blocks."""
         m, d = self.model, self.data
         cam = d.cam_xpos[self.cam_id].copy()
-        out = []
+        if self._view_rays[0] is not fruit or not np.array_equal(self._view_rays[1], cam):
+            self._view_rays = (fruit, cam, _view_targets(cam, fruit) - cam)
+        group = _LIVE_GROUPS if arm else _BRANCH_GROUPS
         geomid = np.zeros(1, dtype=np.int32)
-        group = np.zeros(6, dtype=np.uint8)
-        group[GROUP_BRANCH] = 1
-        for b, br in enumerate(layout.branches):
-            wings = set(self.handles.branch_geoms[b])
-            for t in RAY_POINTS:
-                p = br.start + br.direction * br.length * t
-                if mujoco.mj_ray(m, d, cam, p - cam, group, 1, -1, geomid) >= 0 and int(geomid[0]) in wings:
-                    out.extend(self.handles.branch_geoms[b])
-                    break
-        return np.array(out, dtype=int)
+        blocked = 0
+        rays = self._view_rays[2]
+        for vec in rays:
+            dist = mujoco.mj_ray(m, d, cam, vec, group, 1, -1, geomid)
+            blocked += 0 <= dist <= 1.0
+        return blocked / len(rays)
+
+    def _rays(self, layout: Layout) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The camera position and, per branch of `layout`, the rays (3, 3) to its RAY_POINTS; kept
+        while the layout object is the same (a rigid scene's, every step)."""
+        cam = self.data.cam_xpos[self.cam_id].copy()
+        if self._branch_rays[0] is not layout or not np.array_equal(self._branch_rays[1], cam):
+            rays = [br.start + (br.direction * br.length) * _RAY_T - cam for br in layout.branches]
+            self._branch_rays = (layout, cam, rays)
+        return cam, self._branch_rays[2]
+
+    def capture(self, layout: Layout, all_seen: bool = False) -> Frame:
+        """The live camera's frame of `layout`, the geometry as it is now (kinematics must be current:
+        SceneHandles.current_layout gives it): the branches seen with the arm occluding (every one with
+        `all_seen`, the oracle camera) and the fruit view's occlusion by the arm and the branches."""
+        seen = np.ones(len(layout.branches), bool) if all_seen else self.sees(layout)
+        return Frame(layout, seen, self.view_occlusion(layout.fruit))
 
     def reset(self, rng: np.random.Generator, truth: Target) -> None:
         """New episode: draw the bias (and whether the stem is hidden), then the first report."""
@@ -85,24 +152,36 @@ class Camera:
         self.stem_hidden = bool(rng.random() < v.stem_hidden)
         if self.stem_hidden:  # the camera guesses the stem direction
             self._bias[5] += rng.uniform(-np.pi / 4, np.pi / 4)
-        self._frame = K.tool_rotation(truth.approach, 0.0)
         self._q0, self._err0 = truth.q, np.zeros(6)
-        self._refine = False
-        if self._ik is None:
-            self._jac_pinv = np.linalg.pinv(K.tcp_jacobian(truth.q, limits=False))
-        else:
-            point, approach, roll_ref, _ = self._pose(self._bias)
-            q, exact = self._ik.solve(truth.q, point, approach, roll_ref)
-            self._q0, self._err0 = q, self._bias.copy()
-            self.ik_fallbacks += not exact
-            J = K.tcp_jacobian(q, limits=False)
-            # damped least squares: a bounded step where J is nearly singular; there (or without an
-            # exact IK) each report is solved exactly too, as first order is not good enough
-            self._jac_pinv = J.T @ np.linalg.inv(J @ J.T + _IK_DAMPING * np.eye(6))
-            self._refine = not exact or np.linalg.svd(J, compute_uv=False).min() < _NEAR_SINGULAR
+        self.ik_fallbacks += not self._aim(truth, truth.q)
         self.report = self._measure(rng)
         self.valid = 1.0
         self.age = 0
+
+    def follow(self, truth: Target) -> None:
+        """The fruit moved (a swaying cladode carries it): later reports are of `truth`, with the
+        episode's bias and the same jitter; the biased pose's exact IK from the last one's joints."""
+        self._aim(truth, self._q0)
+
+    def _aim(self, truth: Target, q_from: np.ndarray) -> bool:
+        """Report `truth` from now on: its frame, and the joints of its biased pose (v1: exact IK from
+        q_from) with the Jacobian inverse the jitter is mapped by. False: no exact IK (v1)."""
+        self._truth = truth
+        self._frame = K.tool_rotation(truth.approach, 0.0)
+        self._refine = False
+        if self._ik is None:
+            self._q0 = truth.q
+            self._jac_pinv = np.linalg.pinv(K.tcp_jacobian(truth.q, limits=False))
+            return True
+        point, approach, roll_ref, _ = self._pose(self._bias)
+        q, exact = self._ik.solve(q_from, point, approach, roll_ref)
+        self._q0, self._err0 = q, self._bias.copy()
+        J = K.tcp_jacobian(q, limits=False)
+        # damped least squares: a bounded step where J is nearly singular; there (or without an
+        # exact IK) each report is solved exactly too, as first order is not good enough
+        self._jac_pinv = J.T @ np.linalg.inv(J @ J.T + _IK_DAMPING * np.eye(6))
+        self._refine = not exact or np.linalg.svd(J, compute_uv=False).min() < _NEAR_SINGULAR
+        return exact
 
     def step(self, rng: np.random.Generator, view_occlusion: float) -> None:
         """One control period: a new report, or a dropout (likelier the more the view is occluded)."""
@@ -204,6 +283,25 @@ class ExactIK:
             q = q + np.linalg.solve(J.T @ J + self.DAMPING * np.eye(P.N_JOINTS), J.T @ e)
             p, R = self._pose(q)
         return np.minimum(np.maximum(best, P.JOINT_LOWER), P.JOINT_UPPER), False
+
+
+def _view_targets(camera: np.ndarray, fruit: Fruit) -> np.ndarray:
+    """The points (9, 3) of envs.scene.occlusion.view_fraction's rays, bit for bit: fruit centre, 6 rim
+    points, tip, cut point."""
+    centre = fruit.cut_point + fruit.axis * (fruit.length / 2 - fruit.embed)
+    view = centre - camera
+    view /= np.linalg.norm(view)
+    u = K.cross3(view, fruit.axis)
+    if np.linalg.norm(u) < 1e-6:
+        u = K.cross3(view, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u)
+    v = K.cross3(view, u)
+    out = np.empty((9, 3))
+    out[0] = centre
+    out[1:7] = centre + (0.8 * fruit.radius) * (_RIM_COS * u + _RIM_SIN * v)
+    out[7] = fruit.cut_point + fruit.axis * (fruit.length - fruit.embed) * 0.9
+    out[8] = fruit.cut_point
+    return out
 
 
 def rodrigues(w: np.ndarray) -> np.ndarray:

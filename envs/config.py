@@ -110,6 +110,33 @@ class RewardConfig:
         check_number("reward.success", self.success, 0, 1e4)
 
 
+#: The living orchard's choice fields (issue 16) and their values; the first of each is v0's.
+LIVING_CHOICES = {
+    "branches": ("rigid", "compliant"),
+    "wind": ("calm", "breeze", "windy"),
+    "detection": ("reset", "live"),
+    "contact": ("strict", "gentle"),
+}
+
+
+#: Named sets of fields: `gym.make(id, preset="living")` (fields given beside it win). "living": the
+#: living orchard of issue 16, everything on, at the living mix (docs/living.md).
+PRESETS: dict[str, dict[str, Any]] = {
+    "living": {"branches": "compliant", "wind": "windy", "detection": "live", "contact": "gentle", "mix": "living"},
+}
+
+
+def expand_preset(raw: dict[str, Any]) -> dict[str, Any]:
+    """`raw` with a "preset" key replaced by its fields (the other keys of raw on top)."""
+    if "preset" not in raw:
+        return raw
+    raw = dict(raw)
+    name = raw.pop("preset")
+    if name not in PRESETS:
+        raise ValueError(f"config field 'preset' = {name!r}, expected one of {sorted(PRESETS)}")
+    return {**PRESETS[name], **raw}
+
+
 @dataclass
 class PickConfig:
     """Options of DragonFruitPick-v0. Angles in rad, lengths in m, times in s."""
@@ -127,6 +154,18 @@ class PickConfig:
     axis_tolerance: float = 15 * DEG  # rad: tool axis to fruit axis
     roll_tolerance: float = 20 * DEG  # rad: claws to stem, modulo the claws' 90 deg symmetry
     hard_contact_force: float = 40.0  # N: a contact pushing harder than this damages the branch
+    #: "rigid" (v0's still life) or "compliant": each cladode sways on spring hinges (the living
+    #: orchard, envs.scene.compliance; DragonFruitPick-v1 only)
+    branches: str = "rigid"
+    #: gust preset on compliant cladodes: "calm", "breeze" or "windy" (envs.scene.compliance.WIND_PRESETS)
+    wind: str = "calm"
+    #: "reset": the camera detects the branches once, at reset; "live": every control step from the
+    #: current geometry (the arm and the branches occlude), one frame late
+    detection: str = "reset"
+    #: "strict": any contact blocks success and is penalized, one over hard_contact_force ends the
+    #: episode; "gentle": a cladode may be pushed below bruise_force, harder or touching the fruit fails
+    contact: str = "strict"
+    bruise_force: float = 15.0  # N: the gentle rule's limit of a push on a cladode (docs/living.md)
     vision: VisionConfig = field(default_factory=VisionConfig)  # the camera model (VisionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)  # reward weights (RewardConfig)
 
@@ -162,9 +201,32 @@ class PickConfig:
         check_number("axis_tolerance", self.axis_tolerance, 0, np.pi / 2, lo_open=True)
         check_number("roll_tolerance", self.roll_tolerance, 0, np.pi / 4, lo_open=True)
         check_number("hard_contact_force", self.hard_contact_force, 0, 1e5, lo_open=True)
+        for name, allowed in LIVING_CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"config field {name!r} = {getattr(self, name)!r}, expected one of {list(allowed)}")
+        if self.mix_weights.get("enclosed", 0) > 0 and not (self.branches == "compliant" and self.contact == "gentle"):
+            raise ValueError(
+                f"config field 'mix' = {self.mix!r} has enclosed scenes, which need branches='compliant' and "
+                f"contact='gentle' (got {self.branches!r}, {self.contact!r}): preset='living' sets them all"
+            )
+        if self.wind != "calm" and self.branches != "compliant":
+            raise ValueError(
+                f"config field 'wind' = {self.wind!r} needs branches='compliant' (rigid branches cannot sway)"
+            )
+        check_number("bruise_force", self.bruise_force, 0, 1e5, lo_open=True)
+        if self.contact == "gentle" and self.bruise_force > self.hard_contact_force:
+            raise ValueError(
+                f"config field 'bruise_force' = {self.bruise_force!r} is above hard_contact_force = "
+                f"{self.hard_contact_force!r}: the gentle rule cannot allow a harder push than the strict one"
+            )
         self.vision.validate()
         self.reward.validate()
         return self
+
+    @property
+    def living(self) -> bool:
+        """Any living-orchard option away from v0's still life (DragonFruitPick-v1 only)."""
+        return any(getattr(self, name) != allowed[0] for name, allowed in LIVING_CHOICES.items())
 
     @property
     def mix_weights(self) -> dict[str, float]:
@@ -173,7 +235,9 @@ class PickConfig:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "PickConfig":
-        """Build and validate from a plain dict (unknown keys are errors)."""
+        """Build and validate from a plain dict (unknown keys are errors; "preset" expands to PRESETS')."""
+        if isinstance(raw, dict):
+            raw = expand_preset(raw)
         return dataclass_from_dict(cls, raw, {"vision": VisionConfig, "reward": RewardConfig}, "config").validate()
 
     @classmethod
@@ -186,8 +250,8 @@ class PickConfig:
             raise ValueError(f"config must be a PickConfig or a dict, got {type(config).__name__}")
         if not fields and isinstance(config, cls):
             return config.validate()
-        raw = dataclasses.asdict(config) if isinstance(config, cls) else dict(config or {})
-        for key, value in fields.items():
+        raw = dataclasses.asdict(config) if isinstance(config, cls) else expand_preset(dict(config or {}))
+        for key, value in expand_preset(dict(fields)).items():
             if isinstance(value, (VisionConfig, RewardConfig)):
                 value = dataclasses.asdict(value)
             nested = key in ("vision", "reward") and isinstance(raw.get(key), dict) and isinstance(value, dict)

@@ -19,7 +19,9 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from envs.camera import Frame
 from envs.config import PickConfig
+from envs.detections import SeenBranches
 from envs.observation import Observer, PoseErrors, Target, pose_errors
 from envs.robot import kinematics as K
 from envs.scene.orchard import Layout
@@ -33,8 +35,17 @@ JOINT_WEIGHT = np.array([1.0, 2.0, 1.0, 1.0, 1.0, 0.3])
 #: field of RewardConfig, when it is paid).
 REWARD_TERMS = (
     ("progress", "progress", "every step: the weight times the change of the progress potential (potential_* weights)"),
-    ("collision", "collision", "each step with any arm contact"),
-    ("hard_collision", "hard_collision", "the step with a hard contact (it ends the episode)"),
+    (
+        "collision",
+        "collision",
+        "each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free)",
+    ),
+    (
+        "hard_collision",
+        "hard_collision",
+        "the step with a hard contact (it ends the episode; contact='gentle': also a cladode pushed harder "
+        "than bruise_force, or the fruit touched)",
+    ),
     ("energy", "energy", "every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt"),
     ("success", "success", "the step that reaches the cut pose"),
     ("time", "time", "every step"),
@@ -46,9 +57,14 @@ INFO_KEYS = (
     ("occlusion", "float", "occlusion level of the scene in [0, 1]"),
     ("occlusion_view", "float", "its part from the camera's view of the fruit"),
     ("occlusion_path", "float", "its part from branches on the approach corridor"),
-    ("occlusion_bucket", "str", "none, partial or heavy"),
-    ("collision", "bool", "any arm contact during this step"),
-    ("hard_collision", "bool", "a contact harder than hard_contact_force during this step"),
+    ("occlusion_bucket", "str", "none, partial or heavy; enclosed for an enclosed scene (Scene.bucket)"),
+    ("collision", "bool", "any arm contact during this step (contact='gentle': allowed cladode pushes too)"),
+    (
+        "hard_collision",
+        "bool",
+        "a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also "
+        "a cladode pushed harder than bruise_force, or the fruit touched)",
+    ),
     ("position_error", "float", "m, TCP to the true cut point"),
     ("axis_error", "float", "rad, tool axis to the fruit axis"),
     ("roll_error", "float", "rad, claw roll to the stem, modulo 90 deg"),
@@ -56,6 +72,13 @@ INFO_KEYS = (
     ("peak_torque", "ndarray (6,)", "N m, largest abs torque per joint since reset"),
     ("contact_steps", "int", "steps with any arm contact since reset"),
     ("contact_unseen", "bool", "the arm touched a branch the camera did not detect, since reset"),
+    ("branch_force_peak", "float", "N, largest normal force of an arm-cladode contact since reset (0 without one)"),
+    (
+        "fruit_contact",
+        "bool",
+        "the arm touched the fruit body since reset (branches='compliant' only; link 6, which takes the fruit in, "
+        "cannot; contact='gentle': it ends the episode)",
+    ),
     ("camera_valid", "bool", "this step's camera frame had a detection"),
     ("stem_hidden", "bool", "the stem is hidden this episode (the camera guesses its direction)"),
     ("reward_terms", "dict", "this step's reward terms (REWARD_TERMS); empty after reset"),
@@ -128,8 +151,8 @@ class DragonFruitPickEnv(gym.Env):
     | Term | Weight (default) | Paid |
     |---|---|---|
     | `progress` | `reward.progress` = 5 | every step: the weight times the change of the progress potential (potential_* weights) |
-    | `collision` | `reward.collision` = -0.5 | each step with any arm contact |
-    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode) |
+    | `collision` | `reward.collision` = -0.5 | each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free) |
+    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
     | `energy` | `reward.energy` = -0.01 | every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt |
     | `success` | `reward.success` = 10 | the step that reaches the cut pose |
     | `time` | `reward.time` = -0.01 | every step |
@@ -145,6 +168,8 @@ class DragonFruitPickEnv(gym.Env):
     Success (envs.task.is_success, checked after each control period): the TCP within `position_tolerance`,
     `axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a
     hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).
+    With `contact='gentle'` (v1's living orchard), pushes on a cladode of at most `bruise_force` do not block
+    success and are free; a harder push, or any contact with the fruit body, ends the episode as a hard collision.
 
     ### Truncation
 
@@ -160,9 +185,9 @@ class DragonFruitPickEnv(gym.Env):
     | `occlusion` | float | occlusion level of the scene in [0, 1] |
     | `occlusion_view` | float | its part from the camera's view of the fruit |
     | `occlusion_path` | float | its part from branches on the approach corridor |
-    | `occlusion_bucket` | str | none, partial or heavy |
-    | `collision` | bool | any arm contact during this step |
-    | `hard_collision` | bool | a contact harder than hard_contact_force during this step |
+    | `occlusion_bucket` | str | none, partial or heavy; enclosed for an enclosed scene (Scene.bucket) |
+    | `collision` | bool | any arm contact during this step (contact='gentle': allowed cladode pushes too) |
+    | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
     | `position_error` | float | m, TCP to the true cut point |
     | `axis_error` | float | rad, tool axis to the fruit axis |
     | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |
@@ -170,6 +195,8 @@ class DragonFruitPickEnv(gym.Env):
     | `peak_torque` | ndarray (6,) | N m, largest abs torque per joint since reset |
     | `contact_steps` | int | steps with any arm contact since reset |
     | `contact_unseen` | bool | the arm touched a branch the camera did not detect, since reset |
+    | `branch_force_peak` | float | N, largest normal force of an arm-cladode contact since reset (0 without one) |
+    | `fruit_contact` | bool | the arm touched the fruit body since reset (branches='compliant' only; link 6, which takes the fruit in, cannot; contact='gentle': it ends the episode) |
     | `camera_valid` | bool | this step's camera frame had a detection |
     | `stem_hidden` | bool | the stem is hidden this episode (the camera guesses its direction) |
     | `reward_terms` | dict | this step's reward terms (REWARD_TERMS); empty after reset |
@@ -200,6 +227,11 @@ class DragonFruitPickEnv(gym.Env):
     | `axis_tolerance` | `15 * DEG = 0.261799` | rad: tool axis to fruit axis |
     | `roll_tolerance` | `20 * DEG = 0.349066` | rad: claws to stem, modulo the claws' 90 deg symmetry |
     | `hard_contact_force` | `40` | N: a contact pushing harder than this damages the branch |
+    | `branches` | `'rigid'` | "rigid" (v0's still life) or "compliant": each cladode sways on spring hinges (the living orchard, envs.scene.compliance; DragonFruitPick-v1 only) |
+    | `wind` | `'calm'` | gust preset on compliant cladodes: "calm", "breeze" or "windy" (envs.scene.compliance.WIND_PRESETS) |
+    | `detection` | `'reset'` | "reset": the camera detects the branches once, at reset; "live": every control step from the current geometry (the arm and the branches occlude), one frame late |
+    | `contact` | `'strict'` | "strict": any contact blocks success and is penalized, one over hard_contact_force ends the episode; "gentle": a cladode may be pushed below bruise_force, harder or touching the fruit fails |
+    | `bruise_force` | `15` | N: the gentle rule's limit of a push on a cladode (docs/living.md) |
     | `vision` | `VisionConfig()` | the camera model (VisionConfig) |
     | `reward` | `RewardConfig()` | reward weights (RewardConfig) |
     | `vision.position_noise` | `0.003` | m, std of the per-episode bias of the cut point |
@@ -228,7 +260,7 @@ class DragonFruitPickEnv(gym.Env):
     | Key | Type | Meaning |
     |---|---|---|
     | `scene` | Scene | replay this scene (envs.scene.sampler.Scene) instead of sampling one |
-    | `bucket` | str | sample a scene of this occlusion bucket: none, partial or heavy |
+    | `bucket` | str | sample a scene of this occlusion bucket: none, partial or heavy; or enclosed (v1 with branches='compliant' and contact='gentle': no collision-free path, a gentle push reaches the cut pose) |
     | `detect_all` | bool | every branch counts as detected: an oracle camera, for failure analysis |
 
     Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() is a RuntimeError.
@@ -236,7 +268,7 @@ class DragonFruitPickEnv(gym.Env):
     ## Version History
 
     * v0: first version: the observation of OBS_LAYOUT, the rewards and the success test above.
-    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose (solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes as v0's.
+    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose (solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes as v0's. Options of the living orchard (issue 16; defaults leave v1 as above): `branches='compliant'` (cladodes sway on spring hinges and the fruit rides on its parent), `wind` (seeded gusts), `detection='live'` (the camera detects every step), `contact='gentle'` (pushes on cladodes below `bruise_force` are allowed); docs/living.md.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -245,6 +277,11 @@ class DragonFruitPickEnv(gym.Env):
 
     def __init__(self, config: PickConfig | dict | None = None, render_mode: str | None = None, **fields: Any):
         self.config = PickConfig.with_fields(config, fields)
+        if self.version == "v0" and self.config.living:
+            raise ValueError(
+                "the living-orchard options (branches, wind, detection, contact) are DragonFruitPick-v1's; "
+                "DragonFruitPick-v0 is the still life of the shipped policies: use gym.make('DragonFruitPick-v1', ...)"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}, expected one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
@@ -259,8 +296,13 @@ class DragonFruitPickEnv(gym.Env):
         self.n_sub = int(round(self.config.control_dt / self.config.physics_dt))
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
         self._step_size = np.asarray(self.config.action_step)
-        self.observer = Observer(self.model, self.data, self.handles, self.version)
+        live = self.config.detection == "live"
+        self.observer = Observer(self.model, self.data, self.handles, self.version, live=live)
         self.observation_space = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.observer.dim,), np.float32)
+        #: detection="live": the camera's memory of the episode, and the frame it delivers next step
+        self._memory = SeenBranches(len(self.handles.branch_mocap)) if live else None
+        self._frame: Frame | None = None
+        self._detect_all = False
         self._renderer = None
         self._viewer = None
         self._cam_view: mujoco.MjvCamera | None = None
@@ -274,7 +316,10 @@ class DragonFruitPickEnv(gym.Env):
         self._peak_torque = np.zeros(6)
         self._contact_steps = 0
         self._contact_unseen = False
+        self._branch_force_peak = 0.0  # N, the largest normal force on a cladode since reset
+        self._fruit_contact = False  # the arm touched the fruit body since reset
         self._contact = self._hard = False  # during the current step
+        self._blocked = False  # during the current step: a contact that blocks success (the contact rule)
         self._potential = 0.0
         self._g_q: np.ndarray | None = None  # joints of the cached TCP pose
         #: control periods run step by step from Python because the contact sensors could not decide
@@ -287,14 +332,17 @@ class DragonFruitPickEnv(gym.Env):
         none/partial/heavy), `detect_all` (every branch counts as detected: an oracle camera)."""
         super().reset(seed=seed)
         self._episode = self.world.reset(self.np_random, options)
-        self._seen = self._episode.seen_layout() if self.version != "v0" else None
+        self._seen = self._seen_at_reset(options)
         self._q_cmd = self._episode.scene.q_start.copy()
         self._steps = 0
         self._energy = 0.0
         self._peak_torque = np.zeros(6)
         self._contact_steps = 0
         self._contact_unseen = False
+        self._branch_force_peak = 0.0
+        self._fruit_contact = False
         self._contact = self._hard = False
+        self._blocked = False
         self._potential = self._phi()
         obs = self._obs()
         return obs, self._info(False, {})
@@ -313,26 +361,28 @@ class DragonFruitPickEnv(gym.Env):
             raise RuntimeError("DragonFruitPickEnv: call reset() before step()")
         self._q_cmd = joint_target(self._q_cmd, action, self._step_size)
         self.controller.command(self._q_cmd)
+        self.world.before_period(self.config.control_dt)
         return self.controller.prepare(self.config.control_dt)
 
     def _end_step(self, period):
         """The rest of step() after the period's physics ran: contacts, camera, reward, observation."""
         stats = self._period_stats(period)
+        self.world.after_period()
         self._steps += 1
         step_energy = float(stats.energy.sum())
         self._energy += step_energy
         np.maximum(self._peak_torque, stats.peak_torque, out=self._peak_torque)
         self._contact_steps += int(self._contact)
-        self.camera.step(self.np_random, self._episode.scene.occlusion.view)
+        self._camera_step()
 
         cfg = self.config
         errors = pose_errors(self._tcp(), self._episode.true_target)
-        success = is_success(errors, cfg, contact=self._contact, hard_contact=self._hard)
+        success = is_success(errors, cfg, contact=self._blocked, hard_contact=self._hard)
         phi = self._phi(errors)
         w = cfg.reward
         terms = {
             "progress": w.progress * (phi - self._potential),
-            "collision": w.collision if self._contact else 0.0,
+            "collision": w.collision if self._blocked else 0.0,
             "hard_collision": w.hard_collision if self._hard else 0.0,
             "energy": w.energy * step_energy,
             "success": w.success if success else 0.0,
@@ -410,8 +460,10 @@ class DragonFruitPickEnv(gym.Env):
         return self.controller.qd
 
     def seen_layout(self) -> Layout:
-        """The scene as the camera sees it: the fruit and the branches it detected."""
-        return self._ep("seen_layout()").seen_layout()
+        """The scene as the camera sees it: the fruit and the branches it detected (detection="live":
+        every branch seen so far, each where it was last seen)."""
+        episode = self._ep("seen_layout()")
+        return self._seen if self._memory is not None else episode.seen_layout()
 
     # -- pieces -----------------------------------------------------------------------------------
     def _tcp(self) -> np.ndarray:
@@ -437,7 +489,7 @@ class DragonFruitPickEnv(gym.Env):
         (AmbiguousContacts) or a MuJoCo warning cut the rollout short, the period is undone and run
         step by step with a contact callback (counted in `stepwise_periods`)."""
         ctrl = self.controller
-        self._contact, self._hard = False, False
+        self._contact, self._hard, self._blocked = False, False, False
         if period is not None:
             stats = ctrl.finish(period)  # None: undone
             if stats is not None:
@@ -447,8 +499,10 @@ class DragonFruitPickEnv(gym.Env):
                     ctrl.rewind()
                 else:
                     if c is not None:
-                        self._contact, self._hard = True, c.hard
+                        self._contact, self._hard, self._blocked = True, c.hard, c.blocks
                         self._contact_unseen |= c.unseen
+                        self._fruit_contact |= c.fruit
+                        self._branch_force_peak = max(self._branch_force_peak, c.branch_force)
                     return stats
         self.stepwise_periods += 1
         return ctrl.advance(self.config.control_dt, on_contact=self._check_contacts)
@@ -459,14 +513,53 @@ class DragonFruitPickEnv(gym.Env):
         if c is None:
             return False
         self._hard |= c.hard
+        self._blocked |= c.blocks
         self._contact_unseen |= c.unseen
+        self._fruit_contact |= c.fruit
+        self._branch_force_peak = max(self._branch_force_peak, c.branch_force)
         self._contact = True
         return True
+
+    # -- the camera (detection="reset": once per episode; "live": every step, one frame late) ---------
+    def _seen_at_reset(self, options: dict[str, Any] | None) -> Layout | None:
+        """v1's layout as the camera reports it after reset: the reset detections; live, the first
+        frame of the reset geometry (envs.camera.Camera.capture), which the first step delivers again."""
+        if self._memory is None:
+            return self._episode.seen_layout() if self.version != "v0" else None
+        self._detect_all = bool((options or {}).get("detect_all", False))
+        self._frame = self._capture()
+        self._memory.reset(self._frame.layout, self._frame.seen)
+        self.contacts.seen_branch = self._memory.ever  # what the camera has seen so far
+        return self._memory.layout()
+
+    def _capture(self) -> Frame:
+        """The live camera's frame of the geometry as it is now."""
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.camera.capture(self.handles.current_layout(self.data), all_seen=self._detect_all)
+
+    def _camera_step(self) -> None:
+        """The camera's control period: a new report or a dropout (more likely the more the view is
+        occluded); live, the frame captured at the end of the last step is delivered (its occlusion
+        drives the dropout, its detections update the memory) and this step's geometry is captured."""
+        if self._memory is None:
+            self.camera.step(self.np_random, self._episode.scene.occlusion.view)
+            return
+        frame = self._frame
+        self.camera.step(self.np_random, frame.view)
+        self._memory.update(frame.layout, frame.seen, fruit_valid=bool(self.camera.valid))
+        self._seen = self._memory.layout()
+        self._frame = self._capture()
 
     def _obs(self) -> np.ndarray:
         c, cam = self.controller, self.camera
         mujoco.mj_kinematics(self.model, self.data)  # geom poses at the current q (mj_step leaves them one step old)
         time_left = 1.0 - self._steps / self.config.max_steps
+        if self._memory is not None:  # live: the branches seen so far, each as last seen
+            mem = self._memory
+            return self.observer.build(
+                c.q, c.qd, self._q_cmd, cam.report, cam.valid, cam.age, mem.visible(self.handles.branch_geoms),
+                time_left, g=self._tcp(), seen=self._seen, ages=mem.layout_ages(),
+            )  # fmt: skip
         return self.observer.build(
             c.q, c.qd, self._q_cmd, cam.report, cam.valid, cam.age, self._episode.visible, time_left, g=self._tcp(),
             seen=self._seen,
@@ -489,7 +582,7 @@ class DragonFruitPickEnv(gym.Env):
             "occlusion": float(occ.value),
             "occlusion_view": float(occ.view),
             "occlusion_path": float(occ.path),
-            "occlusion_bucket": occ.bucket,
+            "occlusion_bucket": self.scene.bucket,
             "collision": bool(self._contact),
             "hard_collision": bool(self._hard),
             "position_error": pos,
@@ -499,6 +592,8 @@ class DragonFruitPickEnv(gym.Env):
             "peak_torque": self._peak_torque.copy(),
             "contact_steps": int(self._contact_steps),
             "contact_unseen": bool(self._contact_unseen),
+            "branch_force_peak": float(self._branch_force_peak),
+            "fruit_contact": bool(self._fruit_contact),
             "camera_valid": bool(self.camera.valid),
             "stem_hidden": self.camera.stem_hidden,
             "reward_terms": dict(terms),
@@ -614,8 +709,8 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | Term | Weight (default) | Paid |
     |---|---|---|
     | `progress` | `reward.progress` = 5 | every step: the weight times the change of the progress potential (potential_* weights) |
-    | `collision` | `reward.collision` = -0.5 | each step with any arm contact |
-    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode) |
+    | `collision` | `reward.collision` = -0.5 | each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free) |
+    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
     | `energy` | `reward.energy` = -0.01 | every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt |
     | `success` | `reward.success` = 10 | the step that reaches the cut pose |
     | `time` | `reward.time` = -0.01 | every step |
@@ -631,6 +726,8 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     Success (envs.task.is_success, checked after each control period): the TCP within `position_tolerance`,
     `axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a
     hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).
+    With `contact='gentle'` (v1's living orchard), pushes on a cladode of at most `bruise_force` do not block
+    success and are free; a harder push, or any contact with the fruit body, ends the episode as a hard collision.
 
     ### Truncation
 
@@ -646,9 +743,9 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | `occlusion` | float | occlusion level of the scene in [0, 1] |
     | `occlusion_view` | float | its part from the camera's view of the fruit |
     | `occlusion_path` | float | its part from branches on the approach corridor |
-    | `occlusion_bucket` | str | none, partial or heavy |
-    | `collision` | bool | any arm contact during this step |
-    | `hard_collision` | bool | a contact harder than hard_contact_force during this step |
+    | `occlusion_bucket` | str | none, partial or heavy; enclosed for an enclosed scene (Scene.bucket) |
+    | `collision` | bool | any arm contact during this step (contact='gentle': allowed cladode pushes too) |
+    | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
     | `position_error` | float | m, TCP to the true cut point |
     | `axis_error` | float | rad, tool axis to the fruit axis |
     | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |
@@ -656,6 +753,8 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | `peak_torque` | ndarray (6,) | N m, largest abs torque per joint since reset |
     | `contact_steps` | int | steps with any arm contact since reset |
     | `contact_unseen` | bool | the arm touched a branch the camera did not detect, since reset |
+    | `branch_force_peak` | float | N, largest normal force of an arm-cladode contact since reset (0 without one) |
+    | `fruit_contact` | bool | the arm touched the fruit body since reset (branches='compliant' only; link 6, which takes the fruit in, cannot; contact='gentle': it ends the episode) |
     | `camera_valid` | bool | this step's camera frame had a detection |
     | `stem_hidden` | bool | the stem is hidden this episode (the camera guesses its direction) |
     | `reward_terms` | dict | this step's reward terms (REWARD_TERMS); empty after reset |
@@ -686,6 +785,11 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | `axis_tolerance` | `15 * DEG = 0.261799` | rad: tool axis to fruit axis |
     | `roll_tolerance` | `20 * DEG = 0.349066` | rad: claws to stem, modulo the claws' 90 deg symmetry |
     | `hard_contact_force` | `40` | N: a contact pushing harder than this damages the branch |
+    | `branches` | `'rigid'` | "rigid" (v0's still life) or "compliant": each cladode sways on spring hinges (the living orchard, envs.scene.compliance; DragonFruitPick-v1 only) |
+    | `wind` | `'calm'` | gust preset on compliant cladodes: "calm", "breeze" or "windy" (envs.scene.compliance.WIND_PRESETS) |
+    | `detection` | `'reset'` | "reset": the camera detects the branches once, at reset; "live": every control step from the current geometry (the arm and the branches occlude), one frame late |
+    | `contact` | `'strict'` | "strict": any contact blocks success and is penalized, one over hard_contact_force ends the episode; "gentle": a cladode may be pushed below bruise_force, harder or touching the fruit fails |
+    | `bruise_force` | `15` | N: the gentle rule's limit of a push on a cladode (docs/living.md) |
     | `vision` | `VisionConfig()` | the camera model (VisionConfig) |
     | `reward` | `RewardConfig()` | reward weights (RewardConfig) |
     | `vision.position_noise` | `0.003` | m, std of the per-episode bias of the cut point |
@@ -714,7 +818,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | Key | Type | Meaning |
     |---|---|---|
     | `scene` | Scene | replay this scene (envs.scene.sampler.Scene) instead of sampling one |
-    | `bucket` | str | sample a scene of this occlusion bucket: none, partial or heavy |
+    | `bucket` | str | sample a scene of this occlusion bucket: none, partial or heavy; or enclosed (v1 with branches='compliant' and contact='gentle': no collision-free path, a gentle push reaches the cut pose) |
     | `detect_all` | bool | every branch counts as detected: an oracle camera, for failure analysis |
 
     Every episode attribute exists after `__init__`; step() or reading episode state before the first reset() is a RuntimeError.
@@ -722,7 +826,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     ## Version History
 
     * v0: first version: the observation of OBS_LAYOUT, the rewards and the success test above.
-    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose (solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes as v0's.
+    * v1: v0 plus the camera's detections (OBS_LAYOUT_V1): the fruit body and the 6 detected cladodes nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose (solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes as v0's. Options of the living orchard (issue 16; defaults leave v1 as above): `branches='compliant'` (cladodes sway on spring hinges and the fruit rides on its parent), `wind` (seeded gusts), `detection='live'` (the camera detects every step), `contact='gentle'` (pushes on cladodes below `bruise_force` are allowed); docs/living.md.
     """
 
     version = "v1"

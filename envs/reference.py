@@ -60,7 +60,10 @@ VERSIONS = (
         "nearest to the arm as geometry (envs.detections); the camera's joint goal is the exact IK of its pose "
         "(solved once per episode for the biased pose, first order only in the per-step jitter; v0's lands up to "
         "tens of mm off) with J6 the claw-equivalent nearest the arm's; actions, rewards, success test and scenes "
-        "as v0's.",
+        "as v0's. Options of the living orchard (issue 16; defaults leave v1 as above): `branches='compliant'` "
+        "(cladodes sway on spring hinges and the fruit rides on its parent), `wind` (seeded gusts), `detection='live'` "
+        "(the camera detects every step), `contact='gentle'` (pushes on cladodes below `bruise_force` are allowed); "
+        "docs/living.md.",
     ),
 )
 _FIELD = re.compile(r"^    (\w+): [^=]+?=\s*(.+?)(?:\s+#\s*(.*))?$")
@@ -190,6 +193,8 @@ def reference(version: str = "v0") -> str:
         "Success (envs.task.is_success, checked after each control period): the TCP within `position_tolerance`,",
         "`axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a",
         "hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).",
+        "With `contact='gentle'` (v1's living orchard), pushes on a cladode of at most `bruise_force` do not block",
+        "success and are free; a harder push, or any contact with the fruit body, ends the episode as a hard collision.",
         "",
         "### Truncation",
         "",

@@ -161,8 +161,17 @@ def arm_sensors_xml() -> str:
     return "\n  ".join(rows)
 
 
-def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.002, sensors_xml: str = "") -> str:
-    """A complete MJCF document: the arm plus any extra world bodies and sensors (the orchard scene)."""
+def build_mjcf(
+    world_xml: str = "",
+    assets_xml: str = "",
+    timestep: float = 0.002,
+    sensors_xml: str = "",
+    contact_xml: str = "",
+    extra_qpos: int = 0,
+) -> str:
+    """A complete MJCF document: the arm plus any extra world bodies, sensors and contact rules (the
+    orchard scene); `extra_qpos`: the world's own joint coordinates after the arm's (zero in the keyframe)."""
+    key_qpos = np.concatenate([P.Q_PRE_PICK, np.zeros(extra_qpos)])
     return f"""<mujoco model="dragonpick">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep}" integrator="implicitfast" gravity="0 0 {-P.GRAVITY}"/>
@@ -181,22 +190,30 @@ def build_mjcf(world_xml: str = "", assets_xml: str = "", timestep: float = 0.00
     {arm_body_xml()}
     {world_xml}
   </worldbody>
+  {contact_xml}
   {arm_actuators_xml()}
   <sensor>
   {arm_sensors_xml()}
   {sensors_xml}
   </sensor>
   <keyframe>
-    <key name="pre_picking" qpos="{_fmt(P.Q_PRE_PICK)}" ctrl="{_fmt(np.concatenate([P.Q_PRE_PICK, np.zeros(6)]))}"/>
+    <key name="pre_picking" qpos="{_fmt(key_qpos)}" ctrl="{_fmt(np.concatenate([P.Q_PRE_PICK, np.zeros(6)]))}"/>
   </keyframe>
 </mujoco>"""
 
 
 def load_model(
-    world_xml: str = "", assets_xml: str = "", timestep: float = 0.002, sensors_xml: str = ""
+    world_xml: str = "",
+    assets_xml: str = "",
+    timestep: float = 0.002,
+    sensors_xml: str = "",
+    contact_xml: str = "",
+    extra_qpos: int = 0,
 ) -> mujoco.MjModel:
-    """Compile the arm (optionally inside a scene with its sensors) and return the MjModel."""
-    return mujoco.MjModel.from_xml_string(build_mjcf(world_xml, assets_xml, timestep, sensors_xml))
+    """Compile the arm (optionally inside a scene with its sensors and contact rules) and return the MjModel."""
+    return mujoco.MjModel.from_xml_string(
+        build_mjcf(world_xml, assets_xml, timestep, sensors_xml, contact_xml, extra_qpos)
+    )
 
 
 def torque_sensor_adr(model: mujoco.MjModel) -> np.ndarray:

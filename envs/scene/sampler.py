@@ -24,12 +24,24 @@ DEFAULT_MIX = {
     "partial": P.FIELD_OBSTRUCTED_FRACTION / 2,
     "heavy": P.FIELD_OBSTRUCTED_FRACTION / 2,
 }
+#: Buckets a mix may ask for: the measured occlusion buckets, and "enclosed" (issue 16: a cladode lies
+#: across the cut pose itself, so no collision-free path exists, but a gentle push reaches it; needs
+#: compliant cladodes and the gentle contact rule, envs.task.World draws and checks these scenes).
+SCENE_BUCKETS = (*O.BUCKETS, "enclosed")
+#: The living orchard's mix (with envs.config.PRESETS["living"]): the paper's obstructed share and
+#: more, a fifth of the scenes enclosed.
+LIVING_MIX = {"none": 0.6, "partial": 0.1, "heavy": 0.1, "enclosed": 0.2}
 MIXES = {
     "default": DEFAULT_MIX,
     "clear": {"none": 1.0},
     "heavy": {"heavy": 1.0},
     "obstructed": {"partial": 0.5, "heavy": 0.5},
+    "enclosed": {"enclosed": 1.0},
+    "living": LIVING_MIX,
 }
+#: Pushers of an enclosed scene: cladodes through the forearm (J5 to the J6 flange) at the cut pose,
+#: at these fractions along it.
+PUSH_SPAN = (0.3, 0.9)
 #: Joint box in which cut poses are drawn (around the paper's picking pose of Table 3). J4 stays
 #: 20 deg clear of 0, where the upper arm lies on the J3 axis (a singularity: there a few mm of
 #: camera error leave the reachable set), and J2 clear of the lift's ends for the same reason.
@@ -57,6 +69,11 @@ class Scene:
     tries: int
 
     @property
+    def bucket(self) -> str:
+        """The scene's bucket: "enclosed" for an enclosed scene, else the measured one (Occlusion.bucket)."""
+        return "enclosed" if self.requested == "enclosed" else self.occlusion.bucket
+
+    @property
     def cut_point(self) -> np.ndarray:
         """Cut point in the base frame [m]."""
         return self.layout.fruit.cut_point - BASE
@@ -77,8 +94,8 @@ def check_mix(mix: dict[str, float]) -> dict[str, float]:
     if not isinstance(mix, dict) or not mix:
         raise ValueError(f"occlusion mix must be a non-empty dict of bucket -> weight, got {mix!r}")
     for k, w in mix.items():
-        if k not in O.BUCKETS:
-            raise ValueError(f"occlusion mix: unknown bucket {k!r}, expected one of {O.BUCKETS}")
+        if k not in SCENE_BUCKETS:
+            raise ValueError(f"occlusion mix: unknown bucket {k!r}, expected one of {SCENE_BUCKETS}")
         if not (np.isfinite(w) and w >= 0):
             raise ValueError(f"occlusion mix: weight of {k!r} is {w}, expected >= 0")
     total = sum(mix.values())
@@ -197,12 +214,58 @@ class SceneSampler:
         return self.h.arm_touches_world(self.data, q)
 
     # -- public ---------------------------------------------------------------------------------
+    @staticmethod
+    def draw_bucket(rng: np.random.Generator, mix: dict[str, float] | None = None) -> str:
+        """The bucket of the next scene, drawn from `mix` (the paper's field mix by default)."""
+        mix = mix or DEFAULT_MIX
+        names = list(mix)
+        return names[rng.choice(len(names), p=np.array([mix[n] for n in names]))]
+
+    def enclosed_candidate(self, rng: np.random.Generator) -> Scene:
+        """A scene whose cut pose is blocked: one or two cladodes cross the forearm at the cut pose
+        (so no collision-free path exists: the goal itself touches them), the start and the other
+        branches kept clear. Whether a gentle push reaches it is envs.task.World's check."""
+        for tries in range(1, self.max_tries + 1):
+            q_start = np.clip(P.Q_PRE_PICK + rng.normal(0, START_NOISE), P.JOINT_LOWER, P.JOINT_UPPER)
+            q_goal, fruit, parent = self._fruit_and_parent(self._goal(rng), rng)
+            row_x = parent.start[0]
+            camera = self._camera_pos(q_start)
+            line = O.arm_polylines(q_goal) + BASE
+            pushers = [
+                self._hanging(line[2] + rng.uniform(*PUSH_SPAN) * (line[3] - line[2]), row_x, rng, extra=(0.05, 0.2))
+                for _ in range(rng.integers(1, 3))
+            ]
+            background = self._occluders("none", fruit, q_start, q_goal, row_x, camera, rng)
+            branches = [parent, *pushers, *background][: len(self.h.branch_mocap)]
+            layout = Layout(fruit=fruit, row_x=row_x, branches=tuple(branches))
+            self.h.apply(self.data, layout)
+            others = [b for b in range(1, len(branches)) if b > len(pushers)]
+            if (
+                self.arm_hits_branch(q_start)
+                or not self.arm_hits_branch(q_goal)
+                or self.h.clearance(self.data, q_start, range(1, len(branches)), CLEARANCE) < CLEARANCE
+                or self.h.clearance(self.data, q_goal, others, CLEARANCE) < CLEARANCE
+            ):
+                continue
+            if not self._every_ik_blocked(fruit, q_goal):
+                continue  # another arm posture reaches the cut pose clear of the pushers
+            occ = O.measure(self.model, self.data, camera, fruit, q_start, q_goal)
+            return Scene(layout, q_start, q_goal, occ, "enclosed", tries)
+        raise RuntimeError(f"no enclosed scene in {self.max_tries} draws")
+
+    def _every_ik_blocked(self, fruit: Fruit, q_goal: np.ndarray) -> bool:
+        """Every IK solution of the cut pose (K.solve_ik, as the planner solves it) touches a branch:
+        no collision-free path ends there."""
+        R = K.fk_unchecked(q_goal)[:3, :3]
+        sols = K.solve_ik(fruit.cut_point - BASE, R).solutions
+        return all(self.arm_hits_branch(q) for q in sols)
+
     def sample(self, rng: np.random.Generator, mix: dict[str, float] | None = None, bucket: str | None = None) -> Scene:
         """Draw the bucket from `mix` (or take `bucket`), then draw scenes until one measures so."""
         if bucket is None:
-            mix = mix or DEFAULT_MIX
-            names = list(mix)
-            bucket = names[rng.choice(len(names), p=np.array([mix[n] for n in names]))]
+            bucket = self.draw_bucket(rng, mix)
+        if bucket == "enclosed":
+            raise ValueError("enclosed scenes are drawn by envs.task.World (they need a physics check)")
         if bucket not in O.BUCKETS:
             raise ValueError(f"unknown occlusion bucket {bucket!r}, expected one of {O.BUCKETS}")
         best = None
