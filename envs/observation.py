@@ -10,7 +10,7 @@ import numba
 import numpy as np
 
 from envs.camera import MAX_AGE
-from envs.detections import DETECTION_DIM, DETECTION_LAYOUT, LayoutArrays, detection_features
+from envs.detections import DETECTION_DIM, DETECTION_LAYOUT, N_NEAREST, LayoutArrays, detection_features
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.scene.orchard import Layout, SceneHandles
@@ -21,8 +21,10 @@ from envs.task import OBS_BOUND
 __all__ = [
     "LAYOUTS",
     "OBS_DIM",
+    "OBS_DIM_LIVE",
     "OBS_DIM_V1",
     "OBS_LAYOUT",
+    "OBS_LAYOUT_LIVE",
     "OBS_LAYOUT_V1",
     "Observer",
     "PoseErrors",
@@ -121,16 +123,40 @@ OBS_LAYOUT_V1 = tuple(_GOAL_ERROR_V1 if row[0] == "goal_error" else row for row 
 OBS_DIM_V1 = OBS_DIM + DETECTION_DIM
 #: The observation layout of each environment version.
 LAYOUTS = {"v0": OBS_LAYOUT, "v1": OBS_LAYOUT_V1}
+#: DragonFruitPick-v1 with PickConfig.detection="live": the camera detects every control step (one
+#: frame late), the branch features hold each cladode as last seen, and one age per branch slot follows.
+OBS_LAYOUT_LIVE = OBS_LAYOUT_V1 + (
+    (
+        "branch_age",
+        N_NEAREST,
+        f"detection='live': per branch slot (branch0 to branch{N_NEAREST - 1}, the same cladodes): control steps "
+        "since the camera last saw it (its features hold it as last seen); 1 for an empty slot",
+        "steps",
+        f"min(age, {MAX_AGE}) / {MAX_AGE}",
+    ),
+)
+OBS_DIM_LIVE = OBS_DIM_V1 + N_NEAREST
 
 
 class Observer:
     """Builds observations against a compiled scene model whose qpos holds the arm's state.
-    `version` "v1" appends the camera's detections (the fruit and the nearest cladodes)."""
+    `version` "v1" appends the camera's detections (the fruit and the nearest cladodes); `live` (v1
+    only, PickConfig.detection="live") then the age of each branch slot (OBS_LAYOUT_LIVE)."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, version: str = "v0"):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        handles: SceneHandles,
+        version: str = "v0",
+        live: bool = False,
+    ):
         if version not in LAYOUTS:
             raise ValueError(f"observation version {version!r}, expected one of {sorted(LAYOUTS)}")
-        self.version, self.layout = version, LAYOUTS[version]
+        if live and version == "v0":
+            raise ValueError("live detection (the branch ages) is DragonFruitPick-v1's observation, not v0's")
+        self.version, self.live = version, live
+        self.layout = OBS_LAYOUT_LIVE if live else LAYOUTS[version]
         self.dim = sum(size for _, size, *_ in self.layout)
         self.model, self.data, self.handles = model, data, handles
         self.clear_geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in CLEARANCE_GEOMS])
@@ -179,10 +205,12 @@ class Observer:
         time_left: float,
         g: np.ndarray | None = None,
         seen: Layout | None = None,
+        ages: np.ndarray | None = None,
     ) -> np.ndarray:
         """The observation vector (self.layout; float32, clipped to +-OBS_BOUND); geom poses must be current
         for q. `g` is the TCP pose at q if the caller has it already; `seen` is the scene as the camera
-        reports it (the fruit and the detected cladodes), which v1 needs."""
+        reports it (the fruit and the detected cladodes), which v1 needs; `ages` (live only) the
+        control steps since each of seen's branches was last seen (envs.detections.SeenBranches)."""
         g = K.fk_unchecked(q) if g is None else g
         roll = roll_error_signed(g, cam.roll_ref)
         o = self._buf  # OBS_LAYOUT, part by part
@@ -203,5 +231,11 @@ class Observer:
                 self._arrays = LayoutArrays(seen)
             tcp = g[:3, 3]
             arm = np.vstack([self.data.geom_xpos[self.clear_geoms] - BASE, tcp])
-            detection_features(self._arrays, arm, tcp, o[OBS_DIM:])
+            slots = detection_features(self._arrays, arm, tcp, o[OBS_DIM:OBS_DIM_V1])
+            if self.live:
+                if ages is None or len(ages) != len(seen.branches):
+                    raise ValueError("a live observation needs `ages`, one per branch of `seen`")
+                filled = slots >= 0
+                o[OBS_DIM_V1:] = 1.0  # an empty slot
+                o[OBS_DIM_V1:][filled] = np.minimum(np.asarray(ages)[slots[filled]], MAX_AGE) / MAX_AGE
         return np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32)
