@@ -4,6 +4,8 @@
     make_policy("rrt_connect")                OMPL RRT-Connect baseline (policies.planner)
     make_policy("rrt_connect_checked")        the same planner cutting corners where that is clear
                                               (the base of the shielded residual, for ablations)
+    make_policy("rrt_connect_replan")         RRT-Connect re-planning when what the camera sees changes,
+                                              each plan's time paid holding the arm (policies.planner)
     make_policy("via_random32")               planner-free: straight, or one of 32 uniform via-points
                                               (policies.viapoint; also via_random8, via_random2048)
     make_policy("<zoo name>")                 policies/zoo/<zoo name>/policy.npz
@@ -60,6 +62,14 @@ def _rrt_connect(rule: str, plans: int = 1) -> Callable[[], Policy]:
     return make
 
 
+def _rrt_connect_replan() -> Policy:
+    try:
+        from policies.planner import ReplanningRRTPolicy
+    except ImportError as e:
+        raise PolicyUnavailableError(f"policy 'rrt_connect_replan' is unavailable: {e}") from e
+    return ReplanningRRTPolicy()
+
+
 def _via_random(k: int) -> Callable[[], Policy]:
     def make() -> Policy:
         from policies.viapoint import ViaPointPolicy
@@ -82,6 +92,8 @@ BUILTINS: dict[str, Callable[[], Policy]] = {
     "scripted": _scripted,
     "rrt_connect": _rrt_connect("strict"),
     "rrt_connect_checked": _rrt_connect("checked"),
+    # on v1's living orchard: re-plans when what the camera sees changes, paying each plan's time
+    "rrt_connect_replan": _rrt_connect_replan,
     # the fastest of 4 attempts (MoveIt's num_planning_attempts = 4): a stronger planner, for ablations
     "rrt_connect_best4": _rrt_connect("strict", 4),
     "rrt_connect_checked_best4": _rrt_connect("checked", 4),
