@@ -163,7 +163,8 @@ class PickConfig:
     #: current geometry (the arm and the branches occlude), one frame late
     detection: str = "reset"
     #: "strict": any contact blocks success and is penalized, one over hard_contact_force ends the
-    #: episode; "gentle": a cladode may be pushed below bruise_force, harder or touching the fruit fails
+    #: episode; "gentle": a cladode may be pushed up to bruise_force freely, a harder push (a bruise)
+    #: blocks success and is penalized as a strict contact, touching the fruit ends the episode
     contact: str = "strict"
     bruise_force: float = 15.0  # N: the gentle rule's limit of a push on a cladode (docs/living.md)
     vision: VisionConfig = field(default_factory=VisionConfig)  # the camera model (VisionConfig)

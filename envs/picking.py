@@ -38,13 +38,13 @@ REWARD_TERMS = (
     (
         "collision",
         "collision",
-        "each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free)",
+        "each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free; "
+        "a harder one, a bruise, pays)",
     ),
     (
         "hard_collision",
         "hard_collision",
-        "the step with a hard contact (it ends the episode; contact='gentle': also a cladode pushed harder "
-        "than bruise_force, or the fruit touched)",
+        "the step with a hard contact (it ends the episode; contact='gentle': also the fruit touched)",
     ),
     ("energy", "energy", "every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt"),
     ("success", "success", "the step that reaches the cut pose"),
@@ -63,7 +63,7 @@ INFO_KEYS = (
         "hard_collision",
         "bool",
         "a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also "
-        "a cladode pushed harder than bruise_force, or the fruit touched)",
+        "the fruit touched)",
     ),
     ("position_error", "float", "m, TCP to the true cut point"),
     ("axis_error", "float", "rad, tool axis to the fruit axis"),
@@ -151,8 +151,8 @@ class DragonFruitPickEnv(gym.Env):
     | Term | Weight (default) | Paid |
     |---|---|---|
     | `progress` | `reward.progress` = 5 | every step: the weight times the change of the progress potential (potential_* weights) |
-    | `collision` | `reward.collision` = -0.5 | each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free) |
-    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
+    | `collision` | `reward.collision` = -0.5 | each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free; a harder one, a bruise, pays) |
+    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode; contact='gentle': also the fruit touched) |
     | `energy` | `reward.energy` = -0.01 | every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt |
     | `success` | `reward.success` = 10 | the step that reaches the cut pose |
     | `time` | `reward.time` = -0.01 | every step |
@@ -169,7 +169,8 @@ class DragonFruitPickEnv(gym.Env):
     `axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a
     hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).
     With `contact='gentle'` (v1's living orchard), pushes on a cladode of at most `bruise_force` do not block
-    success and are free; a harder push, or any contact with the fruit body, ends the episode as a hard collision.
+    success and are free; a harder one (a bruise) blocks and pays as a strict contact; any contact with the fruit
+    body ends the episode as a hard collision.
 
     ### Truncation
 
@@ -187,7 +188,7 @@ class DragonFruitPickEnv(gym.Env):
     | `occlusion_path` | float | its part from branches on the approach corridor |
     | `occlusion_bucket` | str | none, partial or heavy; enclosed for an enclosed scene (Scene.bucket) |
     | `collision` | bool | any arm contact during this step (contact='gentle': allowed cladode pushes too) |
-    | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
+    | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also the fruit touched) |
     | `position_error` | float | m, TCP to the true cut point |
     | `axis_error` | float | rad, tool axis to the fruit axis |
     | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |
@@ -230,7 +231,7 @@ class DragonFruitPickEnv(gym.Env):
     | `branches` | `'rigid'` | "rigid" (v0's still life) or "compliant": each cladode sways on spring hinges (the living orchard, envs.scene.compliance; DragonFruitPick-v1 only) |
     | `wind` | `'calm'` | gust preset on compliant cladodes: "calm", "breeze" or "windy" (envs.scene.compliance.WIND_PRESETS) |
     | `detection` | `'reset'` | "reset": the camera detects the branches once, at reset; "live": every control step from the current geometry (the arm and the branches occlude), one frame late |
-    | `contact` | `'strict'` | "strict": any contact blocks success and is penalized, one over hard_contact_force ends the episode; "gentle": a cladode may be pushed below bruise_force, harder or touching the fruit fails |
+    | `contact` | `'strict'` | "strict": any contact blocks success and is penalized, one over hard_contact_force ends the episode; "gentle": a cladode may be pushed up to bruise_force freely, a harder push (a bruise) blocks success and is penalized as a strict contact, touching the fruit ends the episode |
     | `bruise_force` | `15` | N: the gentle rule's limit of a push on a cladode (docs/living.md) |
     | `vision` | `VisionConfig()` | the camera model (VisionConfig) |
     | `reward` | `RewardConfig()` | reward weights (RewardConfig) |
@@ -709,8 +710,8 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | Term | Weight (default) | Paid |
     |---|---|---|
     | `progress` | `reward.progress` = 5 | every step: the weight times the change of the progress potential (potential_* weights) |
-    | `collision` | `reward.collision` = -0.5 | each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free) |
-    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
+    | `collision` | `reward.collision` = -0.5 | each step with any arm contact (contact='gentle': pushes on cladodes at most bruise_force are free; a harder one, a bruise, pays) |
+    | `hard_collision` | `reward.hard_collision` = -5 | the step with a hard contact (it ends the episode; contact='gentle': also the fruit touched) |
     | `energy` | `reward.energy` = -0.01 | every step: the weight times the motor work of the step [J], sum of abs(tau * qdot) dt |
     | `success` | `reward.success` = 10 | the step that reaches the cut pose |
     | `time` | `reward.time` = -0.01 | every step |
@@ -727,7 +728,8 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     `axis_tolerance` and `roll_tolerance` of the true cut pose and no arm contact during the period. Or a
     hard collision: a contact whose normal force exceeds `hard_contact_force` (envs.task.ArmContacts).
     With `contact='gentle'` (v1's living orchard), pushes on a cladode of at most `bruise_force` do not block
-    success and are free; a harder push, or any contact with the fruit body, ends the episode as a hard collision.
+    success and are free; a harder one (a bruise) blocks and pays as a strict contact; any contact with the fruit
+    body ends the episode as a hard collision.
 
     ### Truncation
 
@@ -745,7 +747,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | `occlusion_path` | float | its part from branches on the approach corridor |
     | `occlusion_bucket` | str | none, partial or heavy; enclosed for an enclosed scene (Scene.bucket) |
     | `collision` | bool | any arm contact during this step (contact='gentle': allowed cladode pushes too) |
-    | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also a cladode pushed harder than bruise_force, or the fruit touched) |
+    | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also the fruit touched) |
     | `position_error` | float | m, TCP to the true cut point |
     | `axis_error` | float | rad, tool axis to the fruit axis |
     | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |
@@ -788,7 +790,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | `branches` | `'rigid'` | "rigid" (v0's still life) or "compliant": each cladode sways on spring hinges (the living orchard, envs.scene.compliance; DragonFruitPick-v1 only) |
     | `wind` | `'calm'` | gust preset on compliant cladodes: "calm", "breeze" or "windy" (envs.scene.compliance.WIND_PRESETS) |
     | `detection` | `'reset'` | "reset": the camera detects the branches once, at reset; "live": every control step from the current geometry (the arm and the branches occlude), one frame late |
-    | `contact` | `'strict'` | "strict": any contact blocks success and is penalized, one over hard_contact_force ends the episode; "gentle": a cladode may be pushed below bruise_force, harder or touching the fruit fails |
+    | `contact` | `'strict'` | "strict": any contact blocks success and is penalized, one over hard_contact_force ends the episode; "gentle": a cladode may be pushed up to bruise_force freely, a harder push (a bruise) blocks success and is penalized as a strict contact, touching the fruit ends the episode |
     | `bruise_force` | `15` | N: the gentle rule's limit of a push on a cladode (docs/living.md) |
     | `vision` | `VisionConfig()` | the camera model (VisionConfig) |
     | `reward` | `RewardConfig()` | reward weights (RewardConfig) |

@@ -136,11 +136,12 @@ class Contact:
     config's contact rule (PickConfig.contact) makes of it."""
 
     #: the contact fails the episode (it ends): a normal force above PickConfig.hard_contact_force;
-    #: contact="gentle": also a cladode pushed above PickConfig.bruise_force, or the fruit body touched
+    #: contact="gentle": also the fruit body touched
     hard: bool
     unseen: bool  # a branch the camera did not detect was touched
     #: the contact blocks success and pays reward.collision: "strict", every contact; "gentle", all
-    #: but pushes on cladodes at most bruise_force (which are allowed, and free)
+    #: but pushes on cladodes at most bruise_force (which are allowed, and free; a harder push bruises
+    #: the cladode: it blocks and pays, and branch_force_peak keeps it)
     blocks: bool = True
     branch_force: float = 0.0  # N, the largest normal force of an arm-cladode contact; 0.0 without one
     fruit: bool = False  # the arm touched the fruit body (compliant scenes; link 6 takes it in, excluded)
@@ -231,8 +232,8 @@ class ArmContacts:
         above hard_contact_force; `other`: a contact with neither a branch nor the fruit)."""
         if not self.gentle:
             return Contact(hard, unseen, True, branch_force, fruit)
-        hard = hard or fruit or branch_force > self.bruise_force
-        return Contact(hard, unseen, hard or other, branch_force, fruit)
+        hard = hard or fruit
+        return Contact(hard, unseen, hard or other or branch_force > self.bruise_force, branch_force, fruit)
 
     def period(self, sensordata: np.ndarray) -> Contact | None:
         """classify() over a control period from each physics step's contact sensors (steps x

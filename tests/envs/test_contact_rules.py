@@ -1,5 +1,6 @@
 """The contact rules (PickConfig.contact, issue 16 item 4) on real MuJoCo physics: "strict" (v0's)
-and "gentle" (a cladode may be pushed below bruise_force; harder, or touching the fruit, fails), and
+and "gentle" (a cladode may be pushed up to bruise_force freely; a harder push, a bruise, blocks success
+and pays; touching the fruit ends the episode), and
 info["branch_force_peak"], the same from a control period's contact sensors as from the physics steps
 one by one; a probe recomputes every step's contact forces with mj_contactForce on the step-by-step
 path, independently of envs.task."""
@@ -133,19 +134,22 @@ def test_gentle_push_below_bruise_is_free_and_success_can_follow():
     assert info["collision"] and not info["is_success"] and info["reward_terms"]["collision"] == cfg.reward.collision
 
 
-def test_gentle_push_above_bruise_ends_the_episode():
+def test_a_gentle_push_above_bruise_blocks_and_pays_but_goes_on():
+    """A bruise (a push between bruise_force and hard_contact_force) is not an allowed push: the period
+    cannot succeed and pays reward.collision, but the episode goes on; branch_force_peak keeps it."""
     gentle = _both_paths(0, {"bucket": "heavy"}, contact="gentle", **LIVING)
     cfg = gym.make("DragonFruitPick-v1", contact="gentle", **LIVING).unwrapped.config
-    (_, reward, term, _, info), (force, kinds, _) = gentle[-1]
+    bruises = [k for k, (_, (force, _, top)) in enumerate(gentle) if force > cfg.bruise_force and top <= 40.0]
+    assert bruises, "seed 0 heavy bruises a cladode on the straight approach"
+    k = bruises[0]
+    (_, reward, term, _, info), (force, kinds, _) = gentle[k]
     assert cfg.bruise_force < force < cfg.hard_contact_force and kinds == {"branch"}
-    assert term and info["hard_collision"] and not info["is_success"] and info["branch_force_peak"] == force
+    assert not term and not info["hard_collision"] and not info["is_success"] and info["branch_force_peak"] == force
     terms = info["reward_terms"]
-    assert terms["hard_collision"] == cfg.reward.hard_collision and terms["collision"] == cfg.reward.collision
+    assert terms["collision"] == cfg.reward.collision and terms["hard_collision"] == 0.0
     assert reward == sum(terms.values())
-    # strict only ends at hard_contact_force: that step goes on
-    strict = _episode(gym.make("DragonFruitPick-v1", **LIVING), 0, {"bucket": "heavy"}, steps=len(gentle) + 1)
-    assert len(strict) == len(gentle) + 1 and not strict[len(gentle) - 1][0][2]
-    assert strict[len(gentle) - 1][0][4]["branch_force_peak"] == info["branch_force_peak"]
+    assert len(gentle) > k + 1  # it went on
+    assert all(step[4]["branch_force_peak"] >= force for step, _ in gentle[k:])
 
 
 def _fruit_scene(env, seed: int, yaw: float = 0.3):
@@ -197,8 +201,8 @@ def test_branch_force_peak_and_the_strict_rule_on_both_paths(config):
             _, _, term, _, info = step
             assert info["collision"] == bool(kinds)
             if gentle:
-                ends = top > CFG.hard_contact_force or force > CFG.bruise_force
-                blocks = ends or bool(kinds - {"branch"})
+                ends = top > CFG.hard_contact_force or "fruit" in kinds
+                blocks = ends or force > CFG.bruise_force or bool(kinds - {"branch"})
             else:
                 ends, blocks = top > CFG.hard_contact_force, bool(kinds)
             assert info["hard_collision"] == ends and term == (ends or info["is_success"])
@@ -282,7 +286,7 @@ def test_period_gentle_verdicts(gentle_contacts):
     soft = c.period(_rows(c, [(c.bruise_force, 1.0)], {0: 1}))
     assert not soft.hard and not soft.blocks and soft.branch_force == c.bruise_force  # at the limit: allowed
     bruised = c.period(_rows(c, [(c.bruise_force + 0.1, 1.0)], {0: 1}))
-    assert bruised.hard and bruised.blocks
+    assert not bruised.hard and bruised.blocks  # a bruise: blocks and pays, the episode goes on
     fruit = c.period(_rows(c, [(0.5, 0.0)], {"fruit": 1}))
     assert fruit.hard and fruit.fruit and fruit.branch_force == 0.0
     other = c.period(_rows(c, [(20.0, 1.0)], {"other": 1}))  # the ground or the row: as strict
