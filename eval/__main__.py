@@ -4,13 +4,19 @@
     python -m eval --compare scripted,rrt_connect,policies/zoo/ppo_best4/policy.npz --episodes 200 --out runs/eval/cmp
     python -m eval --policy scripted --episodes 40 --cycle --out runs/eval/cycle
     python -m eval --policy rrt_connect --episodes 2000 --ray auto --out runs/eval/rrt   # on a Ray cluster
+    python -m eval --compare scripted,rrt_connect --world living --episodes 100 --out runs/eval/living
 
 Writes DIR/results.json, DIR/summary.md and DIR/success_vs_occlusion.png (with --compare: one such
 directory per policy, DIR/<policy>/, plus DIR/compare.json, compare.md and one plot). Episode i uses
 the environment seed S * 100003 + i, so every policy sees the same scenes (eval/episodes.py).
 With --ray each episode is a task on a Ray actor (the `ray` extra), with the same results as a local
-run of the same seeds. Bad input (unknown policy, missing or corrupt policy file, episodes < 1,
-unknown mix, --ray without Ray installed) exits with status 2 and a one-line message on stderr.
+run of the same seeds. --world NAME runs on another env config: a preset of envs.config.PRESETS
+(living: the living orchard of docs/living.md, at its own mix) or a YAML file of PickConfig fields,
+with --mix on top where given; a world with living-orchard options is DragonFruitPick-v1 for every
+policy (the baselines act there as in v0; a learned policy must have been trained on that observation),
+and the results record the world's name and fields. Bad input (unknown policy, missing or corrupt
+policy file, episodes < 1, unknown mix, unknown world, unreadable or invalid world file, a policy the
+world does not fit, --ray without Ray installed) exits with status 2 and a one-line message on stderr.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ _seed = _int_at_least("seed", 0)
 
 def build_parser() -> argparse.ArgumentParser:
     """The `python -m eval` command line; the module docstring is its description and epilog."""
+    from envs.config import PRESETS
     from envs.scene.sampler import MIXES
     from eval.batch import DEFAULT_BATCH
 
@@ -70,9 +77,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("runs/eval"), help="output directory (default runs/eval)")
     p.add_argument(
         "--mix",
-        default="default",
+        default=None,  # None: not given (a world's own mix, else "default")
         metavar="|".join(MIXES),
-        help="occlusion mix of the scenes (default: default, the paper's 75/25 field mix)",
+        help="occlusion mix of the scenes (default: default, the paper's 75/25 field mix; with --world, the "
+        "world's own mix where it has one)",
+    )
+    p.add_argument(
+        "--world",
+        metavar="NAME",
+        default=None,
+        help=f"env config: a preset ({', '.join(sorted(PRESETS))}) or a YAML file of PickConfig fields "
+        "(default: DragonFruitPick's defaults)",
     )
     p.add_argument(
         "--workers",
@@ -110,11 +125,12 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m eval`: evaluate one policy or compare several on the same seeds and write the
     reports; 0 when done (bad arguments exit with 2)."""
     from envs.scene.sampler import MIXES
+    from eval.episodes import check_policy_world, env_config, resolve_world
     from policies.registry import PolicyUnavailableError, make_policy
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.mix not in MIXES:
+    if args.mix is not None and args.mix not in MIXES:
         parser.error(f"unknown mix {args.mix!r}, expected one of {', '.join(MIXES)}")
     if args.compare and args.policy:
         parser.error("give --policy or --compare, not both")
@@ -135,12 +151,24 @@ def main(argv: list[str] | None = None) -> int:
         probe.unlink()
     except OSError as e:
         parser.error(f"--out {args.out}: cannot write there ({e.strerror or e})")
+    try:  # the env config (a world's, or the mix alone) is valid before any episode runs
+        if args.world is not None:
+            args.world = resolve_world(args.world)
+        config = env_config(args.mix, args.world).validate()
+    except ValueError as e:
+        msg = _one_line(e)
+        parser.error(msg if args.world is not None else f"--mix {args.mix}: {msg}")
     for spec in specs:  # fail here, in one line, rather than inside the workers
         try:
-            make_policy(spec)
+            policy = make_policy(spec)
         except (ValueError, FileNotFoundError, PolicyUnavailableError) as e:
             msg = _one_line(e)
             parser.error(msg if repr(spec) in msg or spec in msg else f"policy {spec!r}: {msg}")
+        if args.world is not None:
+            try:
+                check_policy_world(policy, spec, config, args.world)
+            except ValueError as e:
+                parser.error(_one_line(e))
 
     with contextlib.ExitStack() as stack:
         if args.ray is not None:
@@ -173,7 +201,7 @@ def _run(args: argparse.Namespace, specs: list[str]) -> None:
     if args.compare is not None:
         cmp = runner.compare(
             specs, args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray,
-            batch=args.batch,
+            batch=args.batch, world=args.world,
         )  # fmt: skip
         for lab in cmp["policies"]:
             print_summary(json.loads((args.out / lab / "results.json").read_text()))
@@ -181,7 +209,7 @@ def _run(args: argparse.Namespace, specs: list[str]) -> None:
     else:
         res = runner.evaluate(
             specs[0], args.episodes, args.seed, args.out, args.mix, args.workers, args.cycle, progress, ray=ray,
-            batch=args.batch,
+            batch=args.batch, world=args.world,
         )  # fmt: skip
         print_summary(res)
         print(f"wrote {args.out / 'results.json'}, {args.out / 'summary.md'}, {args.out / 'success_vs_occlusion.png'}")

@@ -13,9 +13,13 @@ from eval.episodes import FAILURE_REASONS, SEED_STRIDE, STAGES
 from eval.records import EpisodeRecord
 from eval.stats import describe, rate, wilson
 
-BUCKETS = ("none", "partial", "heavy")
+#: The occlusion buckets of the per-bucket tables, each a row only where records have it ("enclosed":
+#: the living mixes' scenes with no clear path, envs.scene.sampler).
+BUCKETS = ("none", "partial", "heavy", "enclosed")
 #: Bin edges of the occlusion value for the success curve; 0 (nothing in the way) is its own bin.
 OCCLUSION_BINS = (0.0, 0.1, 0.25, 0.5, 1.0)
+#: Issue 16's goal for the gentle contact rule: this share of the successes below bruise_force.
+GENTLE_GOAL = 0.95
 #: The overall figures of one policy that the side-by-side comparison carries.
 COMPARED_KEYS = (
     "success_rate",
@@ -86,6 +90,25 @@ def cycle_summary(records: list[EpisodeRecord]) -> dict:
     return out
 
 
+def gentle_summary(records: list[EpisodeRecord], bruise_force: float) -> dict:
+    """The gentle contact rule's figures: how many successes pushed no cladode as hard as
+    `bruise_force` (issue 16's goal: at least 95 % of them), the peak push of the successes, and the
+    episodes that touched the fruit."""
+    ok = [r for r in records if r.success]
+    peaks = [r.branch_force_peak for r in ok if r.branch_force_peak is not None]
+    below = sum(p < bruise_force for p in peaks)
+    return {
+        "bruise_force": float(bruise_force),
+        "successes": len(ok),
+        "successes_below_bruise": int(below),
+        "share_below_bruise": below / len(peaks) if peaks else None,
+        "goal_share_below_bruise": GENTLE_GOAL,
+        "successes_pushing": int(sum(p > 0 for p in peaks)),
+        "branch_force_peak_success": describe(peaks),
+        "fruit_contact_episodes": int(sum(bool(r.fruit_contact) for r in records)),
+    }
+
+
 def summarize(
     records: list[EpisodeRecord],
     *,
@@ -96,8 +119,10 @@ def summarize(
     workers: int,
     wall_s: float,
     cycle: bool,
+    world: dict | None = None,
 ) -> dict:
-    """results.json's content from the per-episode records."""
+    """results.json's content from the per-episode records; `world` (eval.episodes.world_record) is
+    recorded after the mix, and with contact="gentle" its `gentle` figures (gentle_summary)."""
     n = len(records)
     k = sum(r.success for r in records)
     lo, hi = wilson(k, n)
@@ -115,6 +140,7 @@ def summarize(
         "seed": int(seed),
         "seed_rule": f"episode i resets the env with seed {seed} * {SEED_STRIDE} + i",
         "mix": mix,
+        **({"world": world} if world is not None else {}),
         "success_rate": k / n,
         "successes": k,
         "success_ci95": [lo, hi],
@@ -132,6 +158,10 @@ def summarize(
         ts = [t for r in records if isinstance(t := r.policy_stats.get(key), (int, float))]
         if ts:
             res[key] = describe(ts)
+    if world is not None and world["fields"].get("contact") == "gentle":
+        from envs.config import PickConfig
+
+        res["gentle"] = gentle_summary(records, world["fields"].get("bruise_force", PickConfig.bruise_force))
     if cycle:
         res["cycle"] = cycle_summary(records)
     res["wall"] = {"seconds": wall_s, "workers": workers, "episodes_per_s": n / wall_s if wall_s > 0 else None}
@@ -139,8 +169,11 @@ def summarize(
     return res
 
 
-def compare_summary(results: dict[str, dict], specs: list[str], episodes: int, seed: int, mix: str) -> dict:
-    """compare.json's content from each policy's results (keyed by label, in the order of `specs`)."""
+def compare_summary(
+    results: dict[str, dict], specs: list[str], episodes: int, seed: int, mix: str, world: dict | None = None
+) -> dict:
+    """compare.json's content from each policy's results (keyed by label, in the order of `specs`);
+    `world` as in summarize."""
     labels = list(results)
     first = results[labels[0]]["episodes_detail"]
 
@@ -156,6 +189,8 @@ def compare_summary(results: dict[str, dict], specs: list[str], episodes: int, s
                 d[key] = res[key]
         if "cycle" in res and res["cycle"].get("episodes"):
             d["mean_cycle_time_s"] = res["cycle"]["mean_cycle_time_s"]
+        if "gentle" in res:
+            d["gentle"] = res["gentle"]
         return d
 
     return {
@@ -164,6 +199,7 @@ def compare_summary(results: dict[str, dict], specs: list[str], episodes: int, s
         "episodes": episodes,
         "seed": seed,
         "mix": mix,
+        **({"world": world} if world is not None else {}),
         "same_scenes": same,
         "overall": {lab: row(r) for lab, r in results.items()},
         "by_bucket": {

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from eval.episodes import EpisodeRunner, env_version
+from eval.episodes import EpisodeRunner, check_policy_world, env_config, world_env_version
 from eval.records import EpisodeRecord
 
 #: Episodes in flight per process (python -m eval's default): physics threads have work to share.
@@ -19,17 +19,25 @@ DEFAULT_BATCH = 4
 
 class BatchRunner:
     """`num_envs` episodes of policy `spec` at a time (a DragonFruitPickVectorEnv, `num_threads` for
-    its physics; default one per core)."""
+    its physics; default one per core); `world`: the env config's world (eval.episodes.env_config)."""
 
     def __init__(
-        self, spec: str, mix: str = "default", cycle: bool = False, num_envs: int = DEFAULT_BATCH, num_threads=None
+        self,
+        spec: str,
+        mix: str | None = "default",
+        cycle: bool = False,
+        num_envs: int = DEFAULT_BATCH,
+        num_threads=None,
+        world=None,
     ):
-        from envs.config import PickConfig
         from envs.vector import VECTOR_CLASSES
         from policies.registry import make_policy
 
         policies = [make_policy(spec) for _ in range(num_envs)]
-        self.vec = VECTOR_CLASSES[env_version(policies[0])](num_envs, PickConfig(mix=mix), num_threads=num_threads)
+        config = env_config(mix, world)
+        check_policy_world(policies[0], spec, config, world)
+        version = world_env_version(policies[0], config)
+        self.vec = VECTOR_CLASSES[version](num_envs, config, num_threads=num_threads)
         self.runners = [EpisodeRunner(spec, mix, cycle, env=e, policy=p) for e, p in zip(self.vec.envs, policies)]
 
     def run(

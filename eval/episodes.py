@@ -10,7 +10,10 @@ the runner calls `policy.set_episode_seed(seed)` (the episode's env seed) before
 policy has that method.
 
 Failure reasons of an episode that did not succeed, first match wins:
-  1. "collision"    a hard collision ended it, or the arm touched the world at any step;
+  1. "collision"    a hard collision ended it, or the arm touched the world at any step (under the
+                    living orchard's gentle contact rule, contact="gentle": a contact that blocks
+                    success, i.e. a hard one or a touch of the trellis or the ground; an allowed
+                    push on a cladode is not a collision);
   2. "unreachable"  the policy's stats say `unreachable` (no IK solution / no plan);
   3. "target_lost"  the stem was hidden (where the env exposes a `stem_hidden` flag), or the camera
                     had no valid detection at the end (info camera_valid False);
@@ -30,12 +33,25 @@ cycle time is their sum (arm motion only: no detection, claw closing or chassis 
 paper's 42.4 s per fruit includes). A planner-free policy with a `plan_move(start, goal)` (policies.
 proposals) checks p2 and p3 as it checks its approach, and they run as its approach does, the joint
 target stepped per control period. The record's fields: eval/records.py.
+
+Worlds (`python -m eval --world NAME`, `World`): the environment's config is a preset of
+envs.config.PRESETS or a YAML file of PickConfig fields, with the run's mix on top (`env_config`).
+A world with living-orchard options (PickConfig.living) is DragonFruitPick-v1 for every policy: the
+baselines read only the first 55 elements of the observation (v0's layout) or the env itself, so they
+act there as in v0; a learned policy must have been trained on the observation the world gives
+(`check_policy_world`). The gentle rule's blocking contacts are read per step from the info's
+reward term `collision` (paid exactly on the steps with a blocking contact); with reward.collision
+= 0 that term says nothing, and only hard collisions count as "collision".
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,6 +77,133 @@ def env_version(policy) -> str:
     return getattr(policy, "env_version", "v0")
 
 
+@dataclass(frozen=True)
+class World:
+    """A named environment config of an evaluation (`--world`): `name` as given (a preset of
+    envs.config.PRESETS or a YAML path), `fields` the PickConfig fields it sets (the run's mix goes on
+    top, `env_config`)."""
+
+    name: str
+    fields: dict[str, Any]
+
+    @property
+    def mix(self) -> Any:
+        """The world's own mix (a preset's or the YAML's; a YAML "preset" key's counts), None without one."""
+        from envs.config import expand_preset
+
+        return expand_preset(dict(self.fields)).get("mix")
+
+
+def resolve_world(name: "str | World") -> World:
+    """The world `name` names: a preset of envs.config.PRESETS, else a YAML file of PickConfig fields
+    (a "preset" key allowed). ValueError, one line naming the world: unknown preset and no such file,
+    a file that cannot be read, not YAML, not a mapping, or a bad field."""
+    from envs.config import PRESETS, PickConfig
+
+    if isinstance(name, World):
+        return name
+    if name in PRESETS:
+        world = World(name, dict(PRESETS[name]))
+    else:
+        path = Path(name)
+        if not path.exists():
+            raise ValueError(
+                f"unknown world {name!r}: expected a preset ({', '.join(sorted(PRESETS))}) "
+                "or a YAML file of PickConfig fields"
+            )
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"world {name}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
+        import yaml
+
+        try:
+            raw = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ValueError(f"world {name}: not valid YAML ({' '.join(str(e).split())})") from None
+        raw = {} if raw is None else raw
+        if not isinstance(raw, dict):
+            raise ValueError(f"world {name}: expected a mapping of PickConfig fields, got {type(raw).__name__}")
+        world = World(name, raw)
+    try:
+        PickConfig.from_dict(dict(world.fields))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"world {name}: {' '.join(str(e).split())}") from None
+    return world
+
+
+def env_config(mix: Any = None, world: "World | str | None" = None):
+    """The env config of a run: without a world PickConfig(mix=mix) (None: "default"), as eval always
+    built it; with one, the world's fields with `mix` on top (None: the world's own mix, else
+    "default"), validated (ValueError naming the world)."""
+    from envs.config import PickConfig
+
+    if world is None:
+        return PickConfig(mix="default" if mix is None else mix)
+    world = resolve_world(world)
+    fields = dict(world.fields)
+    if mix is not None:
+        fields["mix"] = mix
+    try:
+        return PickConfig.from_dict(fields)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"world {world.name}: {' '.join(str(e).split())}") from None
+
+
+def config_diff(config) -> dict[str, Any]:
+    """The fields of a PickConfig that differ from the defaults, JSON-ready (vision and reward as
+    mappings of their differing keys): PickConfig.from_dict of it is the config again."""
+    from envs.config import PickConfig
+
+    got, base = dataclasses.asdict(config), dataclasses.asdict(PickConfig())
+    out: dict[str, Any] = {}
+    for key, value in got.items():
+        if isinstance(value, dict) and isinstance(base[key], dict):
+            sub = {k: jsonable(v) for k, v in value.items() if jsonable(v) != jsonable(base[key][k])}
+            if sub:
+                out[key] = sub
+        elif jsonable(value) != jsonable(base[key]):
+            out[key] = jsonable(value)
+    return out
+
+
+def world_record(world: "World | str", config) -> dict[str, Any]:
+    """What results.json records of a world: its name and the resolved fields that differ from the
+    defaults (the run's mix included)."""
+    return {"name": resolve_world(world).name, "fields": config_diff(config)}
+
+
+def world_env_version(policy, config) -> str:
+    """The env version a policy runs in under `config`: v1 for a world with living options (the
+    baselines act there too), otherwise the policy's own (env_version)."""
+    return "v1" if config.living else env_version(policy)
+
+
+def check_policy_world(policy, spec: str, config, world: "World | str | None") -> None:
+    """ValueError (one line naming the policy and the world) if a learned policy cannot act in the env
+    `config` makes: trained on v0 while the world needs v1, or on observations of another length."""
+    from envs.observation import LAYOUTS, OBS_LAYOUT_LIVE
+
+    obs_dim = getattr(policy, "obs_dim", None)
+    if obs_dim is None or world is None:  # a baseline reads v0's part of any observation, or the env
+        return
+    name = resolve_world(world).name
+    version = world_env_version(policy, config)
+    trained = env_version(policy)
+    if trained != version:
+        raise ValueError(
+            f"policy {spec!r} was trained on DragonFruitPick-{trained}, but world {name!r} has living-orchard "
+            f"options, which only DragonFruitPick-{version} has: its observation layout would not match"
+        )
+    layout = OBS_LAYOUT_LIVE if config.detection == "live" else LAYOUTS[version]
+    dim = sum(size for _, size, *_ in layout)
+    if dim != obs_dim:
+        raise ValueError(
+            f"policy {spec!r} reads observations of {obs_dim} elements, but world {name!r} gives {dim} "
+            f"(detection={config.detection!r}): its observation layout would not match"
+        )
+
+
 def failure_reason(
     success: bool, hard: bool, contact: bool, unreachable: bool, target_lost: bool, truncated: bool
 ) -> str | None:
@@ -83,16 +226,26 @@ class EpisodeRunner:
     `env`, `policy`: run with these (a sub-environment of a batch and its policy, eval/batch.py)
     instead of building them. run() is begin(), then act() and observe() per step, then finish()."""
 
-    def __init__(self, spec: str, mix: str = "default", cycle: bool = False, env=None, policy=None):
+    def __init__(self, spec: str, mix: str | None = "default", cycle: bool = False, env=None, policy=None, world=None):
         import envs  # noqa: F401  (registers the id)
-        from envs.config import PickConfig
         from envs.picking import ENV_CLASSES
         from policies.registry import make_policy
 
         self.policy = make_policy(spec) if policy is None else policy
-        # the env version the policy was trained on (a learned policy's file says; baselines: v0)
-        self.env = ENV_CLASSES[env_version(self.policy)](PickConfig(mix=mix)) if env is None else env
+        if env is None:
+            # the env version the policy was trained on (a learned policy's file says; baselines: v0),
+            # v1 for a world with living options (env_config, check_policy_world)
+            config = env_config(mix, world)
+            check_policy_world(self.policy, spec, config, world)
+            env = ENV_CLASSES[world_env_version(self.policy, config)](config)
+        self.env = env
         self.cycle = cycle
+        cfg = env.config
+        #: the gentle rule: the failure reason counts blocking contacts only (module docstring)
+        self._gentle = cfg.contact == "gentle"
+        self._block_term = self._gentle and cfg.reward.collision != 0
+        #: a living world's records carry branch_force_peak and fruit_contact (eval/records.py)
+        self._living = cfg.living
 
     def run(self, index: int, seed: int, options: dict | None = None, policy_seed: int | None = None) -> EpisodeRecord:
         """One episode on env seed `seed`. options: the env's reset options; policy_seed: seed the
@@ -112,7 +265,7 @@ class EpisodeRunner:
         self._scene = env.scene
         seed_episode(policy, seed if policy_seed is None else policy_seed)
         policy.reset(env)
-        self._terminated = self._truncated = self._hard = False
+        self._terminated = self._truncated = self._hard = self._blocked = False
         return obs
 
     @property
@@ -128,6 +281,8 @@ class EpisodeRunner:
         """Take one env step's result (env.step's tuple); returns the observation."""
         self._terminated, self._truncated, self._info = bool(terminated), bool(truncated), info
         self._hard |= bool(info["hard_collision"])
+        if self._block_term:  # reward.collision is paid on the steps with a blocking contact
+            self._blocked |= info["reward_terms"].get("collision", 0.0) != 0
         return obs
 
     def finish(self) -> EpisodeRecord:
@@ -138,6 +293,7 @@ class EpisodeRunner:
         stats = jsonable(dict(self.policy.stats() or {}))
         success = bool(info["is_success"])
         contact = int(info["contact_steps"]) > 0
+        blocking = (hard or self._blocked) if self._gentle else contact  # what counts as "collision"
         stem_hidden = bool(getattr(env, "stem_hidden", getattr(scene, "stem_hidden", False)))
         target_lost = stem_hidden or not bool(info["camera_valid"])
         unreachable = bool(stats.get("unreachable", False))
@@ -166,11 +322,13 @@ class EpisodeRunner:
             camera_valid=bool(info["camera_valid"]),
             terminated=bool(terminated),
             truncated=bool(truncated),
-            failure=failure_reason(success, hard, contact, unreachable, target_lost, truncated),
+            failure=failure_reason(success, hard, blocking, unreachable, target_lost, truncated),
             policy_stats=stats,
             cycle=cycle,
             wall_s=time.perf_counter() - self._t0,
             cycle_run=self.cycle,
+            branch_force_peak=float(info["branch_force_peak"]) if self._living else None,
+            fruit_contact=bool(info["fruit_contact"]) if self._living else None,
         )
 
     # -- the rest of the picking cycle ------------------------------------------------------------

@@ -13,7 +13,9 @@ unlucky path from a scene with no path that fits the time limit. Each failure ge
 
     python -m eval.failures docs/reports/eval_default/rrt_connect --draws 8
 
-Writes DIR/failures.json and DIR/failures.md next to DIR/results.json.
+Writes DIR/failures.json and DIR/failures.md next to DIR/results.json. An evaluation on a world
+(`python -m eval --world`) replays on the config its results recorded (`world`: the fields that differ
+from the defaults).
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from pathlib import Path
 from typing import Any
 
 from envs.jsonable import jsonable
+from eval.episodes import World
 from eval.pool import run_tasks
 from eval.records import EpisodeRecord, load_results
+from eval.report import world_line
 from policies.base import seed_episode
 
 #: Planner seed of draw k (1..) of an episode with env seed s: s + k * DRAW_STRIDE.
@@ -50,6 +54,7 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
     if draws < 0:
         raise ValueError(f"draws must be >= 0, got {draws}")
     spec, mix = results["policy_spec"], results["mix"]
+    world = _world(results)
     failed = [r for r in map(EpisodeRecord.from_json, results["episodes_detail"]) if not r.success]
     draws = draws if _has_draws(spec) else 0
     tasks, what = [], []
@@ -59,7 +64,7 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
         for k in range(1, draws + 1):
             tasks.append((len(tasks), r.seed, None, _draw_seed(r.seed, k)))
             what.append((r.index, "draw"))
-    done = run_tasks(spec, tasks, mix, workers, progress=progress, desc=f"{results['policy']} failures")
+    done = run_tasks(spec, tasks, mix, workers, progress=progress, desc=f"{results['policy']} failures", world=world)
     recs = {rec.index: rec for rec in done}
     rows = {r.index: {"replay": None, "oracle camera": None, "draw": []} for r in failed}
     for tid, (index, kind) in enumerate(what):
@@ -72,6 +77,7 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
         "policy": results["policy"],
         "policy_spec": spec,
         "mix": mix,
+        **({"world": results["world"]} if world is not None else {}),
         "seed": results["seed"],
         "episodes": results["episodes"],
         "failures": len(failed),
@@ -80,6 +86,12 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
         "verdicts": {v: n for v in VERDICTS if (n := sum(e["verdict"] == v for e in episodes))},
         "episodes_detail": episodes,
     }
+
+
+def _world(results: dict) -> World | None:
+    """The world an evaluation ran on, from its results' record (None without one)."""
+    w = results.get("world")
+    return None if w is None else World(str(w["name"]), dict(w["fields"]))
 
 
 def _path_time(rec: EpisodeRecord) -> float | None:
@@ -131,6 +143,7 @@ def failures_markdown(a: dict) -> str:
         f" on its seed, with an oracle camera and with {a['draws']} other planner draws ({a['draw_rule']}).",
         "Path time: the planned path run corner to corner at rest at the joint limits; the episode ends at 15 s.",
         "",
+        *([world_line(a["world"]), ""] if "world" in a else []),
         "| verdict | failures |",
         "|---|---|",
     ]

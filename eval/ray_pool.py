@@ -67,10 +67,10 @@ def actor_count(workers: int | None, tasks: int) -> int:
 class EpisodeActor:
     """A Ray actor's state: one EpisodeRunner, built when the actor starts (ray.remote wraps it)."""
 
-    def __init__(self, spec: str, mix: str, cycle: bool):
+    def __init__(self, spec: str, mix, cycle: bool, world=None):
         from eval.episodes import EpisodeRunner
 
-        self.runner = EpisodeRunner(spec, mix, cycle)
+        self.runner = EpisodeRunner(spec, mix, cycle, world=world)
 
     def run(self, position: int, task: tuple) -> tuple[int, EpisodeRecord]:
         """Task `position` of the list, the arguments of `EpisodeRunner.run`, and its record."""
@@ -80,15 +80,16 @@ class EpisodeActor:
 def run_tasks(
     spec: str,
     tasks: list[tuple],
-    mix: str = "default",
+    mix: str | None = "default",
     workers: int | None = None,
     cycle: bool = False,
     progress: bool = True,
     desc: str | None = None,
+    world=None,
 ) -> list[EpisodeRecord]:
     """Run each task (the arguments of `EpisodeRunner.run`) on Ray actors of one CPU each and return
-    the records in task order. workers: the number of actors (default: the cluster's CPUs). Ray must
-    be initialized (`connected`)."""
+    the records in task order. workers: the number of actors (default: the cluster's CPUs); world: the
+    env config's world (eval.episodes.env_config). Ray must be initialized (`connected`)."""
     from tqdm import tqdm
 
     ray = require_ray()
@@ -98,7 +99,7 @@ def run_tasks(
         return []
     n = actor_count(workers, len(tasks))
     remote = ray.remote(num_cpus=1)(EpisodeActor)
-    actors = [remote.remote(spec, mix, cycle) for _ in range(n)]
+    actors = [remote.remote(spec, mix, cycle, world) for _ in range(n)]
     out: list[EpisodeRecord | None] = [None] * len(tasks)
     bar = tqdm(
         total=len(tasks), desc=desc or spec, unit="ep", disable=not progress, file=sys.stderr, dynamic_ncols=True

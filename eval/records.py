@@ -5,7 +5,11 @@ occlusion value (and its view / path parts), collision (any arm contact during t
 hard_collision, contact_unseen (the arm touched a branch the camera did not detect), time_s (env
 steps * control_dt until the episode ended), energy [J], peak torques (J1..J6), the final pose
 errors, the failure reason (eval/episodes.py) and the policy's own stats (planning_time, path_time, ...).
-`to_json` writes the keys of results.json in their order; `from_json` reads them back.
+In a world with living-orchard options (PickConfig.living, `python -m eval --world`) also, after
+contact_steps, branch_force_peak (N, the largest normal force of an arm-cladode contact) and
+fruit_contact (the arm touched the fruit body); other runs' records have neither key, as before.
+`to_json` writes the keys of results.json in their order; `from_json` reads them back (files without
+the living keys too).
 
 Timing fields (wall clock, not reproducible): `wall` in results.json, per-episode `wall_s`, and the
 policy stats' `planning_time`; `strip_timing` removes them.
@@ -22,6 +26,8 @@ from typing import Any
 from envs.jsonable import jsonable
 
 TIMING_KEYS = frozenset({"wall", "wall_s", "planning_time"})
+#: the episode keys of a living world only (EpisodeRecord.to_json writes them where they are set)
+LIVING_KEYS = ("branch_force_peak", "fruit_contact")
 #: what every results.json of one policy holds (eval.failures and eval.replay read them)
 RESULTS_KEYS = ("policy", "policy_spec", "mix", "seed", "episodes", "episodes_detail")
 
@@ -151,10 +157,24 @@ class EpisodeRecord:
     cycle: CycleRecord | None  # None where the approach failed (or the cycle was not asked for)
     wall_s: float
     cycle_run: bool = False  # the cycle was asked for: the JSON has a `cycle` key (null on failure)
+    #: living worlds only (None elsewhere, and no JSON key): N, largest arm-cladode normal force
+    branch_force_peak: float | None = None
+    fruit_contact: bool | None = None  # living worlds only: the arm touched the fruit body
 
     def to_json(self) -> dict[str, Any]:
-        """The episode as results.json writes it (same keys, same order, NaN as null)."""
-        return _fields_json(self, skip=("cycle_run",) if self.cycle_run else ("cycle_run", "cycle"))
+        """The episode as results.json writes it (same keys, same order, NaN as null; the living
+        keys, where present, after contact_steps)."""
+        living = [k for k in LIVING_KEYS if getattr(self, k) is not None]
+        skip = ("cycle_run", *LIVING_KEYS) + (() if self.cycle_run else ("cycle",))
+        out = _fields_json(self, skip=skip)
+        if not living:
+            return out
+        ordered: dict[str, Any] = {}
+        for k, v in out.items():
+            ordered[k] = v
+            if k == "contact_steps":
+                ordered.update({name: jsonable(getattr(self, name)) for name in living})
+        return ordered
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> EpisodeRecord:

@@ -37,6 +37,39 @@ def _fmt(v: list[float], d: int = 2) -> str:
     return " / ".join(f"{x:.{d}f}" for x in v)
 
 
+def world_line(world: dict) -> str:
+    """The world of a run in one sentence: its name and the fields it sets (eval.episodes.world_record)."""
+
+    def flat(fields: dict, prefix: str = "") -> list[str]:
+        out = []
+        for k, v in fields.items():
+            out += flat(v, f"{prefix}{k}.") if isinstance(v, dict) and k != "mix" else [f"`{prefix}{k}={v}`"]
+        return out
+
+    parts = flat(world["fields"])
+    return f"World `{world['name']}`: " + (", ".join(parts) if parts else "the default config") + "."
+
+
+def _gentle_markdown(g: dict) -> list[str]:
+    share = "n/a" if g["share_below_bruise"] is None else _pct(g["share_below_bruise"])
+    peak = g["branch_force_peak_success"]
+    L = [
+        "",
+        f"## Gentle contact (pushes on a cladode up to bruise_force = {g['bruise_force']:g} N allowed)",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        f"| successes with branch_force_peak below bruise_force | {share} ({g['successes_below_bruise']}/"
+        f"{g['successes']}; goal >= {_pct(g['goal_share_below_bruise'])}) |",
+        f"| successes that pushed a cladode | {g['successes_pushing']} |",
+    ]
+    if peak:
+        L.append(f"| branch_force_peak of successes, mean / p95 / max | {peak['mean']:.2f} / {peak['p95']:.2f} / "
+                 f"{peak['max']:.2f} N |")  # fmt: skip
+    L.append(f"| episodes that touched the fruit | {g['fruit_contact_episodes']} |")
+    return L
+
+
 def summary_markdown(res: dict) -> str:
     """summary.md of one policy's results."""
     L = [
@@ -44,6 +77,10 @@ def summary_markdown(res: dict) -> str:
         "",
         f"{res['episodes']} episodes, mix `{res['mix']}`, seed {res['seed']} ({res['seed_rule']}).",
         "",
+    ]
+    if "world" in res:
+        L += [world_line(res["world"]), ""]
+    L += [
         "| metric | value |",
         "|---|---|",
         f"| success rate | {_pct(res['success_rate'])} ({res['successes']}/{res['episodes']}) |",
@@ -59,6 +96,8 @@ def summary_markdown(res: dict) -> str:
     if res.get("decision_time"):
         p = res["decision_time"]
         L.append(f"| decision time mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / {_ms(p['max'])} ms |")
+    if "gentle" in res:
+        L += _gentle_markdown(res["gentle"])
     L += [
         "",
         "## By occlusion bucket",
@@ -134,6 +173,7 @@ def compare_markdown(cmp: dict) -> str:
         f"{cmp['episodes']} episodes each on the same seeds (seed {cmp['seed']}), mix `{cmp['mix']}`"
         + ("." if cmp["same_scenes"] else " -- WARNING: the policies did not see the same scenes."),
         "",
+        *([world_line(cmp["world"]), ""] if "world" in cmp else []),
         head,
         sep,
         line("success [95 % CI]", [_rate_ci(ov[lab]["success_rate"], ov[lab]["success_ci95"]) for lab in labs]),
@@ -155,6 +195,15 @@ def compare_markdown(cmp: dict) -> str:
                 ],
             )
         )
+    if any("gentle" in ov[lab] for lab in labs):
+
+        def below(g: dict | None) -> str:
+            if g is None or g["share_below_bruise"] is None:
+                return "-"
+            return f"{_pct(g['share_below_bruise'])} ({g['successes_below_bruise']}/{g['successes']})"
+
+        bruise = next(ov[lab]["gentle"]["bruise_force"] for lab in labs if "gentle" in ov[lab])
+        L.append(line(f"successes below bruise_force ({bruise:g} N)", [below(ov[lab].get("gentle")) for lab in labs]))
     if any("mean_cycle_time_s" in ov[lab] for lab in labs):
         ct = "mean_cycle_time_s"
         L.append(line("mean cycle time", [f"{ov[lab][ct]:.1f} s" if ct in ov[lab] else "-" for lab in labs]))
@@ -172,6 +221,12 @@ def compare_markdown(cmp: dict) -> str:
         "touched the world (a hard contact ends the episode at once), `of them: branch not detected` "
         "touched a branch the camera missed.",
     ]
+    if cmp.get("world", {}).get("fields", {}).get("contact") == "gentle":
+        L[-1] += (
+            " Under this world's gentle contact rule a `collision` failure had a contact that blocks success (a "
+            "hard one: a cladode pushed above bruise_force, the fruit touched, or over hard_contact_force; or the "
+            "trellis or the ground touched); the allowed pushes count in the contact rate only."
+        )
     L += ["", "## Success by occlusion bucket", "", head, sep]
     for b, per in cmp["by_bucket"].items():
         cells = [
@@ -254,6 +309,9 @@ def print_summary(res: dict, file: TextIO = sys.stdout) -> None:
     ]
     if res.get("planning_time"):
         parts.append(f"planning {res['planning_time']['mean']:.3f} s mean")
+    if res.get("gentle", {}).get("share_below_bruise") is not None:
+        g = res["gentle"]
+        parts.append(f"{100 * g['share_below_bruise']:.0f} % of successes below bruise_force {g['bruise_force']:g} N")
     if res.get("cycle", {}).get("episodes"):
         cyc = res["cycle"]
         parts.append(f"cycle {cyc['mean_cycle_time_s']:.1f} s (paper {cyc['paper']['time_per_fruit_s']} s per fruit)")
