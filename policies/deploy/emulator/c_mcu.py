@@ -112,6 +112,7 @@ class CoreEmulator(Emulator):
                     self.energy += stats.energy
                     np.maximum(self.peak_torque, stats.peak_torque, out=self.peak_torque)
                     core.feedback(ctrl.q, ctrl.qd, ctrl.torque)
+                    self._gust()
                     if self._next_check is not None and self.steps >= self._next_check:
                         self._check_target()
                         self._next_check += self._ctrl_steps

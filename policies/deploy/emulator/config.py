@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import yaml
 
+from envs.config import PRESETS, PickConfig, expand_preset
 from envs.robot import params as P
 from envs.scene.sampler import MIXES
 from policies.deploy import protocol as p
@@ -33,6 +36,10 @@ class EmulatorConfig:
 
     scene_seed: int = 0
     mix: str = "default"
+    #: the living orchard's fields (issue 16): a preset of envs.config.PRESETS ("living") or a YAML file of
+    #: PickConfig fields; None: v0's still life. The twin's cladodes then sway as DragonFruitPick-v1's do
+    #: for the same seed (gusts on the control grid from t = 0). Its mix is used unless `mix` names another.
+    world: str | None = None
     vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
     #: whose camera the twin reports: "v0" (first-order IK) or "v1" (DragonFruitPick-v1's exact IK)
     env_version: str = "v0"
@@ -68,6 +75,12 @@ class EmulatorConfig:
             raise ValueError(f"scene_seed = {self.scene_seed!r}: expected an integer >= 0")
         if self.mix not in MIXES:
             raise ValueError(f"mix = {self.mix!r}: expected one of {sorted(MIXES)}")
+        if self.world is not None:
+            self.pick_fields()  # a bad preset, file or field is an error here
+            if self.env_version != "v1":
+                raise ValueError(
+                    f"world = {self.world!r}: the living orchard is DragonFruitPick-v1's, set env_version='v1'"
+                )
         if self.vision not in ("env", "perfect"):
             raise ValueError(f"vision = {self.vision!r}: expected 'env' or 'perfect'")
         if self.env_version not in ("v0", "v1"):
@@ -113,3 +126,23 @@ class EmulatorConfig:
             if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v) & (v > 0)):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected {N_JOINTS} numbers > 0")
         return self
+
+    def pick_fields(self) -> dict:
+        """The PickConfig fields of the twin's world (mix and the world's, validated; vision aside)."""
+        fields: dict = {"mix": self.mix}
+        if self.world is not None:
+            if self.world in PRESETS:
+                world = dict(PRESETS[self.world])
+            else:
+                try:
+                    world = yaml.safe_load(Path(self.world).read_text()) or {}
+                except (OSError, yaml.YAMLError) as e:
+                    raise ValueError(
+                        f"world = {self.world!r}: not a preset of {sorted(PRESETS)} nor a readable YAML file ({e})"
+                    ) from None
+                if not isinstance(world, dict):
+                    raise ValueError(f"world = {self.world!r}: the YAML file must hold a mapping of PickConfig fields")
+                world = expand_preset(world)
+            fields = {**world, **({"mix": self.mix} if self.mix != "default" or "mix" not in world else {})}
+        PickConfig.from_dict(fields)
+        return fields

@@ -66,7 +66,7 @@ class Emulator:
             cfg = EmulatorConfig(**{**asdict(cfg), **overrides})
         self.cfg = cfg.validate()
         vision = VisionConfig.perfect() if cfg.vision == "perfect" else VisionConfig()
-        self.pick = PickConfig(mix=cfg.mix, vision=vision).validate()
+        self.pick = PickConfig.with_fields(cfg.pick_fields(), {"vision": vision})
         # The environment's own episode world (envs.task.World): the scene and the camera's report
         # equal DragonFruitPickEnv.reset(seed=scene_seed)'s.
         self.world = world = World.for_seed(self.pick, cfg.scene_seed, exact_ik=cfg.env_version != "v0")
@@ -85,8 +85,10 @@ class Emulator:
         cam = world.camera.report
         self.camera_target = Target(*(np.array(x, float) for x in (cam.point, cam.approach, cam.roll_ref, cam.q)))
         self.seen_layout = world.episode.seen_layout()
-        self.true_target = world.episode.true_target
         self._ctrl_steps = int(round(self.pick.control_dt / self.dt))
+        # the living orchard's wind moves on the env's control grid from t = 0 (envs.task.World)
+        self._next_gust: int | None = self._ctrl_steps if self.pick.branches == "compliant" else None
+        world.before_period(self.pick.control_dt)
         # pty
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
@@ -141,6 +143,19 @@ class Emulator:
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
+
+    @property
+    def true_target(self) -> Target:
+        """The true cut pose now (it follows the fruit where a swaying cladode carries it)."""
+        return self.world.episode.true_target
+
+    def _gust(self) -> None:
+        """At a control-grid step of a compliant twin: the true cut pose follows the fruit and the
+        wind moves on, as the environment does between its steps."""
+        if self._next_gust is not None and self.steps >= self._next_gust:
+            self.world.after_period()
+            self.world.before_period(self.pick.control_dt)
+            self._next_gust += self._ctrl_steps
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> Emulator:
@@ -310,7 +325,7 @@ class Emulator:
         self.lag_max = max(self.lag_max, lag / self.cfg.time_scale)
         while self.steps < target:
             n = min(target - self.steps, 50)
-            for b in (self._next_tel, self._next_check):
+            for b in (self._next_tel, self._next_check, self._next_gust):
                 if b is not None and b > self.steps:
                     n = min(n, b - self.steps)
             if self._queued:
@@ -320,6 +335,7 @@ class Emulator:
                 if self._next_tel is not None and self.steps >= self._next_tel:
                     self._telemetry()
                     self._next_tel += self.tel_steps
+                self._gust()
                 if self._next_check is not None and self.steps >= self._next_check:
                     self._check_target()
                     self._next_check += self._ctrl_steps
