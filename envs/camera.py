@@ -18,6 +18,7 @@ from envs.config import VisionConfig
 from envs.robot import kinematics as K
 from envs.robot import params as P
 from envs.robot.model import joint_ids
+from envs.scene.occlusion import view_targets
 from envs.scene.orchard import GROUP_ARM, GROUP_BRANCH, Fruit, Layout, SceneHandles
 from envs.scene.sampler import BASE
 from envs.target import Target
@@ -37,9 +38,6 @@ _BRANCH_GROUPS[GROUP_BRANCH] = 1
 _LIVE_GROUPS = _BRANCH_GROUPS.copy()
 _LIVE_GROUPS[GROUP_ARM] = 1
 _RAY_T = np.array(RAY_POINTS)[:, None]
-#: view_fraction's rim angles, their cos and sin computed as it does (scalar by scalar)
-_RIM_COS = np.array([[np.cos(t)] for t in np.linspace(0, 2 * np.pi, 6, endpoint=False)])
-_RIM_SIN = np.array([[np.sin(t)] for t in np.linspace(0, 2 * np.pi, 6, endpoint=False)])
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +114,7 @@ class Camera:
         m, d = self.model, self.data
         cam = d.cam_xpos[self.cam_id].copy()
         if self._view_rays[0] is not fruit or not np.array_equal(self._view_rays[1], cam):
-            self._view_rays = (fruit, cam, _view_targets(cam, fruit) - cam)
+            self._view_rays = (fruit, cam, np.array(view_targets(cam, fruit)) - cam)
         group = _LIVE_GROUPS if arm else _BRANCH_GROUPS
         geomid = np.zeros(1, dtype=np.int32)
         blocked = 0
@@ -283,25 +281,6 @@ class ExactIK:
             q = q + np.linalg.solve(J.T @ J + self.DAMPING * np.eye(P.N_JOINTS), J.T @ e)
             p, R = self._pose(q)
         return np.minimum(np.maximum(best, P.JOINT_LOWER), P.JOINT_UPPER), False
-
-
-def _view_targets(camera: np.ndarray, fruit: Fruit) -> np.ndarray:
-    """The points (9, 3) of envs.scene.occlusion.view_fraction's rays, bit for bit: fruit centre, 6 rim
-    points, tip, cut point."""
-    centre = fruit.cut_point + fruit.axis * (fruit.length / 2 - fruit.embed)
-    view = centre - camera
-    view /= np.linalg.norm(view)
-    u = K.cross3(view, fruit.axis)
-    if np.linalg.norm(u) < 1e-6:
-        u = K.cross3(view, [0.0, 0.0, 1.0])
-    u /= np.linalg.norm(u)
-    v = K.cross3(view, u)
-    out = np.empty((9, 3))
-    out[0] = centre
-    out[1:7] = centre + (0.8 * fruit.radius) * (_RIM_COS * u + _RIM_SIN * v)
-    out[7] = fruit.cut_point + fruit.axis * (fruit.length - fruit.embed) * 0.9
-    out[8] = fruit.cut_point
-    return out
 
 
 def rodrigues(w: np.ndarray) -> np.ndarray:

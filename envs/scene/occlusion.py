@@ -76,8 +76,8 @@ def _blocked(model: mujoco.MjModel, data: mujoco.MjData, a: np.ndarray, b: np.nd
     return 0 <= dist <= 1.0
 
 
-def view_fraction(model: mujoco.MjModel, data: mujoco.MjData, camera: np.ndarray, fruit: Fruit) -> float:
-    """Fraction of 9 camera rays (fruit centre, 6 rim points, tip, cut point) that a branch blocks."""
+def view_targets(camera: np.ndarray, fruit: Fruit) -> list[np.ndarray]:
+    """The 9 points the camera's rays to the fruit aim at: its centre, 6 rim points, tip, cut point."""
     centre = fruit.cut_point + fruit.axis * (fruit.length / 2 - fruit.embed)
     view = centre - camera
     view /= np.linalg.norm(view)
@@ -88,8 +88,12 @@ def view_fraction(model: mujoco.MjModel, data: mujoco.MjData, camera: np.ndarray
     v = K.cross3(view, u)
     r = 0.8 * fruit.radius
     rim = [centre + r * (np.cos(t) * u + np.sin(t) * v) for t in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
-    targets = [centre, *rim, fruit.cut_point + fruit.axis * (fruit.length - fruit.embed) * 0.9, fruit.cut_point]
-    return float(np.mean([_blocked(model, data, camera, t) for t in targets]))
+    return [centre, *rim, fruit.cut_point + fruit.axis * (fruit.length - fruit.embed) * 0.9, fruit.cut_point]
+
+
+def view_fraction(model: mujoco.MjModel, data: mujoco.MjData, camera: np.ndarray, fruit: Fruit) -> float:
+    """Fraction of 9 camera rays (fruit centre, 6 rim points, tip, cut point) that a branch blocks."""
+    return float(np.mean([_blocked(model, data, camera, t) for t in view_targets(camera, fruit)]))
 
 
 def path_fraction(model: mujoco.MjModel, data: mujoco.MjData, q_start: np.ndarray, q_goal: np.ndarray) -> float:
