@@ -12,11 +12,14 @@ RobotView (policies.base), like DragonFruitPickEnv. A WATCHDOG fault at rest is 
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import logging
 import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from typing import Any, Callable
 
 import mujoco
@@ -49,6 +52,23 @@ FATAL_FAULTS = p.DRIVE_FAULTS | p.Fault.INTERNAL
 
 class AdapterError(RuntimeError):
     """The deployment cannot go on (policy failure, MCU fault, e-stop, no telemetry)."""
+
+
+@contextlib.contextmanager
+def frozen_heap() -> Iterator[None]:
+    """The objects alive now (and those gc.freeze() adds inside the block) left out of the garbage
+    collector's collections for the block. A full collection walks every object the process holds
+    and stops every thread meanwhile, the link's heartbeat included: over a host's heap (the scene,
+    the policy, torch: 270k objects) it took 176 ms, over the 150 ms (3 heartbeat periods) after
+    which the MCU's watchdog stops the arm. Frozen, a collection walks only what the run itself
+    allocates. Nested (the heap already frozen), the outer block unfreezes."""
+    outer = gc.get_freeze_count() > 0
+    gc.freeze()
+    try:
+        yield
+    finally:
+        if not outer:
+            gc.unfreeze()
 
 
 # --- the adapter ----------------------------------------------------------------------------------
@@ -249,6 +269,10 @@ class Adapter:
     def run(self, until: Callable[[], bool] | None = None) -> dict[str, Any]:
         """Connect, read the target, then one policy step per control period until max_time, until()
         or stop_event. On any failure the arm is stopped before the error is raised."""
+        with frozen_heap():  # no collection over the whole heap while the watchdog is armed
+            return self._run(until)
+
+    def _run(self, until: Callable[[], bool] | None) -> dict[str, Any]:
         self.log.open()
         t_start = time.monotonic()
         ended = "max_time"
@@ -257,6 +281,7 @@ class Adapter:
             self._wait(lambda s: True, self.config.start_timeout, "the first telemetry")
             s = self._wait_start()
             self.begin(s)
+            gc.freeze()  # what the policy's reset and the observer allocated, too
             # the grid starts at a report that arrives while the host is idle (so, read on time)
             self._wait(
                 lambda s, t=self._latest_ticks: self._latest_ticks > t, self.config.no_telemetry_timeout, "telemetry"

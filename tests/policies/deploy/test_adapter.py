@@ -5,6 +5,7 @@ corruption and 5 % frame loss; the CLI's errors, replay, and eval.deploy_check o
 
 from __future__ import annotations
 
+import gc
 import json
 import threading
 import time
@@ -528,6 +529,36 @@ def test_watchdog_fault_before_the_first_step_is_cleared(emulator) -> None:
         ad = SlowStart(link, ScriptedPolicy(), DictTarget(em.twin()), AdapterConfig(max_time=10, settle=False))
         summary = ad.run(until=lambda: em.reached_at is not None)
     assert summary["counters"]["watchdog_clear"] >= 1 and em.reached_at is not None  # more under machine load
+
+
+def test_a_full_collection_mid_run_walks_only_the_runs_objects(emulator) -> None:
+    """A full collection stops every thread, the link's heartbeat too, for as long as it walks the
+    heap: 176 ms over a host's 270k objects (the scene, a policy, torch), past the watchdog's 150 ms.
+    The run freezes the heap it starts with: collections mid-run walk only what the run allocates."""
+    em = emulator(scene_seed=1)
+    gc.unfreeze()  # the fixture's freeze undone: the run's own must do
+    heap = [{"i": i, "s": (str(i),)} for i in range(150_000)]  # a host's heap, as a trained policy's
+    pauses: list[float] = []
+
+    def until() -> bool:
+        if len(pauses) < 3 and (em.elapsed or 0.0) > 0.5 * (len(pauses) + 1):
+            t = time.perf_counter()
+            gc.collect()  # in the run loop, as the collector's own trigger would
+            pauses.append(time.perf_counter() - t)
+        return em.reached_at is not None
+
+    with Link(em.port) as link:
+        ad = Adapter(link, ScriptedPolicy(), DictTarget(em.twin()), AdapterConfig(max_time=10, settle=False))
+        ad.run(until=until)
+        events = dict(em.events)  # before the link closes (its silence then trips the watchdog at rest)
+    assert gc.get_freeze_count() == 0  # unfrozen after the run
+    t = time.perf_counter()
+    gc.collect()
+    unfrozen = time.perf_counter() - t
+    # frozen: 0.1 ms each, against 75 ms for the same collection after the run (80 ms mid-run unfrozen)
+    assert len(pauses) == 3 and max(pauses) < min(0.05, 0.1 * unfrozen), (pauses, unfrozen)
+    assert events.get("watchdog", 0) == 0 and em.reached_at is not None, events
+    del heap
 
 
 def test_deploy_check_plans_the_scene_as_the_environment_does() -> None:

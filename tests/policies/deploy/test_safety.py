@@ -3,6 +3,7 @@ against the emulator over a real pty, and a noisy line that still picks."""
 
 from __future__ import annotations
 
+import gc
 import struct
 import threading
 import time
@@ -25,6 +26,19 @@ def j1_toward(q: np.ndarray, j1: float) -> np.ndarray:
     return out
 
 
+def stalled(em, host) -> str:
+    """Why the arm did not get there: the MCU's state and faults, its watchdog trips, how late the
+    emulator's loop ran, the collector (a full collection stops host and emulator alike)."""
+    r, m = em.report(), host.latest()
+    ev = r["events"]
+    return (
+        f"q {np.round(m.q, 3).tolist()}, qd {np.round(m.qd, 3).tolist()}, state {p.McuState(m.state).name}, "
+        f"faults {r['faults']}, watchdog trips {ev.get('watchdog', 0)}, heartbeats {ev.get('heartbeat', 0)}, "
+        f"loop lag max {r['lag_max_s']:.3f} s, sim time {r['sim_time']:.2f} s, gc counts {gc.get_count()}, "
+        f"frozen {gc.get_freeze_count()}"
+    )
+
+
 def at_rest(host) -> bool:
     m = host.latest()
     return m.state in (p.McuState.IDLE, p.McuState.FAULT) and float(np.max(np.abs(m.qd))) < 5e-3
@@ -40,7 +54,7 @@ def test_stop_after_config_mid_motion_is_obeyed(emulator, host_factory, how: str
     host.open_session()
     q = em.scene.q_start
     host.send(p.SegmentCmd.to(j1_toward(q, 2.0)))
-    assert wait_for(lambda: abs(host.latest().qd[0]) > 0.9 * P.V_MAX[0], timeout=8)
+    assert wait_for(lambda: abs(host.latest().qd[0]) > 0.9 * P.V_MAX[0], timeout=8), stalled(em, host)
     slow = p.Config(P.V_MAX * 0.5, P.A_MAX, P.JOINT_LOWER, P.JOINT_UPPER)
     r_config = host.reply(host.send(slow))
     if how == "watchdog":
@@ -121,7 +135,7 @@ def test_config_mid_motion_is_refused_and_the_stop_stays_in_range(emulator, host
     host.open_session()
     q = em.scene.q_start
     host.send(p.SegmentCmd.to(j1_toward(q, 3.10)))
-    assert wait_for(lambda: host.latest().q[0] > 2.5, timeout=12)
+    assert wait_for(lambda: host.latest().q[0] > 2.5, timeout=12), stalled(em, host)
     quarter = np.array(P.A_MAX)
     quarter[0] /= 4
     r_slow = host.reply(host.send(p.Config(P.V_MAX, quarter, P.JOINT_LOWER, P.JOINT_UPPER)))
