@@ -4,6 +4,7 @@ prints `PORT <path>` and `TARGET <file>`, serves until SIGINT/SIGTERM, then writ
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -27,6 +28,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--scene-seed", type=int, required=True, help="scene of DragonFruitPickEnv.reset(seed=S)")
     ap.add_argument("--mix", default="default", choices=sorted(MIXES), help="occlusion mix of the scene sampler")
+    ap.add_argument(
+        "--world",
+        default=None,
+        metavar="PRESET|YAML",
+        help="the living orchard (issue 16): a preset (living) or a YAML of PickConfig fields; needs --env-version v1. "
+        "The twin's cladodes sway as DragonFruitPick-v1's do for the same seed",
+    )
     ap.add_argument(
         "--vision",
         default="env",
@@ -73,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         cfg = EmulatorConfig(
-            scene_seed=args.scene_seed, mix=args.mix, vision=args.vision, env_version=args.env_version,
+            scene_seed=args.scene_seed, mix=args.mix, world=args.world, vision=args.vision,
+            env_version=args.env_version,
             time_scale=args.time_scale,
             corrupt=args.corrupt, drop=args.drop, latency=args.latency, line_rate=not args.no_line_rate,
             baud=args.baud, fault_seed=args.fault_seed, firmware=args.firmware,
@@ -91,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    # the scene, the model and the firmware core, kept out of the garbage collector: a collection over
+    # them stops the loop (60 ms here); one past 3 heartbeat periods would read as a silent host
+    gc.freeze()
     em.start()
     print(f"PORT {em.port}", flush=True)
     print(f"TARGET {target_out}", flush=True)
