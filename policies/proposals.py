@@ -59,6 +59,9 @@ class ProposalPolicy:
         if not isinstance(k, int) or k < 1:
             raise ValueError(f"k = {k!r}, expected an integer >= 1 (candidates per decision)")
         self.proposer, self.k, self.name = proposer, k, name
+        #: where no candidate keeps clear, drive straight to the goal instead of holding: in the living
+        #: orchard (contact="gentle") a cladode in the way may be pushed aside (registry spec NAME+push)
+        self.push = False
         self.checker: ViaChecker | None = None
         self.ik: ExactIK | None = None
         self.view: RobotView | None = None
@@ -94,7 +97,8 @@ class ProposalPolicy:
         self._stats = {
             # the cut pose has no exact IK (the goal is the nearest reachable pose), or no candidate keeps
             # clear (the arm holds): a policy that gave up (eval.episodes)
-            "unreachable": not exact or not d.clear,
+            "unreachable": not exact or not (d.clear or self.push),
+            "pushed": not d.clear and self.push,
             "ik_exact": exact,
             "straight": d.straight and d.clear,
             "via": not d.straight,
@@ -131,13 +135,13 @@ class ProposalPolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Toward the via-point for `switch` steps, then toward the goal; nothing where no candidate
-        kept clear: the arm does not drive into a branch it sees."""
+        kept clear (the arm does not drive into a branch it sees), or with `push` straight to the goal."""
         if self.view is None:
             raise RuntimeError(f"{self.name}: call reset(view) before act()")
         d = self.decision if self.decision is not None else self.decide(obs)
-        if not d.clear:
+        if not d.clear and not self.push:
             return np.zeros(P.N_JOINTS)
-        target = d.via if self._step < d.switch else self.goal
+        target = d.via if d.clear and self._step < d.switch else self.goal
         self._step += 1
         v = self.view
         return toward(target, v.q_cmd, v.step_size)

@@ -10,6 +10,9 @@
                                               (policies.viapoint; also via_random8, via_random2048)
     make_policy("<zoo name>")                 policies/zoo/<zoo name>/policy.npz
     make_policy("path/to/policy.npz")         a trained policy file (policies.learned.load_policy)
+    make_policy("proposal_ppo8+push")         a planner-free proposal policy that, where none of its
+                                              candidates keeps clear, pushes straight through (the
+                                              living orchard's gentle rule) instead of holding
 
 The planner and the loader are imported only when asked for, so that the registry (and the scripted
 baseline) works on a machine without OMPL or torch.
@@ -158,18 +161,40 @@ def resolve(spec: str) -> tuple[str, Path | None]:
     return "file", path
 
 
+#: A spec ending so is the planner-free proposal policy it names with the push fallback: where none of
+#: its candidates keeps clear it drives straight to the goal, pushing the cladodes in the way aside
+#: (the living orchard's gentle contact rule) instead of giving up.
+PUSH_SUFFIX = "+push"
+
+
+def _base_spec(spec: str) -> tuple[str, bool]:
+    spec = spec.strip() if isinstance(spec, str) else spec
+    if isinstance(spec, str) and spec.endswith(PUSH_SUFFIX):
+        return spec[: -len(PUSH_SUFFIX)], True
+    return spec, False
+
+
 def make_policy(spec: str) -> Policy:
-    """A fresh policy for `spec`: a built-in name, a zoo name or a path to a .npz file (see module doc)."""
-    kind, path = resolve(spec)
-    if kind == "builtin":
-        return BUILTINS[spec.strip()]()
-    return _load_file(path)
+    """A fresh policy for `spec`: a built-in name, a zoo name or a path to a .npz file, optionally with
+    PUSH_SUFFIX (see module doc)."""
+    base, push = _base_spec(spec)
+    kind, path = resolve(base)
+    policy = BUILTINS[base.strip()]() if kind == "builtin" else _load_file(path)
+    if push:
+        proposal = getattr(policy, "via", None) or policy  # a learned via policy holds its ProposalPolicy
+        if not hasattr(proposal, "push"):
+            raise ValueError(f"{spec!r}: {PUSH_SUFFIX} needs a planner-free proposal policy, {base!r} is not one")
+        proposal.push = True
+        policy.name = f"{policy.name}_push"
+    return policy
 
 
 def policy_label(spec: str) -> str:
     """A short, file-name-safe label for a spec: the name itself, a zoo entry's name, a file's stem
     (the directory's name for a `.../<name>/policy.npz`)."""
-    spec = spec.strip()
+    spec, push = _base_spec(spec)
+    if push:
+        return policy_label(spec) + "_push"
     if spec in BUILTINS or (ZOO_DIR / spec / ZOO_FILE).is_file() and "/" not in spec:
         label = spec
     else:
