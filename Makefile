@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint bench train train-plain-v1 train-proposal report report-proposal paper eval-baselines clean zoo3
+.PHONY: demo test lint bench train train-plain-v1 train-proposal report report-proposal report-living paper eval-baselines clean zoo3
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "need $(PY) on PATH"; exit 2; }
@@ -112,6 +112,7 @@ report: $(STAMP)
 	$(BIN)/python -m eval.deploy_check --policy $(SHIPPED) --scenes 50 --noisy 20 --out docs/reports/deploy_check
 	$(BIN)/python -m training.report --run runs/$(SHIPPED) --eval docs/reports/eval_default docs/reports/eval_heavy
 	$(MAKE) --no-print-directory report-proposal
+	$(MAKE) --no-print-directory report-living
 
 # The planner-free policy's reports (after `make train-proposal` for its model card)
 report-proposal: $(STAMP)
@@ -123,6 +124,19 @@ report-proposal: $(STAMP)
 	$(BIN)/python -m eval --policy $(PROPOSAL) --episodes 500 --cycle --seed 3 --out docs/reports/cycle_proposal
 	$(BIN)/python -m eval.deploy_check --policy $(PROPOSAL) --scenes 50 --noisy 20 --out docs/reports/deploy_check_proposal
 	$(BIN)/python -m training.proposal_report --run runs/$(PROPOSAL) --eval docs/reports/proposal_default docs/reports/proposal_heavy docs/reports/proposal_holdout --beside docs/reports/plain_ppo_v1/learning_curve.csv --note-file docs/reports/proposal_note.md
+
+# The living orchard (issue 16, docs/living.md): the wind presets' sway, the baselines (the planner on
+# the reset snapshot, the one that re-plans when the camera's view changes, the straight push) at the
+# living mix in each wind, and issue 15's planner-free policy there with the reset camera it was trained on,
+# alone and with the push fallback (where no candidate keeps clear, straight through), beside uniform proposals
+LIVING_BASELINES := scripted,rrt_connect,rrt_connect_replan
+report-living: $(STAMP)
+	$(BIN)/python -m eval.sway --episodes 20 --seed 0 --out docs/reports/sway
+	$(BIN)/python -m eval --compare $(LIVING_BASELINES) --world living --episodes 500 --seed 1 --out docs/reports/living_windy
+	$(BIN)/python -m eval --compare $(LIVING_BASELINES) --world eval/worlds/living_breeze.yaml --episodes 200 --seed 1 --out docs/reports/living_breeze
+	$(BIN)/python -m eval --compare $(LIVING_BASELINES) --world eval/worlds/living_calm.yaml --episodes 200 --seed 1 --out docs/reports/living_calm
+	$(BIN)/python -m eval --compare blend_random8,$(PROPOSAL) --world eval/worlds/living_reset_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_proposal
+	$(BIN)/python -m eval --compare blend_random8+push,$(PROPOSAL)+push --world eval/worlds/living_reset_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_push
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

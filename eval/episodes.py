@@ -12,7 +12,7 @@ policy has that method.
 Failure reasons of an episode that did not succeed, first match wins:
   1. "collision"    a hard collision ended it, or the arm touched the world at any step (under the
                     living orchard's gentle contact rule, contact="gentle": a contact that blocks
-                    success, i.e. a hard one or a touch of the trellis or the ground; an allowed
+                    success: a bruise, a hard one or a touch of the trellis or the ground; an allowed
                     push on a cladode is not a collision);
   2. "unreachable"  the policy's stats say `unreachable` (no IK solution / no plan);
   3. "target_lost"  the stem was hidden (where the env exposes a `stem_hidden` flag), or the camera

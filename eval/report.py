@@ -224,8 +224,9 @@ def compare_markdown(cmp: dict) -> str:
     if cmp.get("world", {}).get("fields", {}).get("contact") == "gentle":
         L[-1] += (
             " Under this world's gentle contact rule a `collision` failure had a contact that blocks success (a "
-            "hard one: a cladode pushed above bruise_force, the fruit touched, or over hard_contact_force; or the "
-            "trellis or the ground touched); the allowed pushes count in the contact rate only."
+            "bruise: a cladode pushed above bruise_force; the fruit touched or a contact over hard_contact_force, "
+            "which end the episode; or the trellis or the ground touched); the allowed pushes count in the contact "
+            "rate only."
         )
     L += ["", "## Success by occlusion bucket", "", head, sep]
     for b, per in cmp["by_bucket"].items():
