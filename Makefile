@@ -128,7 +128,8 @@ report-proposal: $(STAMP)
 # The living orchard (issue 16, docs/living.md): the wind presets' sway, the baselines (the planner on
 # the reset snapshot, the one that re-plans when the camera's view changes, the straight push) at the
 # living mix in each wind, and issue 15's planner-free policy there with the reset camera it was trained on,
-# alone and with the push fallback (where no candidate keeps clear, straight through), beside uniform proposals
+# alone and with the push fallback (where no candidate keeps clear, straight through), beside uniform
+# proposals and the baselines in that same world, and the fallback in the still orchard (no loss there)
 LIVING_BASELINES := scripted,rrt_connect,rrt_connect_replan
 report-living: $(STAMP)
 	$(BIN)/python -m eval.sway --episodes 20 --seed 0 --out docs/reports/sway
@@ -137,6 +138,9 @@ report-living: $(STAMP)
 	$(BIN)/python -m eval --compare $(LIVING_BASELINES) --world eval/worlds/living_calm.yaml --episodes 200 --seed 1 --out docs/reports/living_calm
 	$(BIN)/python -m eval --compare blend_random8,$(PROPOSAL) --world eval/worlds/living_reset_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_proposal
 	$(BIN)/python -m eval --compare blend_random8+push,$(PROPOSAL)+push --world eval/worlds/living_reset_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_push
+	$(BIN)/python -m eval --compare $(LIVING_BASELINES) --world eval/worlds/living_reset_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_reset_baselines
+	$(BIN)/python -m eval.failures docs/reports/living_push/$(PROPOSAL)_push --draws 0
+	$(BIN)/python -m eval --compare $(PROPOSAL),$(PROPOSAL)+push --episodes 500 --mix default --seed 1 --out docs/reports/push_still_default
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

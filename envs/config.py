@@ -126,6 +126,32 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def world_fields(name: str) -> dict[str, Any]:
+    """The PickConfig fields a world names: a preset of PRESETS, else a YAML file of fields (a "preset"
+    key allowed, left for from_dict to expand). ValueError, one line naming the world: unknown preset
+    and no such file, a file that cannot be read, not YAML, not a mapping."""
+    if name in PRESETS:
+        return dict(PRESETS[name])
+    path = Path(name)
+    if not path.exists():
+        raise ValueError(
+            f"unknown world {name!r}: expected a preset ({', '.join(sorted(PRESETS))}) "
+            "or a YAML file of PickConfig fields"
+        )
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"world {name}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ValueError(f"world {name}: not valid YAML ({' '.join(str(e).split())})") from None
+    raw = {} if raw is None else raw
+    if not isinstance(raw, dict):
+        raise ValueError(f"world {name}: expected a mapping of PickConfig fields, got {type(raw).__name__}")
+    return raw
+
+
 def expand_preset(raw: dict[str, Any]) -> dict[str, Any]:
     """`raw` with a "preset" key replaced by its fields (the other keys of raw on top)."""
     if "preset" not in raw:

@@ -160,8 +160,9 @@ class ArmContacts:
     - "strict" (v0's): every contact blocks success (and pays reward.collision); one whose normal
       force exceeds hard_contact_force is hard: it ends the episode.
     - "gentle": a cladode may be pushed: contacts with branches whose normal force stays at most
-      bruise_force neither block success nor pay; a harder push on a cladode ends the episode, and
-      so does any contact with the fruit body (link 6, which takes the fruit in, cannot touch it);
+      bruise_force neither block success nor pay; a harder push on a cladode (a bruise) blocks and
+      pays as a strict contact, and the episode goes on; any contact with the fruit body ends it
+      (link 6, which takes the fruit in, cannot touch it);
       contacts with the rest of the world (ground, stakes, cable) are as in "strict".
 
     Either way Contact.branch_force reports the largest normal force on a cladode."""

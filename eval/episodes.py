@@ -50,7 +50,6 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -98,33 +97,11 @@ def resolve_world(name: "str | World") -> World:
     """The world `name` names: a preset of envs.config.PRESETS, else a YAML file of PickConfig fields
     (a "preset" key allowed). ValueError, one line naming the world: unknown preset and no such file,
     a file that cannot be read, not YAML, not a mapping, or a bad field."""
-    from envs.config import PRESETS, PickConfig
+    from envs.config import PickConfig, world_fields
 
     if isinstance(name, World):
         return name
-    if name in PRESETS:
-        world = World(name, dict(PRESETS[name]))
-    else:
-        path = Path(name)
-        if not path.exists():
-            raise ValueError(
-                f"unknown world {name!r}: expected a preset ({', '.join(sorted(PRESETS))}) "
-                "or a YAML file of PickConfig fields"
-            )
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"world {name}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
-        import yaml
-
-        try:
-            raw = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise ValueError(f"world {name}: not valid YAML ({' '.join(str(e).split())})") from None
-        raw = {} if raw is None else raw
-        if not isinstance(raw, dict):
-            raise ValueError(f"world {name}: expected a mapping of PickConfig fields, got {type(raw).__name__}")
-        world = World(name, raw)
+    world = World(name, world_fields(name))
     try:
         PickConfig.from_dict(dict(world.fields))
     except (ValueError, TypeError) as e:

@@ -195,6 +195,7 @@ class SceneHandles:
             self.sway_dadr = model.jnt_dofadr[self.sway_joints]
         self.fruit_body = body("fruit")
         self.layout: Layout | None = None  # the layout last applied
+        self._const_data: mujoco.MjData | None = None  # scratch of mj_setConst (compliant scenes)
         self.branch_geoms = np.array([[geom(f"branch{b}_wing{k}") for k in range(WINGS)] for b in range(N_BRANCHES)])
         self.fruit_mocap = model.body_mocapid[self.fruit_body]
         self.row_mocap = model.body_mocapid[body("row")]
@@ -314,6 +315,11 @@ class SceneHandles:
         a, c = f.radius, f.length / 2
         m.body_inertia[self.fruit_body] = (mass * (a * a + c * c) / 5, mass * (a * a + c * c) / 5, mass * 2 * a * a / 5)
         self._fruit_geoms(f)
+        # the constants MuJoCo derives from the masses at compile time (the inverse weights that set
+        # each contact's and joint limit's softness, subtree masses): recomputed for these bodies
+        if self._const_data is None:
+            self._const_data = mujoco.MjData(m)
+        mujoco.mj_setConst(m, self._const_data)
 
     def _fruit_geoms(self, f: Fruit) -> None:
         m = self.model

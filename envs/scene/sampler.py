@@ -254,11 +254,16 @@ class SceneSampler:
         raise RuntimeError(f"no enclosed scene in {self.max_tries} draws")
 
     def _every_ik_blocked(self, fruit: Fruit, q_goal: np.ndarray) -> bool:
-        """Every IK solution of the cut pose (K.solve_ik, as the planner solves it) touches a branch:
-        no collision-free path ends there."""
+        """Every IK solution of the cut pose (K.solve_ik, as the planner solves it), for each of the
+        four claw rolls the success test takes for the same cut, touches a branch: no collision-free
+        path ends there."""
         R = K.fk_unchecked(q_goal)[:3, :3]
-        sols = K.solve_ik(fruit.cut_point - BASE, R).solutions
-        return all(self.arm_hits_branch(q) for q in sols)
+        for k in range(4):  # the claws' 90 deg symmetry about the tool axis
+            c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+            Rk = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            if not all(self.arm_hits_branch(q) for q in K.solve_ik(fruit.cut_point - BASE, Rk).solutions):
+                return False
+        return True
 
     def sample(self, rng: np.random.Generator, mix: dict[str, float] | None = None, bucket: str | None = None) -> Scene:
         """Draw the bucket from `mix` (or take `bucket`), then draw scenes until one measures so."""

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 
-from envs.config import PRESETS, PickConfig, expand_preset
+from envs.config import PickConfig, expand_preset, world_fields
 from envs.robot import params as P
 from envs.scene.sampler import MIXES
 from policies.deploy import protocol as p
@@ -131,18 +129,10 @@ class EmulatorConfig:
         """The PickConfig fields of the twin's world (mix and the world's, validated; vision aside)."""
         fields: dict = {"mix": self.mix}
         if self.world is not None:
-            if self.world in PRESETS:
-                world = dict(PRESETS[self.world])
-            else:
-                try:
-                    world = yaml.safe_load(Path(self.world).read_text()) or {}
-                except (OSError, yaml.YAMLError) as e:
-                    raise ValueError(
-                        f"world = {self.world!r}: not a preset of {sorted(PRESETS)} nor a readable YAML file ({e})"
-                    ) from None
-                if not isinstance(world, dict):
-                    raise ValueError(f"world = {self.world!r}: the YAML file must hold a mapping of PickConfig fields")
-                world = expand_preset(world)
+            try:
+                world = expand_preset(world_fields(self.world))
+            except ValueError as e:
+                raise ValueError(f"world = {self.world!r}: {e}") from None
             fields = {**world, **({"mix": self.mix} if self.mix != "default" or "mix" not in world else {})}
         PickConfig.from_dict(fields)
         return fields

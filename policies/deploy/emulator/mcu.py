@@ -381,7 +381,8 @@ class Emulator:
 
     def _on_contact(self) -> bool:
         """After a physics step with contacts: the arm touching the world, classified as the
-        environment classifies it (envs.task.ArmContacts)."""
+        environment classifies it (envs.task.ArmContacts); first_contact_at is any contact's, an
+        allowed push under the gentle rule included."""
         c = self.world.contacts.classify()
         if c is None:
             return False
@@ -389,7 +390,7 @@ class Emulator:
             self.hard_contact_at = self.sim_time
         if c.unseen and self.unseen_contact_at is None:
             self.unseen_contact_at = self.sim_time
-        self._contact_window = True
+        self._contact_window |= c.blocks  # the gentle rule's allowed pushes do not block success
         if self.first_contact_at is None:
             self.first_contact_at = self.sim_time
         return True

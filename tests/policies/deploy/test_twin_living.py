@@ -43,7 +43,7 @@ def test_a_still_twin_is_unchanged_and_a_bad_world_is_refused() -> None:
         em.stop()
     with pytest.raises(ValueError, match="env_version='v1'"):
         EmulatorConfig(world="living").validate()
-    with pytest.raises(ValueError, match="not a preset"):
+    with pytest.raises(ValueError, match="unknown world .nowhere.yaml."):
         EmulatorConfig(world="nowhere.yaml", env_version="v1").validate()
 
 
