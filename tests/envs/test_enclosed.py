@@ -77,7 +77,8 @@ def test_the_living_mix_draws_enclosed_scenes_and_keeps_other_mixes_as_they_were
         _, info = env.reset(seed=seed)
         buckets.append(info["occlusion_bucket"])
     assert "enclosed" in buckets and "none" in buckets
-    # the default mix draws the same scenes as before the bucket draw moved into World.reset
+    # the compliant model draws the scenes of the rigid one at the default mix (the bucket is drawn
+    # in World.reset now; test_v0_golden holds v0 and v1's defaults to values recorded before)
     still = gym.make("DragonFruitPick-v1").unwrapped
     still.reset(seed=3)
     again = gym.make("DragonFruitPick-v1", branches="compliant").unwrapped

@@ -44,23 +44,6 @@ def _expected(env: DragonFruitPickV1Env, layout: Layout, ages: np.ndarray) -> np
     return np.clip(np.r_[out, age], -OBS_BOUND, OBS_BOUND).astype(np.float32)
 
 
-def test_default_detection_is_reset_and_unchanged():
-    a, b = DragonFruitPickV1Env(), DragonFruitPickV1Env(detection="reset")
-    assert a.observation_space == b.observation_space and a.observation_space.shape == (OBS_DIM_V1,)
-    rng = np.random.default_rng(4)
-    for seed in (2, 9):
-        oa, _ = a.reset(seed=seed, options={"bucket": "heavy"})
-        ob, _ = b.reset(seed=seed, options={"bucket": "heavy"})
-        assert oa.tobytes() == ob.tobytes()
-        for _ in range(30):
-            act = rng.uniform(-1, 1, 6)
-            oa, ra, ta, tra, ia = a.step(act)
-            ob, rb, tb, trb, ib = b.step(act)
-            assert oa.tobytes() == ob.tobytes() and (ra, ta, tra) == (rb, tb, trb)
-            if ta or tra:
-                break
-
-
 def test_reset_detection_unchanged_by_the_live_camera_code():
     """Camera.detect (the reset detection) is the live ray test with only branches occluding."""
     env = DragonFruitPickV1Env()

@@ -1,7 +1,8 @@
 """DragonFruitPick-v0 keeps its behaviour: a few episodes (random actions and the scripted policy)
 replay the values recorded on the commit before issue 13's refactor (data/v0_golden.json, written
-by `digests()` on that commit). The tolerance only absorbs last-bit differences between machines;
-on the recording machine the values were equal to the bit."""
+by `digests()` on that commit); DragonFruitPick-v1 at its defaults replays those recorded before issue
+16's options (data/v1_golden.json, `digests_v1()` on 8592db6). The tolerance only absorbs last-bit
+differences between machines; on the recording machine the values were equal to the bit."""
 
 import json
 from pathlib import Path
@@ -9,6 +10,9 @@ from pathlib import Path
 import numpy as np
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "v0_golden.json"
+#: DragonFruitPick-v1 with its default options, recorded by `digests_v1()` on 8592db6, the commit
+#: before issue 16's living-orchard options (which must leave these defaults as they were)
+GOLDEN_V1 = Path(__file__).resolve().parent / "data" / "v1_golden.json"
 INFO_FLOATS = ("occlusion", "position_error", "axis_error", "roll_error", "energy", "time")
 INFO_FLAGS = (
     "is_success",
@@ -77,18 +81,45 @@ def digests() -> dict:
     return out
 
 
+def digests_v1() -> dict:
+    """What the v1 golden file holds: 2 random-action episodes and 2 scripted heavy ones at v1's defaults."""
+    import envs  # noqa: F401
+    from envs.config import PickConfig
+    from envs.picking import DragonFruitPickV1Env
+    from policies.registry import make_policy
+
+    out = {}
+    env = DragonFruitPickV1Env()
+    for seed in (0, 1):
+        rng = np.random.default_rng(700 + seed)
+        out[f"random_{seed}"] = _episode(env, seed, lambda obs, t: rng.uniform(-1.2, 1.2, 6), 25)
+    env = DragonFruitPickV1Env(PickConfig(mix="heavy"))
+    pol = make_policy("scripted")
+    for seed in (3, 4):
+        out[f"scripted_heavy_{seed}"] = _episode(env, seed, lambda obs, t: pol.act(obs), 150, on_reset=pol.reset)
+    return out
+
+
+def test_v1_defaults_replay_the_values_recorded_before_the_living_orchard():
+    _replay(json.loads(GOLDEN_V1.read_text()), json.loads(json.dumps(digests_v1())))
+
+
 def test_v0_replays_the_recorded_values():
-    golden = json.loads(GOLDEN.read_text())
-    got = json.loads(json.dumps(digests()))
+    _replay(json.loads(GOLDEN.read_text()), json.loads(json.dumps(digests())))
+
+
+def _replay(golden: dict, got: dict) -> None:
     assert sorted(got) == sorted(golden)
     for name, rec in golden.items():
         g = got[name]
         assert len(g["reward"]) == len(rec["reward"]), name
         np.testing.assert_allclose(g["reward"], rec["reward"], rtol=1e-7, atol=1e-9, err_msg=name)
         got_obs, rec_obs = np.array(g["obs"]), np.array(rec["obs"])
-        np.testing.assert_allclose(got_obs[:, ~CLEARANCE], rec_obs[:, ~CLEARANCE], rtol=1e-6, atol=1e-7, err_msg=name)
+        clear = np.zeros(got_obs.shape[1], bool)  # v1's observation extends v0's: the clearances are in v0's part
+        clear[: len(CLEARANCE)] = CLEARANCE
+        np.testing.assert_allclose(got_obs[:, ~clear], rec_obs[:, ~clear], rtol=1e-6, atol=1e-7, err_msg=name)
         np.testing.assert_allclose(
-            got_obs[:, CLEARANCE], rec_obs[:, CLEARANCE], rtol=0, atol=CLEARANCE_ATOL, err_msg=f"{name} clearances"
+            got_obs[:, clear], rec_obs[:, clear], rtol=0, atol=CLEARANCE_ATOL, err_msg=f"{name} clearances"
         )
         for a, b in zip(g["info"], rec["info"]):
             n = len(INFO_FLOATS)
