@@ -443,19 +443,20 @@ class World:
         truth = Target(scene.cut_point, scene.approach, scene.roll_ref, scene.q_goal)
         step = np.asarray(cfg.action_step)
         q_cmd = scene.q_start.copy()
-        bad = [False]
+        bad = False
 
         def on_contact() -> bool:
+            nonlocal bad
             c = self.contacts.classify()
-            if c is not None and (c.blocks or c.branch_force >= cfg.bruise_force * PUSH_SAFETY):
-                bad[0] = True  # the fruit, the trellis or the ground touched, or a push too hard
+            # the fruit, the trellis or the ground touched, or a push too hard
+            bad |= c is not None and (c.blocks or c.branch_force >= cfg.bruise_force * PUSH_SAFETY)
             return True
 
         for _ in range(int(round(PUSH_TIME / cfg.control_dt))):
             q_cmd = joint_target(q_cmd, np.clip((scene.q_goal - q_cmd) / step, -1.0, 1.0), step)
             ctrl.command(q_cmd)
             ctrl.advance(cfg.control_dt, on_contact=on_contact)
-            if bad[0]:
+            if bad:
                 return False
             truth = self._fruit_target(truth.q)  # the fruit's cladode may have been pushed too
             if at_cut_pose(pose_errors_at(ctrl.q, truth), cfg):
