@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from envs import ENV_IDS
-from envs.observation import LAYOUTS
+from envs.observation import LAYOUTS, OBS_LAYOUT_LIVE
 from policies.base import RobotView
 
 FORMAT = "dragonpick-policy/1"
@@ -118,9 +118,15 @@ def meta_int(path: Path, meta: dict[str, Any], key: str) -> int:
     return v
 
 
-def layout_meta(version: str) -> list[list]:
-    """The header's record of an observation layout: [name, size] per part (envs.observation.LAYOUTS)."""
-    return [[name, size] for name, size, *_ in LAYOUTS[version]]
+def obs_layout(version: str, detection: str = "reset") -> tuple:
+    """The observation layout of an env version, with its camera (PickConfig.detection): v1 with the
+    live camera appends the branch slots' detection ages (envs.observation.OBS_LAYOUT_LIVE)."""
+    return OBS_LAYOUT_LIVE if version == "v1" and detection == "live" else LAYOUTS[version]
+
+
+def layout_meta(version: str, detection: str = "reset") -> list[list]:
+    """The header's record of an observation layout: [name, size] per part (obs_layout)."""
+    return [[name, size] for name, size, *_ in obs_layout(version, detection)]
 
 
 def _env_of(path: Path, meta: dict[str, Any]) -> tuple[str, str, int]:
@@ -130,13 +136,19 @@ def _env_of(path: Path, meta: dict[str, Any]) -> tuple[str, str, int]:
     version = next((v for v, i in ENV_IDS.items() if i == env_id), None)
     if version is None:
         raise PolicyFileError(f"{path}: trained on {env_id!r}, expected one of {list(ENV_IDS.values())}")
-    layout = meta.get("obs_layout")
-    if layout is not None and layout != layout_meta(version):
+    detection = meta.get("detection", "reset")
+    if detection not in ("reset", "live") or (detection == "live" and version != "v1"):
         raise PolicyFileError(
-            f"{path}: its observation layout is not {env_id}'s in this code "
-            f"({len(layout)} parts, expected {len(LAYOUTS[version])}): retrain it, or use the code it was trained with"
+            f"{path}: header field 'detection' = {detection!r}, expected 'reset' or (DragonFruitPick-v1 only) 'live'"
         )
-    return env_id, version, sum(size for _, size, *_ in LAYOUTS[version])
+    layout = meta.get("obs_layout")
+    expected = obs_layout(version, detection)
+    if layout is not None and layout != layout_meta(version, detection):
+        raise PolicyFileError(
+            f"{path}: its observation layout is not {env_id}'s (detection={detection!r}) in this code "
+            f"({len(layout)} parts, expected {len(expected)}): retrain it, or use the code it was trained with"
+        )
+    return env_id, version, sum(size for _, size, *_ in expected)
 
 
 class LearnedPolicy:
@@ -161,6 +173,10 @@ class LearnedPolicy:
                     f"{path}: k = {k} needs {7 * k} outputs, the network has {self.mlp.layers[-1][0].shape[0]}"
                 )
             self.via = ProposalPolicy(NetworkProposer(self.mlp, k), k, self.name)
+            push = self.meta.get("push", False)
+            if not isinstance(push, bool):
+                raise PolicyFileError(f"{path}: header field 'push' = {push!r}, expected true or false")
+            self.via.push = push  # trained with the push fallback (the living orchard's gentle contact)
             self.plan_move = self.via.plan_move  # the picking cycle's checked moves (eval.episodes)
         elif self.kind == "residual":
             from policies.residual import ResidualComposer, ResidualSpec

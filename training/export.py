@@ -22,9 +22,11 @@ def actor_layers(model: PPO) -> list[tuple]:
 
 def export_ppo(model: PPO, vecnorm: VecNormalize, path: str | Path, meta: dict[str, Any]) -> Path:
     """Write `path` (.npz) with the deterministic actor and the observation normalization; the header
-    records the env it was trained on (meta's `env_version`, default v0) and that env's observation layout."""
+    records the env it was trained on (meta's `env_version`, default v0) and that env's observation layout
+    (with meta's `detection` camera, default "reset")."""
     meta = dict(meta)
     version = meta.pop("env_version", "v0")
+    detection = meta.get("detection", "reset")
     acts = {torch.nn.Tanh: "tanh", torch.nn.ReLU: "relu"}
     activation = acts[model.policy.activation_fn]
     layers = actor_layers(model)
@@ -37,7 +39,7 @@ def export_ppo(model: PPO, vecnorm: VecNormalize, path: str | Path, meta: dict[s
         {
             **meta,
             "env_id": ENV_IDS[version],
-            "obs_layout": layout_meta(version),
+            "obs_layout": layout_meta(version, detection),
             "n_layers": len(layers),
             "obs_dim": int(layers[0][0].shape[1]),
             "activation": activation,

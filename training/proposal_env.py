@@ -37,11 +37,12 @@ class BlockedScene:
 
 class SceneSource:
     """DragonFruitPick-v1 scenes and the decision's checker, built once: blocked(seed) is the scene of
-    that env seed if the straight line to its exact IK goal meets a seen branch, else None."""
+    that env seed if the straight line to its exact IK goal meets a seen branch, else None. `world`:
+    PickConfig fields of the orchard (envs.config.world_fields; None: v1's defaults), at `mix`."""
 
-    def __init__(self, mix: str = "obstructed"):
+    def __init__(self, mix: str | dict = "obstructed", world: dict | None = None):
         self.mix = mix
-        self.env = ENV_CLASSES["v1"](PickConfig(mix=mix))
+        self.env = ENV_CLASSES["v1"](PickConfig.with_fields(world, {"mix": mix}))
         self.checker = ViaChecker(self.env.step_size, self.env.config.control_dt)
         self.ik = ExactIK(self.checker.scene.model)
         self.dt = self.env.config.control_dt
@@ -79,9 +80,16 @@ class ProposalEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, k: int = 8, mix: str = "obstructed", seed_base: int = 20_000_000, time_weight: float = 1.0):
+    def __init__(
+        self,
+        k: int = 8,
+        mix: str | dict = "obstructed",
+        seed_base: int = 20_000_000,
+        time_weight: float = 1.0,
+        world: dict | None = None,
+    ):
         self.k, self.seed_base, self.time_weight = int(k), int(seed_base), float(time_weight)
-        self.source = SceneSource(mix)
+        self.source = SceneSource(mix, world)
         self.observation_space = self.source.env.observation_space
         self.action_space = gym.spaces.Box(-1.0, 1.0, (7 * self.k,), np.float32)
         self.scene: BlockedScene | None = None

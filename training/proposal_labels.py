@@ -81,9 +81,9 @@ def label_scene(
     return codes_a[keep], steps_a[keep]
 
 
-def _collect(args: tuple[list[int], LabelSettings]) -> list[tuple]:
-    seeds, s = args
-    src = SceneSource(s.mix)
+def _collect(args: tuple[list[int], LabelSettings, dict | None]) -> list[tuple]:
+    seeds, s, world = args
+    src = SceneSource(s.mix, world)
     out = []
     for seed in seeds:
         scene = src.blocked(seed)
@@ -95,20 +95,23 @@ def _collect(args: tuple[list[int], LabelSettings]) -> list[tuple]:
     return out
 
 
-def collect(seeds: list[int], s: LabelSettings, workers: int = 1, progress: bool = True) -> dict[str, np.ndarray]:
-    """Labels for the blocked scenes among `seeds`: obs (N, obs_dim), labels (N, s.labels, 7) padded,
+def collect(
+    seeds: list[int], s: LabelSettings, workers: int = 1, progress: bool = True, world: dict | None = None
+) -> dict[str, np.ndarray]:
+    """Labels for the blocked scenes among `seeds` in `world` (PickConfig fields; None: v1's defaults):
+    obs (N, obs_dim), labels (N, s.labels, 7) padded,
     mask (N, s.labels), steps (N, s.labels; 0 where padded), plus counts of seeds tried and blocked."""
     chunks = [seeds[i : i + 64] for i in range(0, len(seeds), 64)]
     results: list = []
     bar = tqdm(total=len(seeds), desc="labels", disable=not progress, unit="scene")
     if workers > 1:
         with mp.get_context("spawn").Pool(workers) as pool:
-            for part in pool.imap(_collect, [(c, s) for c in chunks]):
+            for part in pool.imap(_collect, [(c, s, world) for c in chunks]):
                 results += part
                 bar.update(len(part))
     else:
         for c in chunks:
-            part = _collect((c, s))
+            part = _collect((c, s, world))
             results += part
             bar.update(len(part))
     bar.close()

@@ -30,6 +30,24 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
     roll = summary["ppo"]
     src = f"training/configs/{name}.yaml"
     run = f"runs/{name}"
+    world = config.get("world")
+    train_target, report_target = (
+        ("train-proposal-living", "report-living-trained") if world else ("train-proposal", "report-proposal")
+    )
+    trained_in = (
+        [
+            f"Trained in the world `{world}` (envs.config.world_fields), with the camera that world has; "
+            + (
+                "where none of its candidates keeps clear it drives straight to the goal and pushes the cladodes in "
+                "the way aside (the push fallback: the analytic base under the network)."
+                if config.get("push")
+                else "where none of its candidates keeps clear the arm holds."
+            ),
+            "",
+        ]
+        if world
+        else []
+    )
     L = [
         f"# {name}",
         "",
@@ -41,6 +59,7 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
         f"the lower controller's trapezoids blend through it. No planner, no search tree, no OMPL: one network pass, "
         f"at most {k} motion predictions and two checks per candidate.",
         "",
+        *trained_in,
         *([note, ""] if note else []),
         "| item | value |",
         "| --- | --- |",
@@ -62,8 +81,8 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
         f"regression {summary['pretrain_s'] / 60:.1f}, PPO and the curve the rest) on {_machine()} |",
         f"| seed | {config['seed']} |",
         "",
-        f"Reproduce: `make train-proposal` (`python -m training.proposal_train --config {src} --out {run}`), "
-        f"then `make report-proposal` (its evaluations, then this card).",
+        f"Reproduce: `make {train_target}` (`python -m training.proposal_train --config {src} --out {run}`), "
+        f"then `make {report_target}` (its evaluations, then this card).",
         "",
         "## Learning curve",
         "",
@@ -88,8 +107,9 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
 
 def plot_beside(runs: dict[str, list[dict]], path: Path) -> None:
     """Success per occlusion bucket against wall time [min] for several runs (one panel per bucket)."""
-    fig, axes = plt.subplots(1, len(BUCKETS), figsize=(11, 3.4), sharey=True)
-    for ax, b in zip(axes, BUCKETS):
+    buckets = [b for b in BUCKETS if all(f"success_{b}" in rows[0] for rows in runs.values() if rows)]
+    fig, axes = plt.subplots(1, len(buckets), figsize=(11, 3.4), sharey=True)
+    for ax, b in zip(axes, buckets):
         for label, rows in runs.items():
             ax.plot([r["wall_s"] / 60 for r in rows], [r[f"success_{b}"] for r in rows], marker="o", label=label)
         ax.set_title(b, fontsize=10)

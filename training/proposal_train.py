@@ -22,7 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-from envs.config import PickConfig, dataclass_from_dict
+from envs.config import PickConfig, dataclass_from_dict, world_fields
 from envs.picking import ENV_CLASSES
 from envs.scene.occlusion import BUCKETS
 from policies.proposals import NetworkProposer, ProposalPolicy
@@ -52,6 +52,12 @@ class ProposalConfig:
     name: str = "proposal_ppo8"
     k: int = 8
     seed: int = 0
+    #: the orchard trained in: a preset or a YAML file of PickConfig fields (envs.config.world_fields);
+    #: None: DragonFruitPick-v1's defaults. The labels' and PPO's scenes are drawn at labels.mix in it.
+    world: str | None = None
+    #: where no candidate keeps clear, drive straight to the goal (policies.proposals.ProposalPolicy.push):
+    #: the analytic base under the network, for worlds whose gentle contact lets it push a cladode aside
+    push: bool = False
     workers: int = 2
     label_seeds: int = 12000  # env seeds tried for demonstrations (the blocked ones are labelled)
     labels: LabelSettings = field(default_factory=LabelSettings)
@@ -89,7 +95,26 @@ class ProposalConfig:
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v < 1e3:
                 raise ValueError(f"proposal config field {name!r} = {v!r}, expected a number >= 0")
         cfg.labels.validate()
+        if not isinstance(cfg.push, bool):
+            raise ValueError(f"proposal config field 'push' = {cfg.push!r}, expected true or false")
+        if cfg.world is not None:
+            if not isinstance(cfg.world, str):
+                raise ValueError(
+                    f"proposal config field 'world' = {cfg.world!r}, expected a preset name or a YAML path"
+                )
+            cfg.pick_config()  # ValueError naming the world
         return cfg
+
+    def world_fields(self) -> dict:
+        """The PickConfig fields of the world trained in ({} for v1's defaults)."""
+        return {} if self.world is None else world_fields(self.world)
+
+    def pick_config(self) -> PickConfig:
+        """The world's PickConfig (at its own mix); ValueError naming the world if it is not one."""
+        try:
+            return PickConfig.with_fields(self.world_fields(), {})
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"proposal config field 'world' = {self.world!r}: {e}") from None
 
 
 def _set_loss(pred: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor, w: float) -> torch.Tensor:
@@ -146,10 +171,17 @@ class _TorchNet:
             return _actor(self.model, x)[0].numpy()
 
 
-def curve_row(policy: ProposalPolicy, env, episodes: int, seed: int = CURVE_SEED_BASE) -> dict[str, float]:
+def curve_buckets(config: PickConfig) -> tuple[str, ...]:
+    """The learning curve's scene buckets: none, partial, heavy, and enclosed where the world's mix has it."""
+    return BUCKETS + (("enclosed",) if config.mix_weights.get("enclosed", 0) > 0 else ())
+
+
+def curve_row(
+    policy: ProposalPolicy, env, episodes: int, seed: int = CURVE_SEED_BASE, buckets: tuple[str, ...] = BUCKETS
+) -> dict[str, float]:
     """Success per occlusion bucket of `policy` over `episodes` v1 episodes each (fixed seeds)."""
     row, total = {}, []
-    for b, bucket in enumerate(BUCKETS):
+    for b, bucket in enumerate(buckets):
         wins = []
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + 1000 * b + i, options={"bucket": bucket})
@@ -170,14 +202,17 @@ class CurveWriter:
 
     def __init__(self, path: Path, cfg: ProposalConfig, t0: float):
         self.path, self.cfg, self.t0 = path, cfg, t0
-        self.env = ENV_CLASSES["v1"](PickConfig())
+        config = cfg.pick_config()
+        self.env = ENV_CLASSES["v1"](config)
+        self.buckets = curve_buckets(config)
         self.rows: list[dict] = []
 
     def add(self, steps: int, model: PPO, vecnorm: VecNormalize) -> dict:
         """Evaluate the current network as the policy, append the row, rewrite the CSV."""
         policy = ProposalPolicy(NetworkProposer(_TorchNet(model, vecnorm), self.cfg.k), self.cfg.k, self.cfg.name)
+        policy.push = self.cfg.push
         row = {"steps": int(steps), "wall_s": round(time.perf_counter() - self.t0, 1)}
-        row.update(curve_row(policy, self.env, self.cfg.curve_episodes))
+        row.update(curve_row(policy, self.env, self.cfg.curve_episodes, buckets=self.buckets))
         self.rows.append(row)
         with open(self.path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(row))
@@ -220,8 +255,10 @@ class _PPOLog(BaseCallback):
 
 
 def _vec_env(cfg: ProposalConfig):
+    world = cfg.world_fields()
+
     def make(i: int):
-        return lambda: ProposalEnv(cfg.k, cfg.labels.mix, PPO_SEED_BASE + 1_000_000_000 * i, cfg.time_weight)
+        return lambda: ProposalEnv(cfg.k, cfg.labels.mix, PPO_SEED_BASE + 1_000_000_000 * i, cfg.time_weight, world)
 
     fns = [make(i) for i in range(cfg.workers)]
     return SubprocVecEnv(fns, start_method="spawn") if cfg.workers > 1 else DummyVecEnv(fns)
@@ -234,7 +271,7 @@ def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
     seeds = [int(s) for s in LABEL_SEED_BASE + rng.choice(1 << 30, cfg.label_seeds, replace=False)]
-    data = collect(seeds, cfg.labels, cfg.workers, progress)
+    data = collect(seeds, cfg.labels, cfg.workers, progress, cfg.world_fields())
     t_labels = time.perf_counter() - t0
     if len(data["obs"]) < 2:
         raise ValueError(
@@ -268,7 +305,12 @@ def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
         else "pretrain: none"
     )
 
+    world = cfg.pick_config()
     meta = {"kind": "via", "k": cfg.k, "env_version": "v1", "action_dim": 7 * cfg.k}
+    if cfg.world is not None:  # the files of v1's default world keep their header as before
+        meta.update(world=cfg.world, detection=world.detection)
+    if cfg.push:
+        meta["push"] = True
     # the demonstrations alone, before PPO: the ablation that measures PPO's share
     export_ppo(model, vecnorm, out / "policy_pretrain.npz", {"name": f"{cfg.name}_pretrain", **meta})
     curve = CurveWriter(out / "learning_curve.csv", cfg, t0)

@@ -21,6 +21,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 from envs.scene.occlusion import BUCKETS  # noqa: E402
 
 
+def curve_buckets(rows: list[dict[str, float]]) -> list[str]:
+    """The occlusion buckets a learning curve has columns for (BUCKETS, and enclosed where it was measured)."""
+    return [b for b in (*BUCKETS, "enclosed") if rows and f"success_{b}" in rows[0]]
+
+
 def read_curve(path: Path) -> list[dict[str, float]]:
     """The learning curve CSV (written by BucketEvalCallback) as rows of floats."""
     with open(path) as f:
@@ -32,7 +37,7 @@ def plot_curve(rows: list[dict[str, float]], path: Path, title: str) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     for ax, x, label in ((axes[0], "steps", "environment steps"), (axes[1], "wall_s", "wall time [min]")):
         xs = [r[x] / (60 if x == "wall_s" else 1) for r in rows]
-        for b in BUCKETS:
+        for b in curve_buckets(rows):
             ax.plot(xs, [r[f"success_{b}"] for r in rows], marker="o", label=b)
         ax.plot(xs, [r["success_all"] for r in rows], "k--", label="all buckets")
         ax.set_xlabel(label)
@@ -48,12 +53,11 @@ def plot_curve(rows: list[dict[str, float]], path: Path, title: str) -> None:
 
 def curve_table(curve: list[dict[str, float]], x: str) -> list[str]:
     """The learning curve as Markdown rows (x: the first column's name), and its plot's link."""
-    L = [f"| {x} | wall [min] | none | partial | heavy | all |", "| --- | --- | --- | --- | --- | --- |"]
+    cols = curve_buckets(curve) if curve else list(BUCKETS)
+    L = [f"| {x} | wall [min] | {' | '.join(cols)} | all |", "| --- " * (len(cols) + 3) + "|"]
     for r in curve:
-        L.append(
-            f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {r['success_none']:.2f} | {r['success_partial']:.2f} | "
-            f"{r['success_heavy']:.2f} | {r['success_all']:.2f} |"
-        )
+        cells = " | ".join(f"{r[f'success_{b}']:.2f}" for b in cols)
+        L.append(f"| {int(r['steps']):,} | {r['wall_s'] / 60:.1f} | {cells} | {r['success_all']:.2f} |")
     return L + (["", "![learning curve](learning_curve.png)", ""] if curve else [])
 
 

@@ -91,3 +91,29 @@ def test_an_unknown_env_or_layout_is_refused(tmp_path):
         load_policy(tmp_path / "x.npz")
     with pytest.raises(PolicyFileError, match=r"observation layout is not DragonFruitPick-v1's"):
         _v1_policy(tmp_path, obs_layout=[["q", 6]])
+
+
+def test_a_live_camera_file_reads_the_live_observation_and_names_a_bad_camera(tmp_path):
+    from envs.observation import OBS_LAYOUT_LIVE
+    from envs.picking import DragonFruitPickV1Env
+    from policies.learned import layout_meta
+
+    dim = sum(size for _, size, *_ in OBS_LAYOUT_LIVE)
+    meta = {"env_id": "DragonFruitPick-v1", "obs_layout": layout_meta("v1", "live"), "detection": "live"}
+    write(tmp_path / "live.npz", dim=dim, **meta)
+    pol = load_policy(tmp_path / "live.npz")
+    assert pol.obs_dim == dim == 177
+    env = DragonFruitPickV1Env(detection="live")
+    obs, _ = env.reset(seed=0)
+    pol.reset(env)
+    assert np.all(np.abs(pol.act(obs)) <= 1)
+    reset_obs, _ = DragonFruitPickV1Env().reset(seed=0)
+    with pytest.raises(PolicyFileError, match=r"shape \(171,\), expected \(177,\)"):
+        pol.act(reset_obs)
+    # the live layout recorded without its camera, or a camera that is not one
+    write(tmp_path / "x.npz", dim=dim, **{**meta, "detection": "reset"})
+    with pytest.raises(PolicyFileError, match=r"layout is not DragonFruitPick-v1's \(detection='reset'\)"):
+        load_policy(tmp_path / "x.npz")
+    write(tmp_path / "y.npz", dim=dim, **{**meta, "detection": "sideways"})
+    with pytest.raises(PolicyFileError, match=r"'detection' = 'sideways', expected 'reset' or"):
+        load_policy(tmp_path / "y.npz")

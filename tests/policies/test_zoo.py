@@ -1,5 +1,6 @@
 """Every shipped policy loads from the zoo with its model card and replays the first episodes of its
-committed default-mix evaluation exactly (the same seeds, steps and outcomes), clear and heavy scenes."""
+committed evaluation exactly (the same seeds, steps and outcomes), clear and heavy scenes: the default
+mix, or for a policy trained in the living orchard its living-mix report, in that report's world."""
 
 import json
 from pathlib import Path
@@ -13,6 +14,10 @@ from policies.registry import ZOO_DIR, zoo_entries
 ROOT = Path(__file__).resolve().parents[2]
 #: Where each kind of shipped policy's committed default-mix evaluation lives.
 REPORTS = {"via": ROOT / "docs" / "reports" / "proposal_default"}
+#: The policies trained in another world than v1's defaults, and their committed evaluation there.
+WORLD_REPORTS = {
+    n: ROOT / "docs" / "reports" / "living_trained" for n in ("proposal_living8", "proposal_living8_pretrain")
+}
 REPORT = ROOT / "docs" / "reports" / "eval_default"
 
 
@@ -28,9 +33,12 @@ def test_shipped_policy_replays_its_committed_evaluation(name):
         assert name.endswith("_pretrain") or f"| candidates K | {policy.via.k} |" in card
     else:
         assert f"| steps | {policy.meta['steps']:,} |" in card
-    detail = json.loads((REPORTS.get(policy.kind, REPORT) / name / "results.json").read_text())["episodes_detail"]
+    report = WORLD_REPORTS.get(name) or REPORTS.get(policy.kind, REPORT)
+    results = json.loads((report / name / "results.json").read_text())
+    detail = results["episodes_detail"]
     recorded = detail[:2] + [r for r in detail if r["bucket"] == "heavy"][:2]
-    runner = EpisodeRunner(name)
+    world = (results.get("world") or {}).get("name")
+    runner = EpisodeRunner(name, mix=results["mix"], world=world) if world else EpisodeRunner(name)
     for rec in recorded:
         got = runner.run(rec["index"], rec["seed"])
         assert (got.success, got.failure, got.steps) == (rec["success"], rec["failure"], rec["steps"]), rec["index"]

@@ -86,6 +86,57 @@ def test_smoke_run_learns_and_ships_a_planner_free_policy(tmp_path):
     assert a.shape == (6,) and np.all(np.abs(a) <= 1) and "decision_time" in pol.stats()
 
 
+def test_a_living_run_ships_a_live_camera_policy_with_the_push_fallback(tmp_path):
+    """Trained in the living preset: the live camera's 177-element observation in the labels and the
+    file's header, the push fallback on, the curve with the enclosed bucket; refused by the still camera."""
+    from envs.picking import DragonFruitPickV1Env
+    from eval.episodes import check_policy_world
+    from policies.learned import PolicyFileError
+
+    p = tmp_path / "c.yaml"
+    p.write_text(
+        "name: smoke_living\nk: 4\nworld: living\npush: true\nworkers: 1\nlabel_seeds: 30\npretrain_epochs: 2\n"
+        "ppo_steps: 64\ncurve_every: 64\ncurve_episodes: 1\nlabels: {mix: {partial: 0.3, heavy: 0.7}, uniform: 24,"
+        " refine: 4, pool: 6, labels: 2}\nppo: {n_steps: 64, batch_size: 32, n_epochs: 1}\n"
+    )
+    s = train(ProposalConfig.load(p), tmp_path / "run", progress=False)
+    labels = np.load(tmp_path / "run" / "labels.npz")
+    assert labels["obs"].shape == (s["scenes_labelled"], 177) and s["scenes_labelled"] > 5
+    assert {"success_enclosed", "success_heavy"} <= set(s["curve"][0])
+    pol = make_policy(str(tmp_path / "run" / "policy.npz"))
+    assert (pol.obs_dim, pol.via.push, pol.meta["detection"], pol.meta["world"]) == (177, True, "live", "living")
+    env = DragonFruitPickV1Env(preset="living")
+    obs, _ = env.reset(seed=4, options={"bucket": "enclosed"})
+    pol.reset(env)
+    assert np.abs(pol.act(obs)).max() > 0 and pol.via.stats()["pushed"]  # nothing keeps clear: it pushes
+    from envs.config import PickConfig
+
+    world = "eval/worlds/living_reset_camera.yaml"
+    still = PickConfig.with_fields({"preset": "living", "detection": "reset"}, {})
+    with pytest.raises(ValueError, match=f"reads observations of 177 elements, but world '{world}' gives 171"):
+        check_policy_world(pol, "smoke_living", still, world)
+    obs, _ = DragonFruitPickV1Env().reset(seed=4)
+    with pytest.raises(PolicyFileError, match=r"expected \(177,\)"):
+        pol.act(obs)
+    from training.proposal_report import main as ship
+
+    assert ship(["--run", str(tmp_path / "run"), "--zoo", str(tmp_path / "zoo")]) == 0
+    card = (tmp_path / "zoo" / "smoke_living" / "MODEL_CARD.md").read_text()
+    assert "Trained in the world `living`" in card and "pushes the cladodes in the way aside" in card
+    assert "| decisions | wall [min] | none | partial | heavy | enclosed | all |" in card
+    assert "make train-proposal-living" in card
+
+
+def test_config_names_a_bad_world_or_push(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("world: nowhere\n")
+    with pytest.raises(ValueError, match="'world' = 'nowhere': unknown world 'nowhere'"):
+        ProposalConfig.load(p)
+    p.write_text("push: 'yes'\n")
+    with pytest.raises(ValueError, match="'push' = 'yes', expected true or false"):
+        ProposalConfig.load(p)
+
+
 def test_bad_label_settings_and_a_mix_without_blocked_scenes(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("labels: {labels: 0}\n")
