@@ -109,6 +109,12 @@ def resolve_world(name: "str | World") -> World:
     return world
 
 
+def results_world(results: dict) -> World | None:
+    """The world an evaluation ran on, from its results' record (None: v1's or v0's defaults)."""
+    w = results.get("world")
+    return None if w is None else World(str(w["name"]), dict(w["fields"]))
+
+
 def env_config(mix: Any = None, world: "World | str | None" = None):
     """The env config of a run: without a world PickConfig(mix=mix) (None: "default"), as eval always
     built it; with one, the world's fields with `mix` on top (None: the world's own mix, else

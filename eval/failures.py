@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from envs.jsonable import jsonable
-from eval.episodes import World
+from eval.episodes import results_world
 from eval.pool import run_tasks
 from eval.records import EpisodeRecord, load_results
 from eval.report import world_line
@@ -54,7 +54,7 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
     if draws < 0:
         raise ValueError(f"draws must be >= 0, got {draws}")
     spec, mix = results["policy_spec"], results["mix"]
-    world = _world(results)
+    world = results_world(results)
     failed = [r for r in map(EpisodeRecord.from_json, results["episodes_detail"]) if not r.success]
     draws = draws if _has_draws(spec) else 0
     tasks, what = [], []
@@ -86,12 +86,6 @@ def analyze(results: dict, draws: int = 8, workers: int | None = None, progress:
         "verdicts": {v: n for v in VERDICTS if (n := sum(e["verdict"] == v for e in episodes))},
         "episodes_detail": episodes,
     }
-
-
-def _world(results: dict) -> World | None:
-    """The world an evaluation ran on, from its results' record (None without one)."""
-    w = results.get("world")
-    return None if w is None else World(str(w["name"]), dict(w["fields"]))
 
 
 def _path_time(rec: EpisodeRecord) -> float | None:

@@ -2,7 +2,7 @@
 branches the camera detected, and where the arm touched the world.
 
 An episode depends only on its seeds (eval/episodes.py), so a run's results.json (policy spec, mix,
-per-episode env seed) is what the replay needs; `trace_run_episode` re-runs episode N of a run
+world, per-episode env seed) is what the replay needs; `trace_run_episode` re-runs episode N of a run
 directory through the runner and checks that the re-run ends as the record says. A mismatch means
 the code or the policy file changed since the run, and is an error naming what differs.
 """
@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from envs.task import ArmContacts
-from eval.episodes import EpisodeRunner
+from eval.episodes import EpisodeRunner, results_world
 from eval.records import EpisodeRecord, load_results
 
 #: record fields a re-run must reproduce for the replay to be the run's episode
@@ -144,8 +144,10 @@ def trace_run_episode(run_dir: Path | str, episode: int) -> EpisodeTrace:
     if episode not in rows:
         raise ValueError(f"episode {episode}: the run {run_dir} has episodes 0..{len(rows) - 1}")
     want = EpisodeRecord.from_json(rows[episode])
-    runner = EpisodeRunner(res["policy_spec"], res["mix"])
-    title = f"{res['policy']} · {res['mix']} mix · episode {episode} · env seed {want.seed}"
+    world = results_world(res)
+    runner = EpisodeRunner(res["policy_spec"], res["mix"], world=world)
+    where = f" · world {world.name}" if world is not None else ""
+    title = f"{res['policy']} · {res['mix']} mix{where} · episode {episode} · env seed {want.seed}"
     trace = trace_episode(runner, episode, want.seed, title)
     got = trace.record
     bad = [f"{k} {getattr(want, k)!r} -> {getattr(got, k)!r}" for k in CHECKED if getattr(want, k) != getattr(got, k)]

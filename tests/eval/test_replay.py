@@ -142,3 +142,14 @@ def test_a_malformed_results_file_is_named_not_a_traceback(tmp_path, content, me
     (tmp_path / "results.json").write_text(content)
     with pytest.raises(ValueError, match=message):
         trace_run_episode(tmp_path, 0)
+
+
+def test_a_living_run_replays_in_its_world():
+    """Episode 5 of the living report (an enclosed scene the straight push solves by pushing a cladode
+    aside) re-runs in the run's world, windy, compliant, live camera; in v1's defaults it would differ."""
+    run = REPORTS / "living_windy" / "scripted"
+    t = trace_run_episode(run, 5)
+    assert t.record.success and t.record.steps == 31 and "world living" in t.title
+    assert 0 < t.record.branch_force_peak < 15.0  # a push below the bruise force
+    moved = np.abs(t.pos[-1] - t.pos[0])[[i for i, r in enumerate(t.role) if r in ("seen", "unseen")]].max()
+    assert moved > 0.005  # the cladodes sway and give way: the world moves in the replay

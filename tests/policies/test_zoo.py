@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from eval.episodes import EpisodeRunner
+from eval.episodes import EpisodeRunner, results_world
 from policies.learned import load_policy
 from policies.registry import ZOO_DIR, zoo_entries
 
@@ -37,7 +37,7 @@ def test_shipped_policy_replays_its_committed_evaluation(name):
     results = json.loads((report / name / "results.json").read_text())
     detail = results["episodes_detail"]
     recorded = detail[:2] + [r for r in detail if r["bucket"] == "heavy"][:2]
-    world = (results.get("world") or {}).get("name")
+    world = results_world(results)
     runner = EpisodeRunner(name, mix=results["mix"], world=world) if world else EpisodeRunner(name)
     for rec in recorded:
         got = runner.run(rec["index"], rec["seed"])
