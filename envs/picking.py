@@ -65,6 +65,12 @@ INFO_KEYS = (
         "a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also "
         "the fruit touched)",
     ),
+    (
+        "contact_blocks",
+        "bool",
+        "a contact during this step that blocks success (any contact; contact='gentle': a bruise, the fruit touched "
+        "or a hard contact, not an allowed push)",
+    ),
     ("position_error", "float", "m, TCP to the true cut point"),
     ("axis_error", "float", "rad, tool axis to the fruit axis"),
     ("roll_error", "float", "rad, claw roll to the stem, modulo 90 deg"),
@@ -189,6 +195,7 @@ class DragonFruitPickEnv(gym.Env):
     | `occlusion_bucket` | str | none, partial or heavy; enclosed for an enclosed scene (Scene.bucket) |
     | `collision` | bool | any arm contact during this step (contact='gentle': allowed cladode pushes too) |
     | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also the fruit touched) |
+    | `contact_blocks` | bool | a contact during this step that blocks success (any contact; contact='gentle': a bruise, the fruit touched or a hard contact, not an allowed push) |
     | `position_error` | float | m, TCP to the true cut point |
     | `axis_error` | float | rad, tool axis to the fruit axis |
     | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |
@@ -586,6 +593,7 @@ class DragonFruitPickEnv(gym.Env):
             "occlusion_bucket": self.scene.bucket,
             "collision": bool(self._contact),
             "hard_collision": bool(self._hard),
+            "contact_blocks": bool(self._blocked),
             "position_error": pos,
             "axis_error": axis,
             "roll_error": roll,
@@ -748,6 +756,7 @@ class DragonFruitPickV1Env(DragonFruitPickEnv):
     | `occlusion_bucket` | str | none, partial or heavy; enclosed for an enclosed scene (Scene.bucket) |
     | `collision` | bool | any arm contact during this step (contact='gentle': allowed cladode pushes too) |
     | `hard_collision` | bool | a contact harder than hard_contact_force during this step (it ends the episode; contact='gentle': also the fruit touched) |
+    | `contact_blocks` | bool | a contact during this step that blocks success (any contact; contact='gentle': a bruise, the fruit touched or a hard contact, not an allowed push) |
     | `position_error` | float | m, TCP to the true cut point |
     | `axis_error` | float | rad, tool axis to the fruit axis |
     | `roll_error` | float | rad, claw roll to the stem, modulo 90 deg |

@@ -226,7 +226,6 @@ class EpisodeRunner:
         cfg = env.config
         #: the gentle rule: the failure reason counts blocking contacts only (module docstring)
         self._gentle = cfg.contact == "gentle"
-        self._block_term = self._gentle and cfg.reward.collision != 0
         #: a living world's records carry branch_force_peak and fruit_contact (eval/records.py)
         self._living = cfg.living
 
@@ -264,8 +263,7 @@ class EpisodeRunner:
         """Take one env step's result (env.step's tuple); returns the observation."""
         self._terminated, self._truncated, self._info = bool(terminated), bool(truncated), info
         self._hard |= bool(info["hard_collision"])
-        if self._block_term:  # reward.collision is paid on the steps with a blocking contact
-            self._blocked |= info["reward_terms"].get("collision", 0.0) != 0
+        self._blocked |= bool(info["contact_blocks"])
         return obs
 
     def finish(self) -> EpisodeRecord:

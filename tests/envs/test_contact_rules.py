@@ -122,7 +122,7 @@ def test_gentle_push_below_bruise_is_free_and_success_can_follow():
     assert len(pushes) > 3
     for (_, _, term, _, info), (force, kinds, _) in pushes:
         assert kinds == {"branch"} and 0 < force <= cfg.bruise_force
-        assert info["collision"] and not info["hard_collision"] and not term
+        assert info["collision"] and not info["hard_collision"] and not info["contact_blocks"] and not term
         assert info["reward_terms"]["collision"] == 0.0 and info["reward_terms"]["hard_collision"] == 0.0
     (_, _, term, _, info), (force, _, _) = gentle[-1]
     assert term and info["is_success"] and force > 0, "success in a period with a gentle push"
@@ -131,7 +131,8 @@ def test_gentle_push_below_bruise_is_free_and_success_can_follow():
     strict = _episode(gym.make("DragonFruitPick-v1", **LIVING), 4, {"bucket": "heavy"}, steps=len(gentle))
     assert len(strict) == len(gentle) and not any(s[0][2] for s in strict)
     info = strict[-1][0][4]
-    assert info["collision"] and not info["is_success"] and info["reward_terms"]["collision"] == cfg.reward.collision
+    assert info["collision"] and info["contact_blocks"] and not info["is_success"]
+    assert info["reward_terms"]["collision"] == cfg.reward.collision
 
 
 def test_a_gentle_push_above_bruise_blocks_and_pays_but_goes_on():
@@ -145,6 +146,7 @@ def test_a_gentle_push_above_bruise_blocks_and_pays_but_goes_on():
     (_, reward, term, _, info), (force, kinds, _) = gentle[k]
     assert cfg.bruise_force < force < cfg.hard_contact_force and kinds == {"branch"}
     assert not term and not info["hard_collision"] and not info["is_success"] and info["branch_force_peak"] == force
+    assert info["contact_blocks"]  # what eval's failure reason reads, whatever the reward weights
     terms = info["reward_terms"]
     assert terms["collision"] == cfg.reward.collision and terms["hard_collision"] == 0.0
     assert reward == sum(terms.values())

@@ -183,3 +183,15 @@ def test_a_living_mix_without_a_world_exits_2(tmp_path, capsys):
         main(["--policy", "scripted", "--mix", "living", "--episodes", "1", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert done.value.code == 2 and "--mix living: config field 'mix' = 'living' has enclosed scenes" in err
+
+
+def test_a_bruise_is_a_collision_failure_without_the_collision_reward_term():
+    """The failure reason reads the env's contact_blocks, not the reward: with reward.collision = 0 a
+    straight push that bruises a cladode and does not succeed still fails as a collision."""
+    from eval.episodes import EpisodeRunner, World
+
+    world = World("living, no collision term", {"preset": "living", "reward": {"collision": 0.0}})
+    runner = EpisodeRunner("scripted", mix=None, world=world)
+    rec = runner.run(91, 100094)  # living_windy's scripted episode 91: a heavy scene it bruises, no hard contact
+    assert rec.branch_force_peak > runner.env.config.bruise_force and not rec.success and not rec.hard_collision
+    assert rec.steps == 150 and rec.failure == "collision"  # not "timeout": the bruise blocked it
