@@ -1,7 +1,7 @@
 """Deployment check: a policy's success in the simulation and through the deployment stack, scene by scene.
 
-    python -m eval.deploy_check --policy SPEC --scenes 50 [--seed 0] [--mix default] [--time-scale 2]
-                                [--firmware python|c]
+    python -m eval.deploy_check --policy SPEC --scenes 50 [--seed 0] [--mix default] [--world NAME]
+                                [--time-scale 2] [--firmware python|c]
 
 Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.episodes' seeds). Each scene runs
 
@@ -12,6 +12,13 @@ Scene i is the environment's `reset(seed=episode_seed(seed, i))` (eval.episodes'
              environment's control grid from the first segment on: the true V-cut pose within the
              tolerances, no contact in the last control period, no hard contact before, within the
              env's max_steps * control_dt. The run ends there (or at the time limit).
+
+`--world NAME` (a preset such as `living`, or a YAML of PickConfig fields, as `python -m eval --world`)
+runs the living orchard: the env made with that world (DragonFruitPick-v1 for every policy), and a
+living twin (EmulatorConfig.world) whose wind, fruit and camera start with its first segment and run
+on the env's control grid; its camera makes the env's report each period (emulator.camera), which
+the host reads before each control step (host.live.LiveTarget, handed over in memory), so that
+camera_target, seen_layout() and the observation follow the live camera as in the env.
 
 `--firmware c` puts the C firmware core (policies/deploy/firmware/core, the code the STM32 runs) in the
 emulator's place of its Python state machine; the pty, the arm and the verdict stay the same.
@@ -49,28 +56,31 @@ DEFAULT_OUT = Path("runs/deploy_check")  # the committed report is make report's
 NOISY = {"corrupt": 0.01, "drop": 0.05, "latency": 0.02}
 
 
-def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, corrupt: float = 0.0, drop: float = 0.0,
-                 latency: float = 0.0, policy: Any = None, firmware: str = "python") -> dict[str, Any]:  # fmt: skip
-    """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts."""
-    from envs.config import PickConfig
+def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = None, time_scale: float = 2.0,
+                 corrupt: float = 0.0, drop: float = 0.0, latency: float = 0.0, policy: Any = None,
+                 firmware: str = "python") -> dict[str, Any]:  # fmt: skip
+    """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts.
+    `mix` None: "default", or the world's own mix with a `world` (eval.episodes.env_config)."""
+    from eval.episodes import env_config, world_env_version
     from policies.deploy.emulator import Emulator, EmulatorConfig
-    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget
+    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget, LiveTarget, TargetError
     from policies.deploy.link import Link, LinkError
     from policies.registry import make_policy
 
-    pick = PickConfig(mix=mix).validate()
+    pick = env_config(mix, world)
     limit = pick.max_steps * pick.control_dt
     policy = make_policy(spec) if policy is None else policy
     em = Emulator(
         EmulatorConfig(
             scene_seed=seed,
-            mix=mix,
+            mix="default" if mix is None else mix,  # with a world: its own mix unless another is named
+            world=world,
             time_scale=time_scale,
             corrupt=corrupt,
             drop=drop,
             latency=latency,
             fault_seed=seed,
-            env_version=getattr(policy, "env_version", "v0"),  # the twin's camera is the policy's env's
+            env_version=world_env_version(policy, pick),  # the twin's camera is the policy's env's
             firmware=firmware,
         )
     )
@@ -85,14 +95,16 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
         link = Link(em.port)
         try:
             cfg = AdapterConfig(pick=pick, max_time=limit + 2.0, settle=False)
-            adapter = Adapter(link, policy, DictTarget(em.twin(), "emulator twin"), cfg)
+            # a living twin's camera reports each control period (in memory); a still one's once
+            source = LiveTarget(em.reports, "emulator twin camera") if world else DictTarget(em.twin(), "emulator twin")
+            adapter = Adapter(link, policy, source, cfg)
 
             def done() -> bool:
                 el = em.elapsed
                 return em.reached_at is not None or em.hard_contact_at is not None or (el is not None and el > limit)
 
             summary = adapter.run(until=done)
-        except (LinkError, AdapterError) as e:
+        except (LinkError, AdapterError, TargetError) as e:
             error = str(e)
         finally:
             link.close()
@@ -126,6 +138,9 @@ def run_deployed(spec: str, mix: str, seed: int, *, time_scale: float = 2.0, cor
         "hard_contact_at": t["hard_contact_at"],
         "watchdog_trips": watchdog,
         "link_stops": ev.get("link_stop", 0),
+        "camera_frames": em.camera.frame if em.camera is not None else None,
+        "camera_late": c.get("camera_late", 0),
+        "host_frame": summary.get("camera_frame"),  # the last camera frame the host acted on
         "max_segment_gap_s": gap,
         "disturbed": disturbed,
         "error": error or rep["error"],
@@ -137,7 +152,7 @@ def check(
     spec: str,
     scenes: int,
     seed: int = 0,
-    mix: str = "default",
+    mix: str | None = None,
     time_scale: float = 2.0,
     corrupt: float = 0.0,
     drop: float = 0.0,
@@ -145,14 +160,17 @@ def check(
     progress: bool = True,
     retries: int = 2,
     firmware: str = "python",
+    world: str | None = None,
 ) -> dict[str, Any]:
-    """Run both sides on `scenes` scenes; the results structure that main() writes."""
+    """Run both sides on `scenes` scenes; the results structure that main() writes. `mix` None:
+    "default", or the world's own mix with a `world`."""
     from envs import ENV_IDS
-    from eval.episodes import EpisodeRunner, env_version
+    from eval.episodes import EpisodeRunner, env_config, world_env_version
     from policies.registry import make_policy, policy_label
 
-    version = env_version(make_policy(spec))  # fail early on a bad spec
-    runner = EpisodeRunner(spec, mix)
+    config = env_config(mix, world)  # a bad world fails here
+    version = world_env_version(make_policy(spec), config)  # fail early on a bad spec
+    runner = EpisodeRunner(spec, mix, world=world)
     bar = None
     if progress:
         try:
@@ -168,8 +186,8 @@ def check(
         env_rec = runner.run(i, s)
         reruns = 0
         while True:
-            dep = run_deployed(spec, mix, s, time_scale=time_scale, corrupt=corrupt, drop=drop, latency=latency,
-                               firmware=firmware)  # fmt: skip
+            dep = run_deployed(spec, mix, s, world=world, time_scale=time_scale, corrupt=corrupt, drop=drop,
+                               latency=latency, firmware=firmware)  # fmt: skip
             # with injected faults, stalls are part of the test; otherwise a disturbed run is rerun
             if not dep["disturbed"] or reruns >= retries or corrupt or drop or latency:
                 break
@@ -202,7 +220,8 @@ def check(
         "env_id": ENV_IDS[version],
         "scenes": n,
         "seed": seed,
-        "mix": mix,
+        "mix": config.mix,
+        "world": world,
         "time_scale": time_scale,
         "firmware": firmware,
         "faults": {"corrupt": corrupt, "drop": drop, "latency": latency},
@@ -248,7 +267,8 @@ def markdown(res: dict[str, Any]) -> str:
 
 def _section(res: dict[str, Any]) -> list[str]:
     lines = [
-        f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`), each run in "
+        f"{res['scenes']} scenes (seed {res['seed']}, mix `{res['mix']}`"
+        f"{f', world `{w}`' if (w := res.get('world')) else ''}), each run in "
         f"{res.get('env_id', 'DragonFruitPick-v0')} and through "
         f"the STM32 emulator + host adapter over a pty (time scale {res['time_scale']}, faults {res['faults']}"
         f"{', the C firmware core' if res.get('firmware') == 'c' else ''}).",
@@ -302,7 +322,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", required=True, help="scripted | rrt_connect | zoo name | path/to/policy.npz")
     ap.add_argument("--scenes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0, help="run seed (scene i: env seed episode_seed(seed, i))")
-    ap.add_argument("--mix", default="default", help="occlusion mix (envs.scene.sampler.MIXES)")
+    ap.add_argument(
+        "--mix", default=None, help="occlusion mix (envs.scene.sampler.MIXES; default: the world's, else default)"
+    )
+    ap.add_argument(
+        "--world", default=None, metavar="PRESET|YAML",
+        help="the living orchard: a preset (living) or a YAML of PickConfig fields, as python -m eval --world",
+    )  # fmt: skip
     ap.add_argument("--time-scale", type=float, default=2.0, help="emulator seconds per wall second")
     ap.add_argument("--corrupt", type=float, default=0.0, help="per-byte corruption probability on the pty")
     ap.add_argument("--drop", type=float, default=0.0, help="per-frame loss probability on the pty")
@@ -341,11 +367,12 @@ def main(argv: list[str] | None = None) -> int:
             progress=not args.no_progress,
             retries=args.retries,
             firmware=args.firmware,
+            world=args.world,
         )
         if args.noisy:
             res["noisy"] = check(
                 args.policy, args.noisy, args.seed, args.mix, args.time_scale, **NOISY, progress=not args.no_progress,
-                firmware=args.firmware,
+                firmware=args.firmware, world=args.world,
             )  # fmt: skip
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)

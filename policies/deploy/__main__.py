@@ -1,13 +1,16 @@
 """Run a policy on the arm's lower controller over a serial port, or plot a telemetry log.
 
-    python -m policies.deploy --policy P --port URL [--target-json F | --target "x y z ax ay az roll_deg"]
-                              [--baud B] [--log F] [--max-time S]
+    python -m policies.deploy --policy P --port URL [--target-json F [--live] | --target "x y z ax ay az roll_deg"]
+                              [--world NAME] [--baud B] [--log F] [--max-time S]
     python -m policies.deploy replay LOG --out PNG
 
 --policy: "scripted", "rrt_connect", a zoo name or a .npz file (policies.registry). --port: any
 pyserial URL (/dev/ttyUSB0, the emulator's pty, socket://host:port). --target-json: a target file
 (the emulator's twin file, or written by hand: policies.deploy.host.FileTarget); --target: the cut
-pose in the base frame, metres, approach axis and claw roll in degrees. --max-time: seconds of control
+pose in the base frame, metres, approach axis and claw roll in degrees. --live: the target file is a
+live camera's, rewritten each control period (the emulator's with --world): read before every step,
+the arm stopped on a stale or bad one. --world: the environment config the policy acts in (a preset
+such as living, or a YAML of PickConfig fields: the living orchard's observation). --max-time: seconds of control
 on the controller's clock (default: the environment's episode, max_steps * control_dt).
 
 Writes the telemetry log (CSV), its events (LOG.events.jsonl) and a summary (LOG.summary.json / .md).
@@ -52,6 +55,10 @@ def _run_parser() -> argparse.ArgumentParser:
     tgt.add_argument(
         "--target", help='cut pose "x y z ax ay az roll_deg": base frame, m; approach axis; roll in degrees'
     )
+    ap.add_argument(
+        "--live", action="store_true", help="--target-json is a live camera's report, rewritten each control period"
+    )
+    ap.add_argument("--world", default=None, metavar="PRESET|YAML", help="environment config: a preset or YAML")
     ap.add_argument("--baud", type=int, default=p.DEFAULT_BAUDRATE, help=f"baud rate (default {p.DEFAULT_BAUDRATE})")
     ap.add_argument("--log", type=Path, default=DEFAULT_LOG, help=f"telemetry CSV (default {DEFAULT_LOG})")
     ap.add_argument(
@@ -103,8 +110,16 @@ def _summary_md(s: dict) -> str:
 
 def _run(argv: list[str]) -> int:
     args = _run_parser().parse_args(argv)
-    from envs.config import PickConfig
-    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, FileTarget, PoseTarget, TargetError
+    from envs.config import PickConfig, world_fields
+    from policies.deploy.host import (
+        Adapter,
+        AdapterConfig,
+        AdapterError,
+        FileTarget,
+        LiveFileTarget,
+        PoseTarget,
+        TargetError,
+    )
     from policies.deploy.link import Link, LinkError
 
     # Everything that can be checked before the port opens is checked first: the arm never moves
@@ -120,15 +135,18 @@ def _run(argv: list[str]) -> int:
     except Exception as e:  # noqa: BLE001 - every loader failure is a bad --policy
         msg = _one_line(e)  # the name once: the loader's message usually names it already
         return _fail(msg if args.policy in msg else f"policy {args.policy!r}: {msg}")
+    if args.live and args.target_json is None:
+        return _fail("--live needs --target-json: the file the live camera rewrites")
     try:
         if args.target_json is not None:
-            source = FileTarget(args.target_json)
+            source = LiveFileTarget(args.target_json) if args.live else FileTarget(args.target_json)
             if not args.target_json.is_file():
                 raise TargetError(f"target file not found: {args.target_json}")
         else:
             source = PoseTarget.parse(args.target)
+        pick = PickConfig.from_dict(world_fields(args.world)) if args.world else PickConfig()
         config = AdapterConfig(
-            pick=PickConfig(), max_time=args.max_time, log_path=args.log, progress=not args.no_progress
+            pick=pick, max_time=args.max_time, log_path=args.log, progress=not args.no_progress
         ).validate()
     except (TargetError, ValueError) as e:
         return _fail(_one_line(e))

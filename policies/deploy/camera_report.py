@@ -3,6 +3,12 @@ the emulator's twin writes and the host reads (format string TARGET_FORMAT, writ
 
 Base frame and metres for the target; the layout in the world frame (z up from the ground). The
 emulator and the host both import this module and nothing of each other.
+
+A live camera (the living orchard's twin, policies.deploy.emulator.camera) sends one report per
+control period with more fields: `frame` (control periods since the episode began, 0 for the reset
+frame), `time` (the controller's clock when it was made, s), `camera.branch_ages` (detection="live":
+control steps since each layout branch was last seen) and `clearance_layout` (where the seen
+cladodes are now, which the environment measures the arm's clearances to; absent: the layout).
 """
 
 from __future__ import annotations
@@ -150,10 +156,74 @@ def bare_layout(t: Target) -> Layout:
     return Layout(Fruit(t.point + BASE, -t.approach, t.roll_ref), DEFAULT_ROW_X, ())
 
 
-def report_dict(target: Target, layout: Layout, valid: float = 1.0, age: int = 0, **meta: Any) -> dict[str, Any]:
-    """A camera report as the target file holds it (TARGET_FORMAT), with free-form metadata."""
-    return {"format": TARGET_FORMAT, **meta, "target": target_to_dict(target), "camera": {"valid": valid, "age": age},
-            "layout": layout_to_dict(layout)}  # fmt: skip
+def report_dict(
+    target: Target,
+    layout: Layout | dict[str, Any],
+    valid: float = 1.0,
+    age: int = 0,
+    *,
+    ages: np.ndarray | None = None,
+    clearance: Layout | dict[str, Any] | None = None,
+    frame: int | None = None,
+    time: float | None = None,
+    **meta: Any,
+) -> dict[str, Any]:
+    """A camera report as the target file holds it (TARGET_FORMAT), with free-form metadata; a live
+    camera's fields (module docstring) where given. Layouts may come as layout_to_dict's objects."""
+    d: dict[str, Any] = {"format": TARGET_FORMAT, **meta}
+    if frame is not None:
+        d["frame"] = int(frame)
+    if time is not None:
+        d["time"] = float(time)
+    d["target"] = target_to_dict(target)
+    d["camera"] = {"valid": float(valid), "age": int(age)}
+    if ages is not None:
+        d["camera"]["branch_ages"] = [int(a) for a in ages]
+    d["layout"] = layout if isinstance(layout, dict) else layout_to_dict(layout)
+    if clearance is not None:
+        d["clearance_layout"] = clearance if isinstance(clearance, dict) else layout_to_dict(clearance)
+    return d
+
+
+def camera_flags(d: dict, n_branches: int, what: str) -> tuple[float, int, np.ndarray | None]:
+    """(valid, age, branch ages or None) of a report's `camera` object, checked: valid in [0, 1], age
+    and each branch age a whole number >= 0, one branch age per layout branch (`n_branches`)."""
+    cam = d.get("camera") or {}
+    if not isinstance(cam, dict):
+        raise TargetError(f"{what}: camera must be a JSON object, got {cam!r}")
+    valid, age = cam.get("valid", 1.0), cam.get("age", 0)
+    if isinstance(valid, bool) or not isinstance(valid, (int, float)) or not 0.0 <= valid <= 1.0:
+        raise TargetError(f"{what}: camera.valid = {valid!r}, expected a number in [0, 1] (1: this frame detected)")
+    if not _count(age):
+        raise TargetError(f"{what}: camera.age = {age!r}, expected a whole number of control steps >= 0")
+    ages = cam.get("branch_ages")
+    if ages is None:
+        return float(valid), int(age), None
+    if not isinstance(ages, list) or len(ages) != n_branches:
+        got = f"{len(ages)} entries" if isinstance(ages, list) else repr(ages)
+        raise TargetError(f"{what}: camera.branch_ages has {got}, expected one per layout branch ({n_branches})")
+    bad = [a for a in ages if not _count(a)]
+    if bad:
+        raise TargetError(f"{what}: camera.branch_ages holds {bad[0]!r}, expected whole numbers of control steps >= 0")
+    return float(valid), int(age), np.array(ages, dtype=np.int64)
+
+
+def frame_stamp(d: dict, what: str) -> tuple[int | None, float | None]:
+    """(frame, time) of a live report, None where absent; TargetError for a frame that is not a whole
+    number >= 0 or a time that is not a finite number of seconds."""
+    frame, t = d.get("frame"), d.get("time")
+    if frame is not None and not _count(frame):
+        raise TargetError(f"{what}: frame = {frame!r}, expected a whole number >= 0 (control periods since reset)")
+    if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t)):
+        raise TargetError(f"{what}: time = {t!r}, expected a finite number of seconds on the controller's clock")
+    return (None if frame is None else int(frame)), (None if t is None else float(t))
+
+
+def _count(x: Any) -> bool:
+    """x is a whole number >= 0 (an int, or a float with no fraction)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    return math.isfinite(x) and x >= 0 and float(x).is_integer()
 
 
 def check_format(d: dict, source: str) -> None:

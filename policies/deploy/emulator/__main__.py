@@ -1,5 +1,7 @@
 """The emulator on a pty from the command line: `python -m policies.deploy.emulator --scene-seed S`
-prints `PORT <path>` and `TARGET <file>`, serves until SIGINT/SIGTERM, then writes its run report."""
+prints `PORT <path>` and `TARGET <file>`, serves until SIGINT/SIGTERM, then writes its run report.
+With --world the target file is the living twin's live camera report, rewritten atomically each
+control period (the host reads it with `python -m policies.deploy --live`)."""
 
 from __future__ import annotations
 
@@ -70,7 +72,8 @@ def _parser() -> argparse.ArgumentParser:
         "--target-out",
         type=Path,
         default=None,
-        help=f"camera report for the host (default {DEFAULT_TARGET.name} next to --out)",
+        help=f"camera report for the host (default {DEFAULT_TARGET.name} next to --out); with --world rewritten "
+        "each control period (the live camera)",
     )
     return ap
 
@@ -93,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     target_out = args.target_out or args.out.with_name(DEFAULT_TARGET.name)
     em.write_target(target_out)
+    if cfg.world is not None:
+        em.report_file = target_out  # the live camera: a report each control period
     done = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

@@ -78,8 +78,10 @@ class CoreEmulator(Emulator):
         return int(math.ceil((wall - self._wall0) * self.cfg.time_scale / self.tick - 1e-6))
 
     def _next_wake(self) -> int | None:
-        """The physics step by which the loop must run: the core's next telemetry or watchdog tick."""
-        return -(-self.core.next_due // self._per_step)
+        """The physics step by which the loop must run: the core's next telemetry or watchdog tick, or
+        a living twin's next camera frame."""
+        due = -(-self.core.next_due // self._per_step)
+        return due if self._next_gust is None else min(due, self._next_gust)
 
     def poll(self, now: float) -> None:
         """One pass: the frames due go to the core at their ticks, the ticks and physics up to now, the
@@ -141,8 +143,7 @@ class CoreEmulator(Emulator):
         config = self.core.config()
         for a in started:
             if self._first_seg_step is None:
-                self._first_seg_step = self.steps
-                self._next_check = self.steps + self._ctrl_steps
+                self.start_episode()
             d = a["segment"]
             mode = p.StartMode(a["mode"])
             cmd = p.SegmentCmd.to(d["target"], mode)

@@ -36,7 +36,8 @@ class EmulatorConfig:
     mix: str = "default"
     #: the living orchard's fields (issue 16): a preset of envs.config.PRESETS ("living") or a YAML file of
     #: PickConfig fields; None: v0's still life. The twin's cladodes then sway as DragonFruitPick-v1's do
-    #: for the same seed (gusts on the control grid from t = 0). Its mix is used unless `mix` names another.
+    #: for the same seed (gusts on the control grid from the first segment, the episode's start) and its
+    #: camera reports each period (Emulator.reports). Its mix is used unless `mix` names another.
     world: str | None = None
     vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
     #: whose camera the twin reports: "v0" (first-order IK) or "v1" (DragonFruitPick-v1's exact IK)

@@ -8,11 +8,15 @@ camera's report is the environment's detection at reset (or the truth with visio
 deployment can be compared with the simulation scene by scene. Clocks: the controller clock (tick
 counter, segment times, telemetry) is simulated time, `time_scale` times the wall clock; the
 watchdog counts wall time, since the host's heartbeat is wall-clock paced.
+
+A living twin (EmulatorConfig.world) holds its reset state until the first segment starts (nothing
+moves: no wind yet, the cladodes gravity-compensated at rest); from there, on the env's control grid,
+the wind blows, the true cut pose follows the fruit and the camera (emulator.camera.TwinCamera)
+makes a report each period, published to `reports` (and rewritten to `report_file` when set).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import select
@@ -30,9 +34,10 @@ from envs.config import PickConfig, VisionConfig
 from envs.robot import params as P
 from envs.robot.trapezoid import Segment, plan
 from envs.target import Target
-from envs.task import World, at_cut_pose, is_success, pose_errors_at
+from envs.task import World, at_cut_pose, episode_rng, is_success, pose_errors_at
 from policies.deploy import protocol as p
 from policies.deploy.camera_report import report_dict
+from policies.deploy.emulator.camera import TwinCamera
 from policies.deploy.emulator.checks import FrameReader, config_refusal, limit_violation
 from policies.deploy.emulator.config import (
     APPLIED_LOG,
@@ -44,6 +49,7 @@ from policies.deploy.emulator.config import (
 )
 from policies.deploy.emulator.report import AppliedSegment, run_report
 from policies.deploy.emulator.wire import Wire
+from policies.deploy.live_report import ReportBox, write_report
 
 
 # --- the emulator ---------------------------------------------------------------------------------
@@ -65,11 +71,15 @@ class Emulator:
         if overrides:
             cfg = EmulatorConfig(**{**asdict(cfg), **overrides})
         self.cfg = cfg.validate()
-        vision = VisionConfig.perfect() if cfg.vision == "perfect" else VisionConfig()
-        self.pick = PickConfig.with_fields(cfg.pick_fields(), {"vision": vision})
+        # vision "env": the environment's camera (the world's, where it sets one); "perfect": the truth
+        perfect = {"vision": VisionConfig.perfect()} if cfg.vision == "perfect" else {}
+        self.pick = PickConfig.with_fields(cfg.pick_fields(), perfect)
         # The environment's own episode world (envs.task.World): the scene and the camera's report
-        # equal DragonFruitPickEnv.reset(seed=scene_seed)'s.
-        self.world = world = World.for_seed(self.pick, cfg.scene_seed, exact_ik=cfg.env_version != "v0")
+        # equal DragonFruitPickEnv.reset(seed=scene_seed)'s; the generator goes on as the env's
+        # np_random does (the camera's jitter and dropouts each period).
+        rng = episode_rng(cfg.scene_seed)
+        self.world = world = World(self.pick, exact_ik=cfg.env_version != "v0")
+        world.reset(rng)
         assert world.episode is not None and world.camera.report is not None
         self.scene = world.episode.scene
         self.model, self.data, self.handles = world.model, world.data, world.handles
@@ -86,9 +96,12 @@ class Emulator:
         self.camera_target = Target(*(np.array(x, float) for x in (cam.point, cam.approach, cam.roll_ref, cam.q)))
         self.seen_layout = world.episode.seen_layout()
         self._ctrl_steps = int(round(self.pick.control_dt / self.dt))
-        # the living orchard's wind moves on the env's control grid from t = 0 (envs.task.World)
-        self._next_gust: int | None = self._ctrl_steps if self.pick.branches == "compliant" else None
-        world.before_period(self.pick.control_dt)
+        #: a living twin's episode grid (wind, true target, camera): set when the first segment starts
+        self._next_gust: int | None = None
+        #: the living twin's camera, its reports (one per control period) and the file it rewrites
+        self.camera = TwinCamera(world, rng, self.pick) if cfg.world is not None else None
+        self.reports = ReportBox()
+        self.report_file: Path | None = None
         # pty
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
@@ -143,19 +156,42 @@ class Emulator:
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
+        if self.camera is not None:
+            self._publish()  # frame 0: the reset frame, held until the episode starts
 
     @property
     def true_target(self) -> Target:
         """The true cut pose now (it follows the fruit where a swaying cladode carries it)."""
         return self.world.episode.true_target
 
+    def start_episode(self) -> None:
+        """The episode's clock starts (the MCU calls it when the first segment starts; a test driving
+        poll() by hand may call it): elapsed and the success test's control grid from here, and in a
+        living twin the wind's and the camera's, as DragonFruitPickEnv's from its reset."""
+        self._first_seg_step = self.steps
+        self._next_check = self.steps + self._ctrl_steps
+        if self.camera is not None:
+            self._next_gust = self._next_check
+            self.world.before_period(self.pick.control_dt)
+
     def _gust(self) -> None:
-        """At a control-grid step of a compliant twin: the true cut pose follows the fruit and the
-        wind moves on, as the environment does between its steps."""
+        """At a control-grid step of a living twin: the true cut pose follows the fruit, the camera
+        makes its report and the wind moves on, as the environment does between its steps."""
         if self._next_gust is not None and self.steps >= self._next_gust:
             self.world.after_period()
+            if self.camera is not None:
+                self.camera.step()
+                self._publish()
             self.world.before_period(self.pick.control_dt)
             self._next_gust += self._ctrl_steps
+
+    def _publish(self) -> None:
+        """The camera's report now into `reports` (and `report_file`)."""
+        rep = self.camera.report(self.sim_time, source="emulator", scene_seed=self.cfg.scene_seed,
+                                 world=self.cfg.world, mix=self.cfg.mix, vision=self.cfg.vision)  # fmt: skip
+        self.reports.publish(rep)
+        if self.report_file is not None:
+            write_report(self.report_file, rep)
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> Emulator:
@@ -202,18 +238,16 @@ class Emulator:
 
     # --- the twin's camera -----------------------------------------------------------------------
     def twin(self) -> dict[str, Any]:
-        """The camera's report for the host (policies.deploy.camera_report's format)."""
+        """The camera's report for the host (policies.deploy.camera_report's format): the reset
+        detection, or a living twin's newest live report."""
+        if self.camera is not None:
+            return {**self.reports.latest(), "port": self.port}
         return report_dict(self.camera_target, self.seen_layout, source="emulator", scene_seed=self.cfg.scene_seed,
                            mix=self.cfg.mix, vision=self.cfg.vision, port=self.port)  # fmt: skip
 
     def write_target(self, path: str | Path) -> Path:
         """Write the camera's report atomically (a host may read it any time)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(self.twin(), indent=1))
-        os.replace(tmp, path)
-        return path
+        return write_report(path, self.twin())
 
     # --- the loop ----------------------------------------------------------------------------------
     def _sim_step_at(self, wall: float) -> int:
@@ -254,8 +288,10 @@ class Emulator:
                     wire.received(data, time.monotonic())
 
     def _next_wake(self) -> int | None:
-        """The physics step the loop must run by (the next telemetry), None: no such deadline."""
-        return self._next_tel
+        """The physics step the loop must run by (the next telemetry, or a living twin's next camera
+        frame, due on the control grid), None: no such deadline."""
+        due = [s for s in (self._next_tel, self._next_gust) if s is not None]
+        return min(due) if due else None
 
     def begin(self, wall0: float) -> None:
         """Start the controller's clock at wall time `wall0` (the thread does; a test driving poll()
@@ -332,10 +368,10 @@ class Emulator:
                 n = 1  # a queued segment may start at any step: know which step
             with self._lock:
                 self._physics(n)
+                self._gust()  # before telemetry: the report of a period is out before its telemetry
                 if self._next_tel is not None and self.steps >= self._next_tel:
                     self._telemetry()
                     self._next_tel += self.tel_steps
-                self._gust()
                 if self._next_check is not None and self.steps >= self._next_check:
                     self._check_target()
                     self._next_check += self._ctrl_steps
@@ -608,8 +644,7 @@ class Emulator:
         self.newest.accept(seq)
         ctrl = self.ctrl
         if self._first_seg_step is None:
-            self._first_seg_step = self.steps
-            self._next_check = self.steps + self._ctrl_steps
+            self.start_episode()
         if cmd.start_mode == p.StartMode.QUEUED and not ctrl.idle:
             self._queued.append((seg, seq))
             self._pending_cmds[id(seg)] = cmd

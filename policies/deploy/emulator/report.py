@@ -65,6 +65,7 @@ def run_report(em: Emulator) -> dict[str, Any]:
         "events": dict(em.events),
         "faults": {"active": p.fault_names(em.faults), "seen": dict(em.faults_seen)},
         "internal_errors": list(em.internal_errors),
+        "camera_frames": em.camera.frame if em.camera is not None else None,  # a living twin's, since reset
         "target": {
             "reached": em.at_target(),
             "final_errors": err,

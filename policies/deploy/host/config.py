@@ -33,6 +33,10 @@ class AdapterConfig:
     settle_timeout: float = 10.0  # wall s
     log_path: Path | None = None
     progress: bool = False
+    #: a live camera (host.live): controller s a control period waits for a report newer than the last
+    #: one used, and the periods in a row without one after which the report is stale (the arm stops)
+    report_wait: float = 0.05
+    max_stale_steps: int = 3
 
     def validate(self) -> AdapterConfig:
         """Check the options against the hardware (ValueError naming the bad one); returns self
@@ -53,6 +57,10 @@ class AdapterConfig:
         for name in ("rest_speed", "no_telemetry_timeout", "start_timeout", "settle_timeout"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected a number > 0")
+        if not (math.isfinite(self.report_wait) and 0 <= self.report_wait <= 1.0):
+            raise ValueError(f"report_wait = {self.report_wait!r}: expected controller seconds in [0, 1]")
+        if not (isinstance(self.max_stale_steps, int) and self.max_stale_steps >= 0):
+            raise ValueError(f"max_stale_steps = {self.max_stale_steps!r}: expected a whole number >= 0")
         if self.connect_tries < 1 or self.watchdog_recoveries < 0:
             raise ValueError("connect_tries must be >= 1 and watchdog_recoveries >= 0")
         return self

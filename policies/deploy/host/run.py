@@ -8,6 +8,12 @@ newest wins), which the MCU plans from its own setpoint with the environment's m
 host predicts nothing and a lost segment only delays the motion. Policies see the adapter as their
 RobotView (policies.base), like DragonFruitPickEnv. A WATCHDOG fault at rest is cleared up to
 `watchdog_recoveries` times; an e-stop, a drive fault or INTERNAL ends the run.
+
+With a live camera (host.live: one report per control period) each period first takes the newest
+report, waiting up to `report_wait` for one newer than the last; camera_target, seen_layout() and the
+observation (the live one, with the branch ages, when the world's detection is "live") follow it. A
+report that is bad, goes back in frames or time, or stays the same for more than `max_stale_steps`
+periods stops the arm (AdapterError naming it) before anything is sent on it.
 """
 
 from __future__ import annotations
@@ -114,14 +120,22 @@ class Adapter:
         self._mcu_stopping = False
         self._begin_ticks: int | None = None  # controller tick at which the run began (begin())
         self._observer: Observer | None = None
+        self._applied: Layout | None = None  # the layout last applied to the adapter's model
+        self._stale = 0  # control periods in a row on the same live report
         self._chain = link.on_telemetry
         link.on_telemetry = self._on_telemetry
 
     # --- RobotView -------------------------------------------------------------------------------
     @property
     def version(self) -> str:
-        """The observation version the policy was trained on (its env_version; v0 for the baselines)."""
-        return getattr(self.policy, "env_version", "v0")
+        """The observation version: the policy's env_version (v0 for the baselines), v1 in a world with
+        living-orchard options (PickConfig.living), as eval runs every policy there."""
+        return "v1" if self.pick.living else getattr(self.policy, "env_version", "v0")
+
+    @property
+    def live(self) -> bool:
+        """The source is a live camera (a report each control period: host.live)."""
+        return bool(getattr(self.source, "live", False))
 
     @property
     def camera_target(self) -> Target:
@@ -156,7 +170,8 @@ class Adapter:
         return self._qd.copy()
 
     def seen_layout(self) -> Layout:
-        """The branches the camera reported (RobotView); AdapterError before the run starts."""
+        """The branches the camera reported (RobotView; a live camera's newest report); AdapterError
+        before the run starts."""
         if self.info is None:
             raise AdapterError("no target yet")
         return self.info.layout
@@ -239,20 +254,30 @@ class Adapter:
         assert last is not None
         raise last
 
-    def _setup_observer(self, layout: Layout) -> None:
-        """The seen scene in the adapter's own model (compiled once, then only moved)."""
+    def _setup_observer(self, info: TargetInfo) -> None:
+        """The seen scene in the adapter's own model (compiled once, then only moved): the branches
+        the clearances measure to (the report's clearance layout, else its layout)."""
         if self._observer is None:
             model = load_scene_model(self.pick.physics_dt)
             self._model, self._data = model, mujoco.MjData(model)
             self._handles = SceneHandles(model)
             self._qadr, _ = joint_ids(model)
-            self._observer = Observer(model, self._data, self._handles, self.version)
+            live = self.pick.detection == "live" and self.version != "v0"
+            self._observer = Observer(model, self._data, self._handles, self.version, live=live)
+        if self._observer.live and info.ages is None:
+            raise TargetError(
+                f"{info.source}: the world's camera is live (detection='live'): its reports need camera.branch_ages"
+            )
+        layout = info.clearance if info.clearance is not None else info.layout
+        if layout is self._applied:
+            return
         handles = self._handles
         if len(layout.branches) > len(handles.branch_mocap):
             raise TargetError(
                 f"the target's layout has {len(layout.branches)} branches, the model holds {len(handles.branch_mocap)}"
             )
         handles.apply(self._data, layout)
+        self._applied = layout
         self._visible = handles.branch_geoms[: len(layout.branches)].ravel().astype(int)
 
     def observe(self) -> np.ndarray:
@@ -263,8 +288,9 @@ class Adapter:
         time_left = max(0.0, 1.0 - self.steps / self.pick.max_steps)
         i = self.info
         return self._observer.build(
-            self._q, self._qd, self._q_cmd, i.target, i.valid, i.age, self._visible, time_left, seen=i.layout
-        )
+            self._q, self._qd, self._q_cmd, i.target, i.valid, i.age, self._visible, time_left, seen=i.layout,
+            ages=i.ages if self._observer.live else None,
+        )  # fmt: skip
 
     def run(self, until: Callable[[], bool] | None = None) -> dict[str, Any]:
         """Connect, read the target, then one policy step per control period until max_time, until()
@@ -341,7 +367,8 @@ class Adapter:
         self._take(s)
         self._begin_ticks = self._latest_ticks
         self.info = self.source.get(self._q)
-        self._setup_observer(self.info.layout)
+        self._setup_observer(self.info)
+        self._stale = 0
         self._q_cmd = np.clip(self._q.copy(), self.q_min, self.q_max)
         self._stops_seen = self.link.stats["stop_sent"]
         self.steps = 0
@@ -376,6 +403,8 @@ class Adapter:
         """One control period from TELEMETRY s: observe, act, gate, send the target."""
         self._take(s)
         self._supervise(s)
+        if self.live:
+            self._read_camera(wait=self.steps > 0)
         t0 = time.perf_counter()
         obs = self.observe()
         t1 = time.perf_counter()
@@ -410,6 +439,39 @@ class Adapter:
             )
         self._q_cmd = target
         self._send_toward(target, s)
+
+    def _read_camera(self, wait: bool = True) -> None:
+        """This period's live report: the newest, waiting up to report_wait (controller s) for one
+        newer than the last one used (`wait`); AdapterError, the arm to be stopped, on a bad report,
+        one that goes back, or the same one for more than max_stale_steps periods in a row."""
+        src, cfg, last = self.source, self.config, self.info
+        assert last is not None and last.frame is not None
+        deadline = time.monotonic() + (cfg.report_wait / self.clock.rate() if wait else 0.0)
+        try:
+            info = src.get(self._q)
+            while info.frame <= last.frame and (left := deadline - time.monotonic()) > 0:
+                src.wait_newer(last.frame, left)
+                info = src.get(self._q)
+            if info.frame < last.frame or (info.time is not None and last.time is not None and info.time < last.time):
+                raise TargetError(
+                    f"{info.source}: frame {info.frame} (t = {info.time} s) came after frame {last.frame} "
+                    f"(t = {last.time} s): the camera went back (restarted?)"
+                )
+            if info.frame == last.frame and wait:
+                self._stale += 1
+                self.counters["camera_late"] += 1
+                if self._stale > cfg.max_stale_steps:
+                    raise TargetError(
+                        f"{info.source}: stale, frame {info.frame} (t = {info.time} s) for {self._stale} control "
+                        f"periods in a row, at most {cfg.max_stale_steps}"
+                    )
+            elif info.frame > last.frame:
+                self._stale = 0
+            self._setup_observer(info)
+        except TargetError as e:
+            self._event("camera_error", error=str(e))
+            raise AdapterError(f"camera report refused, arm stopped: {e}") from None
+        self.info = info
 
     def _recover(self, s: TelemetrySample) -> bool:
         """E-stop and drive faults end the run; a WATCHDOG fault at rest (the link went quiet for a
@@ -535,6 +597,7 @@ class Adapter:
             "mcu_target": None if (t := self.targets.running()) is None else t.tolist(),
             "target_source": self.info.source if self.info else None,
             "camera_target": target_to_dict(self.info.target) if self.info else None,
+            "camera_frame": self.info.frame if self.info else None,
             "estimated_errors": err,
             "estimated_reached": bool(reached),
             "link": {"stats": dict(self.link.stats), "decoder": dict(self.link.decoder.stats)},

@@ -1,5 +1,6 @@
 """Where the host's target comes from: a camera-report file, a report in memory, or a pose on the
-command line (policies.deploy.camera_report holds the file format)."""
+command line (policies.deploy.camera_report holds the file format); a live camera's reports, one per
+control period, come through host.live."""
 
 from __future__ import annotations
 
@@ -14,7 +15,15 @@ import numpy as np
 from envs.observation import Target
 from envs.robot import kinematics as K
 from envs.scene.orchard import Layout
-from policies.deploy.camera_report import TargetError, bare_layout, check_format, layout_from_dict, target_from_dict
+from policies.deploy.camera_report import (
+    TargetError,
+    bare_layout,
+    camera_flags,
+    check_format,
+    frame_stamp,
+    layout_from_dict,
+    target_from_dict,
+)
 
 
 def ik_goal(t: Target, q_ref: np.ndarray) -> np.ndarray:
@@ -29,13 +38,18 @@ def ik_goal(t: Target, q_ref: np.ndarray) -> np.ndarray:
 
 @dataclass
 class TargetInfo:
-    """What the camera reports: the cut pose (with its IK joints), the seen layout, validity, age."""
+    """What the camera reports: the cut pose (with its IK joints), the seen layout, validity, age; a
+    live camera's frame, time [s], branch ages (one per layout branch) and clearance layout."""
 
     target: Target
     layout: Layout
     valid: float = 1.0
     age: int = 0
     source: str = ""
+    frame: int | None = None
+    time: float | None = None
+    ages: np.ndarray | None = None
+    clearance: Layout | None = None
 
 
 #: Largest distance [m] between target.point and the TCP of target.q that a report may hold. The
@@ -52,11 +66,14 @@ class TargetSource(Protocol):
         ...
 
 
-def target_info(d: dict, q_ref: np.ndarray, source: str) -> TargetInfo:
-    """A TargetInfo from a target-file object (see FileTarget)."""
+def target_info(d: dict, q_ref: np.ndarray, source: str, layouts: dict | None = None) -> TargetInfo:
+    """A TargetInfo from a target-file object (see FileTarget; a live camera's fields too).
+    `layouts`: a cache of parsed layouts by their JSON object, so that an unchanged layout stays the
+    same Layout object from report to report (as the env's seen_layout() does)."""
     if not isinstance(d, dict):
         raise TargetError(f"{source}: expected a JSON object")
     check_format(d, source)
+    frame, stamp = frame_stamp(d, source)
     t = target_from_dict(d.get("target", d), f"{source}: target")
     if t.q is None:
         t = Target(t.point, t.approach, t.roll_ref, ik_goal(t, q_ref))
@@ -68,9 +85,28 @@ def target_info(d: dict, q_ref: np.ndarray, source: str) -> TargetInfo:
                 f"{np.round(t.point, 4).tolist()} m (more than {1000 * Q_POINT_TOL:.0f} mm): they must name the same "
                 "pose (leave out q to solve the IK)"
             )
-    lay = layout_from_dict(d["layout"], f"{source}: layout") if d.get("layout") else bare_layout(t)
-    cam = d.get("camera", {}) or {}
-    return TargetInfo(t, lay, float(cam.get("valid", 1.0)), int(cam.get("age", 0)), source)
+    lay = _layout(d, "layout", source, layouts) if d.get("layout") else bare_layout(t)
+    valid, age, ages = camera_flags(d, len(lay.branches), source)
+    clear = _layout(d, "clearance_layout", source, layouts) if d.get("clearance_layout") else None
+    if clear is not None and len(clear.branches) != len(lay.branches):
+        raise TargetError(
+            f"{source}: clearance_layout has {len(clear.branches)} branches, expected the layout's {len(lay.branches)} "
+            "(the same cladodes, where they are now)"
+        )
+    return TargetInfo(t, lay, valid, age, source, frame, stamp, ages, clear)
+
+
+def _layout(d: dict, key: str, source: str, cache: dict | None) -> Layout:
+    """d[key] as a Layout, the cached one where `cache` holds that very JSON object (or an equal one)."""
+    raw = d[key]
+    if cache is not None:
+        held = cache.get(key)
+        if held is not None and (held[0] is raw or held[0] == raw):
+            return held[1]
+    lay = layout_from_dict(raw, f"{source}: {key}")
+    if cache is not None:
+        cache[key] = (raw, lay)
+    return lay
 
 
 class FileTarget:

@@ -1,5 +1,6 @@
 """The twin moves too (issue 16, item 8): the emulator runs the living orchard, and for the same seed
-its cladodes sway as DragonFruitPick-v1's do, the true cut pose following the fruit. Real MuJoCo; the
+its cladodes sway as DragonFruitPick-v1's do, the true cut pose following the fruit, from the
+episode's start (its first segment; before it the twin holds its reset state). Real MuJoCo; the
 emulator's loop is driven by hand (poll at chosen wall times), its pty open but unused."""
 
 from __future__ import annotations
@@ -22,11 +23,15 @@ def test_the_twin_sways_as_the_env_does(seed: int) -> None:
         assert em.scene.bucket == env.scene.bucket
         sway = env.handles.sway_qadr.ravel()
         em.begin(0.0)
+        em.poll(1.0)  # before the episode starts nothing moves: no wind, no camera frame
+        assert np.abs(em.data.qpos[sway]).max() < 1e-12 and em.reports.latest()["frame"] == 0
+        em.start_episode()  # as the first segment does
+        t0 = em.steps
         moved = 0.0
         for k in range(1, 41):
             env.step(np.zeros(6))  # the arm holds at its start, as the idle twin does
-            em.poll(k * env.control_dt + 1e-9)
-            assert em.steps == k * env.n_sub
+            em.poll(1.0 + k * env.control_dt + 1e-9)
+            assert em.steps - t0 == k * env.n_sub
             np.testing.assert_allclose(em.data.qpos[sway], env.data.qpos[sway], rtol=0, atol=1e-9)
             np.testing.assert_allclose(em.true_target.point, env.true_target.point, rtol=0, atol=1e-9)
             moved = max(moved, float(np.abs(env.data.qpos[sway]).max()))
