@@ -29,6 +29,7 @@ __all__ = [
     "Observer",
     "PoseErrors",
     "Target",
+    "obs_layout",
     "obs_slice",
     "pose_errors",
     "roll_error_signed",
@@ -136,6 +137,12 @@ OBS_LAYOUT_LIVE = OBS_LAYOUT_V1 + (
     ),
 )
 OBS_DIM_LIVE = OBS_DIM_V1 + N_NEAREST
+
+
+def obs_layout(version: str, detection: str = "reset") -> tuple:
+    """The observation layout of an env version with its camera (PickConfig.detection): v1 with the
+    live camera is OBS_LAYOUT_LIVE (the branch ages appended), otherwise LAYOUTS[version]."""
+    return OBS_LAYOUT_LIVE if version == "v1" and detection == "live" else LAYOUTS[version]
 
 
 class Observer:

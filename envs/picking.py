@@ -458,6 +458,11 @@ class DragonFruitPickEnv(gym.Env):
         return self.config.control_dt
 
     @property
+    def contact_rule(self) -> str:
+        """What the arm may touch (PickConfig.contact): "gentle" allows pushing a cladode aside."""
+        return self.config.contact
+
+    @property
     def q(self) -> np.ndarray:
         """Joint positions (rad, J2 in m)."""
         return self.controller.q

@@ -40,8 +40,7 @@ A world with living-orchard options (PickConfig.living) is DragonFruitPick-v1 fo
 baselines read only the first 55 elements of the observation (v0's layout) or the env itself, so they
 act there as in v0; a learned policy must have been trained on the observation the world gives
 (`check_policy_world`). The gentle rule's blocking contacts are read per step from the info's
-reward term `collision` (paid exactly on the steps with a blocking contact); with reward.collision
-= 0 that term says nothing, and only hard collisions count as "collision".
+`contact_blocks` (a bruise, the fruit touched, a hard contact, the trellis or the ground).
 """
 
 from __future__ import annotations
@@ -164,26 +163,29 @@ def world_env_version(policy, config) -> str:
 
 def check_policy_world(policy, spec: str, config, world: "World | str | None") -> None:
     """ValueError (one line naming the policy and the world) if a learned policy cannot act in the env
-    `config` makes: trained on v0 while the world needs v1, or on observations of another length."""
-    from envs.observation import LAYOUTS, OBS_LAYOUT_LIVE
+    `config` makes: trained on v0 while the world needs v1, or on observations of another length (a
+    policy trained in a world of its own is told to run there)."""
+    from envs.observation import obs_layout
 
     obs_dim = getattr(policy, "obs_dim", None)
-    if obs_dim is None or world is None:  # a baseline reads v0's part of any observation, or the env
+    if obs_dim is None:  # a baseline reads v0's part of any observation, or the env
         return
-    name = resolve_world(world).name
+    name = "the default world (no --world)" if world is None else repr(resolve_world(world).name)
+    meta = getattr(policy, "meta", None) or {}
+    trained_in = meta.get("world")
+    hint = f"; it was trained in world {trained_in!r}: evaluate it with --world {trained_in}" if trained_in else ""
     version = world_env_version(policy, config)
     trained = env_version(policy)
     if trained != version:
         raise ValueError(
-            f"policy {spec!r} was trained on DragonFruitPick-{trained}, but world {name!r} has living-orchard "
+            f"policy {spec!r} was trained on DragonFruitPick-{trained}, but world {name} has living-orchard "
             f"options, which only DragonFruitPick-{version} has: its observation layout would not match"
         )
-    layout = OBS_LAYOUT_LIVE if config.detection == "live" else LAYOUTS[version]
-    dim = sum(size for _, size, *_ in layout)
+    dim = sum(size for _, size, *_ in obs_layout(version, config.detection))
     if dim != obs_dim:
         raise ValueError(
-            f"policy {spec!r} reads observations of {obs_dim} elements, but world {name!r} gives {dim} "
-            f"(detection={config.detection!r}): its observation layout would not match"
+            f"policy {spec!r} reads observations of {obs_dim} elements, but {'' if world is None else 'world '}"
+            f"{name} gives {dim} (detection={config.detection!r}): its observation layout would not match{hint}"
         )
 
 

@@ -20,6 +20,8 @@ class RobotView(Protocol):
     control_dt: float
     q: np.ndarray
     qd: np.ndarray
+    #: what the arm may touch (PickConfig.contact): "strict" nothing, "gentle" a cladode pushed aside
+    contact_rule: str
 
     def seen_layout(self) -> Layout:
         """The fruit and branches as the camera sees them, what a planner may avoid (not the true scene)."""

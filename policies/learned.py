@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from envs import ENV_IDS
-from envs.observation import LAYOUTS, OBS_LAYOUT_LIVE
+from envs.observation import obs_layout
 from policies.base import RobotView
 
 FORMAT = "dragonpick-policy/1"
@@ -116,12 +116,6 @@ def meta_int(path: Path, meta: dict[str, Any], key: str) -> int:
     if not isinstance(v, int) or isinstance(v, bool) or v < 1:
         raise PolicyFileError(f"{path}: header field {key!r} = {v!r}, expected a positive integer")
     return v
-
-
-def obs_layout(version: str, detection: str = "reset") -> tuple:
-    """The observation layout of an env version, with its camera (PickConfig.detection): v1 with the
-    live camera appends the branch slots' detection ages (envs.observation.OBS_LAYOUT_LIVE)."""
-    return OBS_LAYOUT_LIVE if version == "v1" and detection == "live" else LAYOUTS[version]
 
 
 def layout_meta(version: str, detection: str = "reset") -> list[list]:

@@ -59,9 +59,10 @@ class ProposalPolicy:
         if not isinstance(k, int) or k < 1:
             raise ValueError(f"k = {k!r}, expected an integer >= 1 (candidates per decision)")
         self.proposer, self.k, self.name = proposer, k, name
-        #: where no candidate keeps clear, drive straight to the goal instead of holding: in the living
-        #: orchard (contact="gentle") a cladode in the way may be pushed aside (registry spec NAME+push)
+        #: where no candidate keeps clear, drive straight to the goal instead of holding, where the view's
+        #: contact rule lets the arm push a cladode aside (contact_rule "gentle"; registry spec NAME+push)
         self.push = False
+        self._pushing = False  # this episode: push, and the view allows it
         self.checker: ViaChecker | None = None
         self.ik: ExactIK | None = None
         self.view: RobotView | None = None
@@ -82,6 +83,7 @@ class ProposalPolicy:
             self.checker = ViaChecker(view.step_size, self.dt)
             self.ik = ExactIK(self.checker.scene.model)
         self.view, self.decision, self._step, self._stats = view, None, 0, {}
+        self._pushing = self.push and getattr(view, "contact_rule", "strict") == "gentle"
 
     def decide(self, obs: np.ndarray) -> Decision:
         """The exact IK of the camera's cut pose, K proposals, the check (timed: decision_time)."""
@@ -97,8 +99,8 @@ class ProposalPolicy:
         self._stats = {
             # the cut pose has no exact IK (the goal is the nearest reachable pose), or no candidate keeps
             # clear (the arm holds): a policy that gave up (eval.episodes)
-            "unreachable": not exact or not (d.clear or self.push),
-            "pushed": not d.clear and self.push,
+            "unreachable": not exact or not (d.clear or self._pushing),
+            "pushed": not d.clear and self._pushing,
             "ik_exact": exact,
             "straight": d.straight and d.clear,
             "via": not d.straight,
@@ -135,11 +137,12 @@ class ProposalPolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Toward the via-point for `switch` steps, then toward the goal; nothing where no candidate
-        kept clear (the arm does not drive into a branch it sees), or with `push` straight to the goal."""
+        kept clear (the arm does not drive into a branch it sees), or with `push` under the gentle contact
+        rule straight to the goal."""
         if self.view is None:
             raise RuntimeError(f"{self.name}: call reset(view) before act()")
         d = self.decision if self.decision is not None else self.decide(obs)
-        if not d.clear and not self.push:
+        if not d.clear and not self._pushing:
             return np.zeros(P.N_JOINTS)
         target = d.via if d.clear and self._step < d.switch else self.goal
         self._step += 1

@@ -11,8 +11,9 @@
     make_policy("<zoo name>")                 policies/zoo/<zoo name>/policy.npz
     make_policy("path/to/policy.npz")         a trained policy file (policies.learned.load_policy)
     make_policy("proposal_ppo8+push")         a planner-free proposal policy that, where none of its
-                                              candidates keeps clear, pushes straight through (the
-                                              living orchard's gentle rule) instead of holding
+                                              candidates keeps clear, pushes straight through where
+                                              the contact rule allows it (the living orchard's
+                                              gentle rule) instead of holding
 
 The planner and the loader are imported only when asked for, so that the registry (and the scripted
 baseline) works on a machine without OMPL or torch.
@@ -163,7 +164,8 @@ def resolve(spec: str) -> tuple[str, Path | None]:
 
 #: A spec ending so is the planner-free proposal policy it names with the push fallback: where none of
 #: its candidates keeps clear it drives straight to the goal, pushing the cladodes in the way aside
-#: (the living orchard's gentle contact rule) instead of giving up.
+#: (where the view's contact rule is the living orchard's gentle one; under the strict rule it holds) instead
+#: of giving up.
 PUSH_SUFFIX = "+push"
 
 

@@ -195,3 +195,13 @@ def test_a_bruise_is_a_collision_failure_without_the_collision_reward_term():
     rec = runner.run(91, 100094)  # living_windy's scripted episode 91: a heavy scene it bruises, no hard contact
     assert rec.branch_force_peak > runner.env.config.bruise_force and not rec.success and not rec.hard_collision
     assert rec.steps == 150 and rec.failure == "collision"  # not "timeout": the bruise blocked it
+
+
+def test_a_policy_trained_in_a_world_is_told_to_run_there():
+    """proposal_living8 reads the live camera's 177 elements: without a world (171) the runner refuses
+    it at once, naming the world it was trained in, instead of failing at the first act."""
+    from eval.episodes import EpisodeRunner
+
+    with pytest.raises(ValueError, match=r"gives 171 \(detection='reset'\).*evaluate it with --world living"):
+        EpisodeRunner("proposal_living8")
+    assert EpisodeRunner("proposal_living8", mix=None, world="living").env.config.detection == "live"

@@ -1,6 +1,7 @@
 """The push fallback of the planner-free proposal policy (registry spec NAME+push): where none of its
 candidates keeps clear of the seen cladodes it drives straight to the goal, pushing them aside under
-the living orchard's gentle rule, instead of holding. Real env, the shipped proposal_ppo8."""
+the living orchard's gentle rule, instead of holding (under the strict rule it holds). Real env, the
+shipped proposal_ppo8."""
 
 from __future__ import annotations
 
@@ -49,6 +50,19 @@ def test_with_a_clear_candidate_the_fallback_changes_nothing(seed: int) -> None:
     assert not sa["no_clear_candidate"] and not sb["pushed"]
     assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
     assert info_a["is_success"] == info_b["is_success"]
+
+
+def test_under_the_strict_rule_the_fallback_holds() -> None:
+    """In the still orchard (contact="strict": nothing may be touched) the fallback does not push: on
+    push_still_default's episode 88, where none of the 8 candidates keeps clear, +push holds as the
+    plain policy does; the same scene under the gentle rule it pushes."""
+    still = gym.make("DragonFruitPick-v1").unwrapped
+    held, info, stats = episode(still, make_policy("proposal_ppo8+push"), 100091, None)
+    assert still.contact_rule == "strict" and stats["no_clear_candidate"] and stats["unreachable"]
+    assert not stats["pushed"] and all(not np.any(a) for a in held) and info["contact_steps"] == 0
+    gentle = gym.make("DragonFruitPick-v1", contact="gentle").unwrapped
+    pushed, _, stats = episode(gentle, make_policy("proposal_ppo8+push"), 100091, None)
+    assert stats["no_clear_candidate"] and stats["pushed"] and any(np.any(a) for a in pushed)
 
 
 def test_the_spec_names_and_errors() -> None:
