@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint bench train train-plain-v1 train-proposal report report-proposal report-living paper eval-baselines clean zoo3
+.PHONY: demo test lint bench train train-plain-v1 train-proposal train-proposal-living report report-proposal report-living report-living-trained paper eval-baselines clean zoo3
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "need $(PY) on PATH"; exit 2; }
@@ -78,6 +78,11 @@ train-plain-v1: $(STAMP)
 train-proposal: $(STAMP)
 	$(BIN)/python -m training.proposal_train --config training/configs/proposal_ppo8.yaml --out runs/proposal_ppo8
 
+# The planner-free policy of the living orchard (issue 16): the same recipe in the `living` preset,
+# live camera, push fallback (~30 min)
+train-proposal-living: $(STAMP)
+	$(BIN)/python -m training.proposal_train --config training/configs/proposal_living8.yaml --out runs/proposal_living8
+
 # rl-zoo3: each SB3 algorithm of training/configs/rl_zoo3/ on one env, logs under runs/zoo3 (compare:
 # tensorboard --logdir runs/zoo3/tb); ZOO_STEPS=300 for a quick check. --conf-file is needed: without
 # it rl-zoo3 silently trains its `default` entry.
@@ -141,6 +146,23 @@ report-living: $(STAMP)
 	$(BIN)/python -m eval --compare $(LIVING_BASELINES) --world eval/worlds/living_reset_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_reset_baselines
 	$(BIN)/python -m eval.failures docs/reports/living_push/$(PROPOSAL)_push --draws 0
 	$(BIN)/python -m eval --compare $(PROPOSAL),$(PROPOSAL)+push --episodes 500 --mix default --seed 1 --out docs/reports/push_still_default
+	$(MAKE) --no-print-directory report-living-trained
+
+# The planner-free policy trained in the living orchard (after `make train-proposal-living` for its model
+# card): the living mix with its live camera beside its network before PPO and uniform proposals with the
+# same push fallback (the network's and PPO's shares; the baselines of these seeds: living_windy), each
+# wind preset, the still default mix through the same camera (issue 15's policy there: push_still_default),
+# why it failed, 50 scenes through the emulator's living twin and the serial stack, and its model card
+LIVING_POLICY := proposal_living8
+LIVING_COMPARED := blend_random8+push,$(LIVING_POLICY)_pretrain,$(LIVING_POLICY)
+report-living-trained: $(STAMP)
+	$(BIN)/python -m eval --compare $(LIVING_COMPARED) --world living --episodes 500 --seed 1 --out docs/reports/living_trained
+	$(BIN)/python -m eval --compare $(LIVING_POLICY) --world eval/worlds/living_breeze.yaml --episodes 200 --seed 1 --out docs/reports/living_trained_breeze
+	$(BIN)/python -m eval --compare $(LIVING_POLICY) --world eval/worlds/living_calm.yaml --episodes 200 --seed 1 --out docs/reports/living_trained_calm
+	$(BIN)/python -m eval --compare $(LIVING_POLICY) --world eval/worlds/still_live_camera.yaml --episodes 500 --seed 1 --out docs/reports/living_trained_still
+	$(BIN)/python -m eval.failures docs/reports/living_trained/$(LIVING_POLICY) --draws 0
+	$(BIN)/python -m eval.deploy_check --policy $(LIVING_POLICY) --world living --scenes 50 --out docs/reports/deploy_check_living
+	$(BIN)/python -m training.proposal_report --run runs/$(LIVING_POLICY) --eval docs/reports/living_trained docs/reports/living_trained_breeze docs/reports/living_trained_calm docs/reports/living_trained_still --note-file docs/reports/living_trained_note.md
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

@@ -17,6 +17,12 @@ import yaml
 from envs.scene.occlusion import BUCKETS
 from training.report import _eval_rows, curve_table, plot_curve, plt, read_curve
 
+#: The Makefile's (training, reports) targets of the shipped proposal runs, by run name.
+MAKE_TARGETS = {
+    "proposal_ppo8": ("train-proposal", "report-proposal"),
+    "proposal_living8": ("train-proposal-living", "report-living-trained"),
+}
+
 
 def _machine() -> str:
     return f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_version()}"
@@ -31,15 +37,14 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
     src = f"training/configs/{name}.yaml"
     run = f"runs/{name}"
     world = config.get("world")
-    train_target, report_target = (
-        ("train-proposal-living", "report-living-trained") if world else ("train-proposal", "report-proposal")
-    )
+    targets = MAKE_TARGETS.get(name)
     trained_in = (
         [
             f"Trained in the world `{world}` (envs.config.world_fields), with the camera that world has; "
             + (
                 "where none of its candidates keeps clear it drives straight to the goal and pushes the cladodes in "
-                "the way aside (the push fallback: the analytic base under the network)."
+                "the way aside where the world's contact rule allows it (gentle; under the strict rule it holds): "
+                "the push fallback, the analytic base under the network."
                 if config.get("push")
                 else "where none of its candidates keeps clear the arm holds."
             ),
@@ -81,8 +86,12 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
         f"regression {summary['pretrain_s'] / 60:.1f}, PPO and the curve the rest) on {_machine()} |",
         f"| seed | {config['seed']} |",
         "",
-        f"Reproduce: `make {train_target}` (`python -m training.proposal_train --config {src} --out {run}`), "
-        f"then `make {report_target}` (its evaluations, then this card).",
+        (
+            f"Reproduce: `make {targets[0]}` (`python -m training.proposal_train --config {src} --out {run}`), "
+            f"then `make {targets[1]}` (its evaluations, then this card)."
+            if targets
+            else f"Reproduce: `python -m training.proposal_train --config {src} --out {run}`, then this module."
+        ),
         "",
         "## Learning curve",
         "",

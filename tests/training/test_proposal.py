@@ -124,7 +124,7 @@ def test_a_living_run_ships_a_live_camera_policy_with_the_push_fallback(tmp_path
     card = (tmp_path / "zoo" / "smoke_living" / "MODEL_CARD.md").read_text()
     assert "Trained in the world `living`" in card and "pushes the cladodes in the way aside" in card
     assert "| decisions | wall [min] | none | partial | heavy | enclosed | all |" in card
-    assert "make train-proposal-living" in card
+    assert "Reproduce: `python -m training.proposal_train --config training/configs/smoke_living.yaml" in card
 
 
 def test_config_names_a_bad_world_or_push(tmp_path):
