@@ -171,8 +171,8 @@ class _TorchNet:
             return _actor(self.model, x)[0].numpy()
 
 
-def curve_buckets(config: PickConfig) -> tuple[str, ...]:
-    """The learning curve's scene buckets: none, partial, heavy, and enclosed where the world's mix has it."""
+def world_buckets(config: PickConfig) -> tuple[str, ...]:
+    """The scene buckets a world's learning curve measures: none, partial, heavy, and enclosed where its mix has it."""
     return BUCKETS + (("enclosed",) if config.mix_weights.get("enclosed", 0) > 0 else ())
 
 
@@ -204,7 +204,7 @@ class CurveWriter:
         self.path, self.cfg, self.t0 = path, cfg, t0
         config = cfg.pick_config()
         self.env = ENV_CLASSES["v1"](config)
-        self.buckets = curve_buckets(config)
+        self.buckets = world_buckets(config)
         self.rows: list[dict] = []
 
     def add(self, steps: int, model: PPO, vecnorm: VecNormalize) -> dict:
