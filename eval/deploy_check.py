@@ -30,7 +30,10 @@ keeps step with the controller's clock. Faults can be injected (--corrupt, --dro
 Emulator and host share one process; on a loaded machine the host can stall long enough for the
 controller's watchdog (150 ms) or the link's staleness guard to stop the arm, which the environment
 never does. Such a run is flagged "disturbed" and rerun (--retries, not with injected faults); the
-report lists the reruns and what stayed disturbed.
+report lists the reruns and what stayed disturbed. A camera report the host refused, or a target it
+could not use, is an error of the run (listed under errors, never rerun). The emulator's scene must
+be the env's (its scene bucket is checked scene by scene): a mismatch is an error of the check
+(scene_mismatches, exit status 1), not a disagreement.
 
 Writes runs/deploy_check.json and .md (or --out PREFIX.{json,md}; `make report` writes the committed
 docs/reports/deploy_check) with both success rates
@@ -60,7 +63,8 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
                  corrupt: float = 0.0, drop: float = 0.0, latency: float = 0.0, policy: Any = None,
                  firmware: str = "python") -> dict[str, Any]:  # fmt: skip
     """One scene through emulator + adapter over a pty; the emulator's verdict and the run's facts.
-    `mix` None: "default", or the world's own mix with a `world` (eval.episodes.env_config)."""
+    `mix` None: "default", or the world's own mix with a `world` (eval.episodes.env_config); the
+    emulator is handed the env config's very mix, so that both sides hold the same scene."""
     from eval.episodes import env_config, world_env_version
     from policies.deploy.emulator import Emulator, EmulatorConfig
     from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget, LiveTarget, TargetError
@@ -73,7 +77,7 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
     em = Emulator(
         EmulatorConfig(
             scene_seed=seed,
-            mix="default" if mix is None else mix,  # with a world: its own mix unless another is named
+            mix=pick.mix,  # the env's own: the world's unless `mix` names another ("default" too)
             world=world,
             time_scale=time_scale,
             corrupt=corrupt,
@@ -85,6 +89,7 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
         )
     )
     error = None
+    camera_error = target_error = False
     summary: dict[str, Any] = {}
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # emulator and host share this process's GIL
@@ -96,7 +101,11 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
         try:
             cfg = AdapterConfig(pick=pick, max_time=limit + 2.0, settle=False)
             # a living twin's camera reports each control period (in memory); a still one's once
-            source = LiveTarget(em.reports, "emulator twin camera") if world else DictTarget(em.twin(), "emulator twin")
+            source = (
+                LiveTarget(em.reports, "emulator twin camera", world=world)
+                if world
+                else DictTarget(em.twin(), "emulator twin")
+            )
             adapter = Adapter(link, policy, source, cfg)
 
             def done() -> bool:
@@ -104,8 +113,11 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
                 return em.reached_at is not None or em.hard_contact_at is not None or (el is not None and el > limit)
 
             summary = adapter.run(until=done)
-        except (LinkError, AdapterError, TargetError) as e:
+        except TargetError as e:
+            error, target_error = str(e), True
+        except (LinkError, AdapterError) as e:
             error = str(e)
+            camera_error = error.startswith("camera report refused")
         finally:
             link.close()
     finally:
@@ -120,7 +132,10 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
     watchdog = rep["faults"]["seen"].get("WATCHDOG", 0)
     # A host that stalled (this machine's load, not the stack) shows as a watchdog trip, a STOP of the
     # link's staleness guard or a long gap between segments; such a run is flagged "disturbed".
-    disturbed = bool(watchdog or ev.get("link_stop", 0) or gap > 3 * pick.control_dt or error)
+    # A camera report the host refused or a target it could not use is an error of the run, not a stall:
+    # it is reported as such, never rerun away.
+    refused = error is not None and (camera_error or target_error)
+    disturbed = bool(watchdog or ev.get("link_stop", 0) or gap > 3 * pick.control_dt or (error and not refused))
     return {
         "success": bool(em.success(limit)),
         "reached_at": t["reached_at"],
@@ -134,6 +149,7 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
         "stops": c.get("stops", 0),
         "policy_time_ms": (summary.get("policy_time_ms") or {}).get("mean"),
         "bucket": rep["occlusion_bucket"],
+        "scene_bucket": em.scene.bucket,  # the env's record's bucket ("enclosed" for an enclosed scene)
         "first_contact_at": t["first_contact_at"],
         "hard_contact_at": t["hard_contact_at"],
         "watchdog_trips": watchdog,
@@ -141,6 +157,8 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
         "camera_frames": em.camera.frame if em.camera is not None else None,
         "camera_late": c.get("camera_late", 0),
         "host_frame": summary.get("camera_frame"),  # the last camera frame the host acted on
+        "host_steps": summary.get("steps"),
+        "periods_missed": c.get("periods_missed", 0),
         "max_segment_gap_s": gap,
         "disturbed": disturbed,
         "error": error or rep["error"],
@@ -193,6 +211,12 @@ def check(
                 break
             reruns += 1
         dep["reruns"] = reruns
+        if dep["scene_bucket"] != env_rec.bucket:  # not the env's scene: an error of the check, not a disagreement
+            dep["scene_mismatch"] = True
+            dep["error"] = (
+                f"scene mismatch: the emulator's scene is {dep['scene_bucket']!r}, the env's {env_rec.bucket!r} "
+                f"(seed {s}, mix {config.mix!r})"
+            )
         rows.append({
             "index": i,
             "seed": s,
@@ -236,6 +260,7 @@ def check(
         "disturbed": [r["index"] for r in rows if r["deployed"]["disturbed"]],
         "segments_sent": sum(r["deployed"]["segments_sent"] for r in rows),
         "errors": [{"index": r["index"], "error": r["deployed"]["error"]} for r in rows if r["deployed"]["error"]],
+        "scene_mismatches": [r["index"] for r in rows if r["deployed"].get("scene_mismatch")],
         "per_scene": rows,
         "wall": time.perf_counter() - t0,
     })  # fmt: skip
@@ -385,6 +410,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{100 * res['agreement']:.0f} %; wrote {js} and {md}")  # fmt: skip
     if args.noisy:
         print(f"deploy_check on the noisy line {NOISY}: deployed {_pct(res['noisy']['deployed'])}")
+    bad = res["scene_mismatches"] + (res["noisy"]["scene_mismatches"] if args.noisy else [])
+    if bad:
+        print(f"error: the emulator held another scene than the env in scenes {bad}", file=sys.stderr)
+        return 1
     return 0
 
 

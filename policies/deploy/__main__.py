@@ -9,8 +9,10 @@ pyserial URL (/dev/ttyUSB0, the emulator's pty, socket://host:port). --target-js
 (the emulator's twin file, or written by hand: policies.deploy.host.FileTarget); --target: the cut
 pose in the base frame, metres, approach axis and claw roll in degrees. --live: the target file is a
 live camera's, rewritten each control period (the emulator's with --world): read before every step,
-the arm stopped on a stale or bad one. --world: the environment config the policy acts in (a preset
-such as living, or a YAML of PickConfig fields: the living orchard's observation). --max-time: seconds of control
+the arm stopped on a stale or bad one, or one of another world than --world. --world: the environment
+config the policy acts in (a preset such as living, or a YAML of PickConfig fields: the living orchard's
+observation); a world whose camera is live or whose cladodes sway needs --live, and a file target
+without --live must not be a live camera's report (one with a `frame`). --max-time: seconds of control
 on the controller's clock (default: the environment's episode, max_steps * control_dt).
 
 Writes the telemetry log (CSV), its events (LOG.events.jsonl) and a summary (LOG.summary.json / .md).
@@ -139,12 +141,17 @@ def _run(argv: list[str]) -> int:
         return _fail("--live needs --target-json: the file the live camera rewrites")
     try:
         if args.target_json is not None:
-            source = LiveFileTarget(args.target_json) if args.live else FileTarget(args.target_json)
+            source = LiveFileTarget(args.target_json, world=args.world) if args.live else FileTarget(args.target_json)
             if not args.target_json.is_file():
                 raise TargetError(f"target file not found: {args.target_json}")
         else:
             source = PoseTarget.parse(args.target)
         pick = PickConfig.from_dict(world_fields(args.world)) if args.world else PickConfig()
+        if not args.live and (pick.detection == "live" or pick.branches == "compliant"):
+            raise ValueError(
+                f"--world {args.world}: its scene moves (detection={pick.detection!r}, branches={pick.branches!r}), "
+                "the camera's report each control period is needed: give --live --target-json (the live report file)"
+            )
         config = AdapterConfig(
             pick=pick, max_time=args.max_time, log_path=args.log, progress=not args.no_progress
         ).validate()

@@ -192,7 +192,7 @@ def camera_flags(d: dict, n_branches: int, what: str) -> tuple[float, int, np.nd
     if not isinstance(cam, dict):
         raise TargetError(f"{what}: camera must be a JSON object, got {cam!r}")
     valid, age = cam.get("valid", 1.0), cam.get("age", 0)
-    if isinstance(valid, bool) or not isinstance(valid, (int, float)) or not 0.0 <= valid <= 1.0:
+    if not isinstance(valid, (int, float)) or not 0.0 <= valid <= 1.0:  # true/false too: 1/0
         raise TargetError(f"{what}: camera.valid = {valid!r}, expected a number in [0, 1] (1: this frame detected)")
     if not _count(age):
         raise TargetError(f"{what}: camera.age = {age!r}, expected a whole number of control steps >= 0")
@@ -209,10 +209,11 @@ def camera_flags(d: dict, n_branches: int, what: str) -> tuple[float, int, np.nd
 
 
 def frame_stamp(d: dict, what: str) -> tuple[int | None, float | None]:
-    """(frame, time) of a live report, None where absent; TargetError for a frame that is not a whole
-    number >= 0 or a time that is not a finite number of seconds."""
+    """(frame, time) of a live report, None where absent; TargetError for a frame that is not an
+    integer >= 0 (a JSON int, as live_report's ReportBox and host.live read it) or a time that is not a
+    finite number of seconds."""
     frame, t = d.get("frame"), d.get("time")
-    if frame is not None and not _count(frame):
+    if frame is not None and (not isinstance(frame, int) or not _count(frame)):
         raise TargetError(f"{what}: frame = {frame!r}, expected a whole number >= 0 (control periods since reset)")
     if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t)):
         raise TargetError(f"{what}: time = {t!r}, expected a finite number of seconds on the controller's clock")

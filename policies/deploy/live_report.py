@@ -19,13 +19,11 @@ class ReportBox:
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._report: dict[str, Any] | None = None
-        self.published = 0  # reports published so far
 
     def publish(self, report: dict[str, Any]) -> None:
         """Make `report` the newest and wake a host waiting for it."""
         with self._cond:
             self._report = report
-            self.published += 1
             self._cond.notify_all()
 
     def latest(self) -> dict[str, Any] | None:
@@ -40,8 +38,9 @@ class ReportBox:
 
 
 def _frame_of(report: dict[str, Any] | None) -> int:
+    """A report's frame counter, -1 for none (camera_report.frame_stamp requires an int too)."""
     f = None if report is None else report.get("frame")
-    return f if isinstance(f, int) else -1
+    return f if isinstance(f, int) and not isinstance(f, bool) else -1
 
 
 def write_report(path: str | Path, report: dict[str, Any]) -> Path:

@@ -29,7 +29,12 @@ def _parser() -> argparse.ArgumentParser:
         "Prints 'PORT <path>' and 'TARGET <file>', serves until SIGINT/SIGTERM, then writes --out.",
     )
     ap.add_argument("--scene-seed", type=int, required=True, help="scene of DragonFruitPickEnv.reset(seed=S)")
-    ap.add_argument("--mix", default="default", choices=sorted(MIXES), help="occlusion mix of the scene sampler")
+    ap.add_argument(
+        "--mix",
+        default=None,
+        choices=sorted(MIXES),
+        help="occlusion mix of the scene sampler (default: the world's, else default)",
+    )
     ap.add_argument(
         "--world",
         default=None,

@@ -33,11 +33,13 @@ class EmulatorConfig:
     """Options of the emulator (SI units; probabilities in [0, 1])."""
 
     scene_seed: int = 0
-    mix: str = "default"
+    #: the scene sampler's occlusion mix (envs.scene.sampler.MIXES); None: the world's own mix with a
+    #: `world` (else "default"), as eval.episodes.env_config(None, world) makes it
+    mix: str | None = None
     #: the living orchard's fields (issue 16): a preset of envs.config.PRESETS ("living") or a YAML file of
     #: PickConfig fields; None: v0's still life. The twin's cladodes then sway as DragonFruitPick-v1's do
     #: for the same seed (gusts on the control grid from the first segment, the episode's start) and its
-    #: camera reports each period (Emulator.reports). Its mix is used unless `mix` names another.
+    #: camera reports each period (Emulator.reports). Its mix is used unless `mix` names one ("default" too).
     world: str | None = None
     vision: str = "env"  # "env": the environment's detection at reset; "perfect": the true cut pose
     #: whose camera the twin reports: "v0" (first-order IK) or "v1" (DragonFruitPick-v1's exact IK)
@@ -72,8 +74,8 @@ class EmulatorConfig:
         """Check every option (ValueError naming the first bad one); returns self, so that it chains."""
         if not isinstance(self.scene_seed, int) or self.scene_seed < 0:
             raise ValueError(f"scene_seed = {self.scene_seed!r}: expected an integer >= 0")
-        if self.mix not in MIXES:
-            raise ValueError(f"mix = {self.mix!r}: expected one of {sorted(MIXES)}")
+        if self.mix is not None and self.mix not in MIXES:
+            raise ValueError(f"mix = {self.mix!r}: expected None or one of {sorted(MIXES)}")
         if self.world is not None:
             self.pick_fields()  # a bad preset, file or field is an error here
             if self.env_version != "v1":
@@ -127,13 +129,14 @@ class EmulatorConfig:
         return self
 
     def pick_fields(self) -> dict:
-        """The PickConfig fields of the twin's world (mix and the world's, validated; vision aside)."""
-        fields: dict = {"mix": self.mix}
+        """The PickConfig fields of the twin's world (the world's with `mix` on top where set, as
+        eval.episodes.env_config(mix, world) makes them; validated; vision aside)."""
+        fields: dict = {"mix": "default" if self.mix is None else self.mix}
         if self.world is not None:
             try:
                 world = expand_preset(world_fields(self.world))
             except ValueError as e:
                 raise ValueError(f"world = {self.world!r}: {e}") from None
-            fields = {**world, **({"mix": self.mix} if self.mix != "default" or "mix" not in world else {})}
+            fields = {**world, **({} if self.mix is None else {"mix": self.mix})}
         PickConfig.from_dict(fields)
         return fields

@@ -188,10 +188,11 @@ class Emulator:
     def _publish(self) -> None:
         """The camera's report now into `reports` (and `report_file`)."""
         rep = self.camera.report(self.sim_time, source="emulator", scene_seed=self.cfg.scene_seed,
-                                 world=self.cfg.world, mix=self.cfg.mix, vision=self.cfg.vision)  # fmt: skip
+                                 world=self.cfg.world, mix=self.pick.mix, vision=self.cfg.vision)  # fmt: skip
         self.reports.publish(rep)
-        if self.report_file is not None:
-            write_report(self.report_file, rep)
+        path = self.report_file  # read once: a test or the CLI may unset it from another thread
+        if path is not None:
+            write_report(path, rep)
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> Emulator:
@@ -243,7 +244,7 @@ class Emulator:
         if self.camera is not None:
             return {**self.reports.latest(), "port": self.port}
         return report_dict(self.camera_target, self.seen_layout, source="emulator", scene_seed=self.cfg.scene_seed,
-                           mix=self.cfg.mix, vision=self.cfg.vision, port=self.port)  # fmt: skip
+                           mix=self.pick.mix, vision=self.cfg.vision, port=self.port)  # fmt: skip
 
     def write_target(self, path: str | Path) -> Path:
         """Write the camera's report atomically (a host may read it any time)."""

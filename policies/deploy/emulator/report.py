@@ -45,7 +45,7 @@ def run_report(em: Emulator) -> dict[str, Any]:
     err = em.pose_errors()
     return {
         "scene_seed": em.cfg.scene_seed,
-        "mix": em.cfg.mix,
+        "mix": em.pick.mix,
         "vision": em.cfg.vision,
         "occlusion_bucket": em.scene.occlusion.bucket,
         "occlusion": float(em.scene.occlusion.value),

@@ -33,8 +33,8 @@ class AdapterConfig:
     settle_timeout: float = 10.0  # wall s
     log_path: Path | None = None
     progress: bool = False
-    #: a live camera (host.live): controller s a control period waits for a report newer than the last
-    #: one used, and the periods in a row without one after which the report is stale (the arm stops)
+    #: a live camera (host.live): controller s a control period waits for the frame it expects, and
+    #: the control periods without a new frame beyond which the report is stale (the arm stops)
     report_wait: float = 0.05
     max_stale_steps: int = 3
 

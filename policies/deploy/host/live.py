@@ -1,7 +1,8 @@
 """Live camera sources: the camera's newest report, read before every control period (the Adapter
 waits a little for a newer frame and stops the arm on a stale or bad one: host.run). In memory
 (LiveTarget, a policies.deploy.live_report.ReportBox) or from a file the camera rewrites atomically
-(LiveFileTarget). Each report must carry its `frame` counter (policies.deploy.camera_report)."""
+(LiveFileTarget). Each report must carry its `frame` counter, its `layout` and its `camera` object
+(policies.deploy.camera_report); one that names a `world` must name the host's (`world`, where given)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,20 @@ from policies.deploy.live_report import ReportBox
 
 #: Wall seconds between two looks at a live report file while waiting for a newer frame.
 FILE_POLL = 0.002
+#: A live source's `world` when the reports' world is not checked.
+_ANY: Any = object()
+
+
+def _same_world(a: Any, b: Any) -> bool:
+    """Two worlds' names are the same: equal, or the same YAML file."""
+    if a == b:
+        return True
+    if isinstance(a, str) and isinstance(b, str) and a.endswith((".yaml", ".yml")):
+        try:
+            return Path(a).resolve() == Path(b).resolve()
+        except OSError:
+            return False
+    return False
 
 
 class _LiveSource:
@@ -25,17 +40,25 @@ class _LiveSource:
 
     live = True
 
-    def __init__(self, source: str) -> None:
+    def __init__(self, source: str, world: Any = _ANY) -> None:
         self.source = source
+        self.world = world  # the host's world (its --world; None: v0's still life); _ANY: not checked
         self._raw: Any = None
         self._info: TargetInfo | None = None
         self._layouts: dict = {}
 
     def _parse(self, raw: Any, q_ref: np.ndarray) -> TargetInfo:
         if raw is not self._raw or self._info is None:
+            if isinstance(raw, dict):
+                for key, what in (("frame", "its control period count"), ("layout", "the branches it sees"),
+                                  ("camera", "its valid/age flags")):  # fmt: skip
+                    if raw.get(key) is None:
+                        raise TargetError(f"{self.source}: a live camera report needs {key!r} ({what})")
+                if "world" in raw and self.world is not _ANY and not _same_world(raw["world"], self.world):
+                    raise TargetError(
+                        f"{self.source}: the camera's world is {raw['world']!r}, the host's (--world) {self.world!r}"
+                    )
             info = target_info(raw, q_ref, self.source, self._layouts)
-            if info.frame is None:
-                raise TargetError(f"{self.source}: a live camera report needs 'frame' (its control period count)")
             self._raw, self._info = raw, info
         return self._info
 
@@ -43,8 +66,8 @@ class _LiveSource:
 class LiveTarget(_LiveSource):
     """A live camera's reports handed over in memory: the newest in a ReportBox (Emulator.reports)."""
 
-    def __init__(self, box: ReportBox, source: str = "live camera") -> None:
-        super().__init__(source)
+    def __init__(self, box: ReportBox, source: str = "live camera", world: Any = _ANY) -> None:
+        super().__init__(source, world)
         self.box = box
 
     def get(self, q_ref: np.ndarray) -> TargetInfo:
@@ -63,8 +86,8 @@ class LiveFileTarget(_LiveSource):
     """A live camera's report file, rewritten atomically each frame (the emulator's --target-out with
     --world; policies.deploy.live_report.write_report)."""
 
-    def __init__(self, path: str | Path) -> None:
-        super().__init__(str(path))
+    def __init__(self, path: str | Path, world: Any = _ANY) -> None:
+        super().__init__(str(path), world)
         self.path = Path(path)
         self._text, self._file_raw = "", None  # the file's last text and its JSON
 
@@ -96,6 +119,6 @@ class LiveFileTarget(_LiveSource):
             except TargetError:
                 return  # get() reports it
             f = raw.get("frame") if isinstance(raw, dict) else None
-            if not isinstance(f, int) or f > frame:
+            if not isinstance(f, int) or isinstance(f, bool) or f > frame:
                 return
             time.sleep(FILE_POLL)

@@ -10,10 +10,11 @@ RobotView (policies.base), like DragonFruitPickEnv. A WATCHDOG fault at rest is 
 `watchdog_recoveries` times; an e-stop, a drive fault or INTERNAL ends the run.
 
 With a live camera (host.live: one report per control period) each period first takes the newest
-report, waiting up to `report_wait` for one newer than the last; camera_target, seen_layout() and the
-observation (the live one, with the branch ages, when the world's detection is "live") follow it. A
-report that is bad, goes back in frames or time, or stays the same for more than `max_stale_steps`
-periods stops the arm (AdapterError naming it) before anything is sent on it.
+report, waiting up to `report_wait` for the frame that period expects (the run's first frame plus the
+periods since); camera_target, seen_layout() and the observation (the live one, with the branch ages,
+when the world's detection is "live") follow it. A period that acts on an older frame counts in
+camera_late. A report that is bad or goes back in frames or time, or no new frame for more than
+`max_stale_steps` control periods, stops the arm (AdapterError naming it) before anything is sent on it.
 """
 
 from __future__ import annotations
@@ -80,7 +81,8 @@ def frozen_heap() -> Iterator[None]:
 # --- the adapter ----------------------------------------------------------------------------------
 class Adapter:
     """Runs a policy against the lower controller over a Link (see module docstring); target_source is
-    a FileTarget, DictTarget or PoseTarget."""
+    a FileTarget, DictTarget or PoseTarget (read once), or a live camera's LiveTarget or LiveFileTarget
+    (read each control period: host.live)."""
 
     def __init__(
         self, link: Link, policy: Policy, target_source: TargetSource, config: AdapterConfig | None = None
@@ -121,7 +123,8 @@ class Adapter:
         self._begin_ticks: int | None = None  # controller tick at which the run began (begin())
         self._observer: Observer | None = None
         self._applied: Layout | None = None  # the layout last applied to the adapter's model
-        self._stale = 0  # control periods in a row on the same live report
+        self._stale = 0  # control periods in a row without a new live frame
+        self._frame0 = 0  # the live camera's frame at begin(): step n expects frame _frame0 + n (+ periods missed)
         self._chain = link.on_telemetry
         link.on_telemetry = self._on_telemetry
 
@@ -153,6 +156,11 @@ class Adapter:
     def control_dt(self) -> float:
         """Seconds per control period: one policy action (PickConfig.control_dt)."""
         return self.pick.control_dt
+
+    @property
+    def contact_rule(self) -> str:
+        """What the arm may touch in this world (RobotView; PickConfig.contact)."""
+        return self.pick.contact
 
     @property
     def step_size(self) -> np.ndarray:
@@ -369,6 +377,7 @@ class Adapter:
         self.info = self.source.get(self._q)
         self._setup_observer(self.info)
         self._stale = 0
+        self._frame0 = self.info.frame or 0
         self._q_cmd = np.clip(self._q.copy(), self.q_min, self.q_max)
         self._stops_seen = self.link.stats["stop_sent"]
         self.steps = 0
@@ -441,29 +450,33 @@ class Adapter:
         self._send_toward(target, s)
 
     def _read_camera(self, wait: bool = True) -> None:
-        """This period's live report: the newest, waiting up to report_wait (controller s) for one
-        newer than the last one used (`wait`); AdapterError, the arm to be stopped, on a bad report,
-        one that goes back, or the same one for more than max_stale_steps periods in a row."""
+        """This period's live report: the newest, waiting up to report_wait (controller s) for the
+        frame this period expects (`wait`; the run's first frame plus the periods since: steps and
+        periods missed), a period on an older one counted in camera_late; AdapterError, the arm to be
+        stopped, on a bad report, one that goes back, or no new frame for more than max_stale_steps
+        control periods."""
         src, cfg, last = self.source, self.config, self.info
         assert last is not None and last.frame is not None
+        expected = self._frame0 + self.steps + self.counters["periods_missed"]
         deadline = time.monotonic() + (cfg.report_wait / self.clock.rate() if wait else 0.0)
         try:
             info = src.get(self._q)
-            while info.frame <= last.frame and (left := deadline - time.monotonic()) > 0:
-                src.wait_newer(last.frame, left)
+            while info.frame < expected and (left := deadline - time.monotonic()) > 0:
+                src.wait_newer(expected - 1, left)
                 info = src.get(self._q)
             if info.frame < last.frame or (info.time is not None and last.time is not None and info.time < last.time):
                 raise TargetError(
                     f"{info.source}: frame {info.frame} (t = {info.time} s) came after frame {last.frame} "
                     f"(t = {last.time} s): the camera went back (restarted?)"
                 )
+            if wait and info.frame < expected:
+                self.counters["camera_late"] += 1
             if info.frame == last.frame and wait:
                 self._stale += 1
-                self.counters["camera_late"] += 1
                 if self._stale > cfg.max_stale_steps:
                     raise TargetError(
-                        f"{info.source}: stale, frame {info.frame} (t = {info.time} s) for {self._stale} control "
-                        f"periods in a row, at most {cfg.max_stale_steps}"
+                        f"{info.source}: stale, no new frame for {self._stale} control periods (still frame "
+                        f"{info.frame}, t = {info.time} s; frame {expected} expected), at most {cfg.max_stale_steps}"
                     )
             elif info.frame > last.frame:
                 self._stale = 0

@@ -117,7 +117,8 @@ class FileTarget:
          "layout": {"fruit": {...}, "row_x": x, "branches": [...]}   (optional: the seen branches),
          "camera": {"valid": 1, "age": 0}}                             (optional)
 
-    Base frame, metres; the layout in the world frame (z up from the ground, base at 0.58 m)."""
+    Base frame, metres; the layout in the world frame (z up from the ground, base at 0.58 m). Read once;
+    a live camera's report (one with a `frame`) is refused: host.LiveFileTarget reads those."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -130,6 +131,11 @@ class FileTarget:
             raise TargetError(f"target file not found: {self.path}") from None
         except (OSError, json.JSONDecodeError) as e:
             raise TargetError(f"target file {self.path}: {e}") from None
+        if isinstance(raw, dict) and "frame" in raw:
+            raise TargetError(
+                f"target file {self.path} is a live camera's report (it carries 'frame'), rewritten each control "
+                "period: read it with --live (host.LiveFileTarget), not once"
+            )
         return target_info(raw, q_ref, str(self.path))
 
 
@@ -140,7 +146,11 @@ class DictTarget:
         self.data, self.source = data, source
 
     def get(self, q_ref: np.ndarray) -> TargetInfo:
-        """The report held."""
+        """The report held; a live camera's (one with a `frame`) is refused: host.LiveTarget reads those."""
+        if isinstance(self.data, dict) and "frame" in self.data:
+            raise TargetError(
+                f"{self.source}: a live camera's report (it carries 'frame'): read it with host.LiveTarget, not once"
+            )
         return target_info(self.data, q_ref, self.source)
 
 

@@ -151,6 +151,8 @@ def test_a_bad_live_report_is_refused_before_anything_is_sent() -> None:
         "a negative age": (lambda d: d["camera"].update(branch_ages=[-1] * 2), r"branch_ages holds -1"),
         "ages for another layout": (lambda d: d["camera"].update(branch_ages=[0]), r"has 1 entries, expected one per"),
         "no frame counter": (lambda d: d.pop("frame"), r"needs 'frame'"),
+        "no layout": (lambda d: d.pop("layout"), r"needs 'layout'"),
+        "no camera flags": (lambda d: d.pop("camera"), r"needs 'camera'"),
         "frames going back": (lambda d: d.update(frame=0), r"frame 0 .* came after frame 1"),
         "a wrong format": (lambda d: d.update(format="dragonpick-target/0"), r"format 'dragonpick-target/0'"),
         "a clearance layout of other cladodes": (lambda d: d["clearance_layout"].update(branches=[]), r"has 0 branch"),
@@ -170,6 +172,33 @@ def test_a_bad_live_report_is_refused_before_anything_is_sent() -> None:
             ad.step(_telemetry(em))
         assert len(link.sent) == 1, name  # the good step's only
         assert ad.counters["camera_error"] == 1
+
+
+def test_a_live_report_is_read_live_and_of_the_hosts_world(tmp_path: Path, capsys) -> None:
+    """A live report (one with a frame) is refused by the sources that read once, naming the file and
+    --live; a live source refuses a report of another world than the host's (naming both); the host
+    CLI refuses a moving world without --live (exit 2, one line)."""
+    from policies.deploy.__main__ import main
+    from policies.deploy.host import DictTarget, FileTarget, TargetError
+
+    em = Emulator(EmulatorConfig(scene_seed=3, world="living", env_version="v1"))
+    em.stop()
+    q = em.ctrl.q.copy()
+    path = em.write_target(tmp_path / "live.json")
+    with pytest.raises(TargetError, match=rf"{re.escape(str(path))} is a live camera's report .*--live"):
+        FileTarget(path).get(q)
+    with pytest.raises(TargetError, match=r"twin: a live camera's report .*LiveTarget"):
+        DictTarget(em.twin(), "twin").get(q)
+    assert LiveFileTarget(path, world="living").get(q).frame == 0
+    assert LiveTarget(em.reports, "twin", world="living").get(q).frame == 0
+    with pytest.raises(TargetError, match=r"the camera's world is 'living', the host's \(--world\) None"):
+        LiveFileTarget(path, world=None).get(q)
+    with pytest.raises(TargetError, match=r"world is 'living', the host's \(--world\) 'calm.yaml'"):
+        LiveTarget(em.reports, "twin", world="calm.yaml").get(q)
+    args = ["--policy", "scripted", "--port", str(tmp_path / "no-port"), "--target-json", str(path)]
+    assert main([*args, "--world", "living", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --world living:") and "--live" in err and "\n" not in err, err
 
 
 @pytest.mark.parametrize("fault", ["torn", "stale"])
@@ -204,8 +233,8 @@ def test_a_bad_or_stale_live_report_file_stops_the_arm(fault: str, tmp_path: Pat
     if fault == "torn":
         assert "not JSON" in msg and ad.steps == 8, msg
     else:  # the file's last frame (7, or 8 if it came before the camera stopped), then 3 periods more
-        frame = int(re.search(r"stale, frame (\d+) ", msg).group(1))
-        assert frame in (7, 8) and "4 control periods in a row, at most 3" in msg, msg
+        frame = int(re.search(r"still frame (\d+),", msg).group(1))
+        assert frame in (7, 8) and "no new frame for 4 control periods" in msg and "at most 3" in msg, msg
         assert ad.steps == frame + 4 and ad.counters["camera_late"] == 4
     assert ad.counters["segments_sent"] == ad.steps  # nothing sent on the bad report's period
     assert ad.counters["stops"] >= 1 and em.events["stop"] >= 1  # the STOP reached the controller
@@ -214,7 +243,8 @@ def test_a_bad_or_stale_live_report_file_stops_the_arm(fault: str, tmp_path: Pat
 
 def test_deploy_check_runs_the_living_orchard(tmp_path: Path) -> None:
     """Two living scenes (one enclosed) through eval.deploy_check: the deployed run agrees with the
-    env's, scene by scene and to the control period, and the host used a new camera frame each step."""
+    env's, scene by scene and to the control period, and the host used a new camera frame each step:
+    step n the run's frame n (frame 0 at reset), so its last frame is its steps less one."""
     from eval.deploy_check import main
 
     out = tmp_path / "dc"
@@ -228,5 +258,11 @@ def test_deploy_check_runs_the_living_orchard(tmp_path: Path) -> None:
         d = r["deployed"]
         assert abs(r["deployed_time_s"] - r["env_time_s"]) <= 0.1 + 1e-9, r
         steps = round(r["env_time_s"] / 0.1)
-        assert d["camera_frames"] >= steps and d["host_frame"] >= steps - 1 and d["camera_late"] <= 2, d
+        assert d["scene_bucket"] == r["bucket"], d  # the env's scene
+        assert d["camera_frames"] >= steps and d["camera_late"] <= 2, d
+        if not d["disturbed"] and not d["camera_late"]:  # each step on its own period's frame
+            assert d["host_frame"] == d["host_steps"] - 1 + d["periods_missed"], d
+        # late frames do not add up: only the last steps' own lateness shows
+        assert d["host_frame"] >= d["host_steps"] - 1 + d["periods_missed"] - d["camera_late"], d
+    assert res["scene_mismatches"] == []
     assert "world `living`" in out.with_suffix(".md").read_text()

@@ -59,3 +59,30 @@ def test_the_cli_takes_a_world(capsys) -> None:
     assert "set env_version='v1'" in capsys.readouterr().err
     assert main(["--scene-seed", "1", "--mix", "living"]) == 2  # enclosed scenes need the living fields
     assert "preset='living'" in capsys.readouterr().err
+
+
+def test_the_twin_holds_the_envs_scene_for_any_mix() -> None:
+    """eval.deploy_check hands the emulator the env config's very mix: with a world, "default" is the
+    default mix (not the world's own, as None is), so both sides sample the same scene (seed 0 with
+    --world living --mix default: the env's bucket is none, the world's own mix would give partial)."""
+    from envs.config import PickConfig
+    from eval.episodes import env_config
+
+    for mix in (None, "default", "heavy"):
+        pick = env_config(mix, "living")
+        fields = EmulatorConfig(world="living", mix=pick.mix, env_version="v1").validate().pick_fields()
+        assert PickConfig.from_dict(fields) == pick, mix
+        assert EmulatorConfig(world="living", mix=mix, env_version="v1").pick_fields()["mix"] == pick.mix, mix
+    assert EmulatorConfig().pick_fields() == {"mix": "default"}
+    with pytest.raises(ValueError, match="mix = 'nowhere'"):
+        EmulatorConfig(mix="nowhere").validate()
+    pick = env_config("default", "living")
+    env = gym.make("DragonFruitPick-v1", config=pick).unwrapped
+    env.reset(seed=0)
+    em = Emulator(EmulatorConfig(scene_seed=0, world="living", mix=pick.mix, env_version="v1"))
+    try:
+        assert em.scene.bucket == env.scene.bucket == "none" and em.pick.mix == "default"
+        np.testing.assert_array_equal(em.scene.q_goal, env.scene.q_goal)
+        assert em.reports.latest()["mix"] == "default"
+    finally:
+        em.stop()
