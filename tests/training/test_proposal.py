@@ -51,13 +51,19 @@ def test_proposal_env_rewards_and_bad_action():
         env.step(np.zeros(56))
 
 
-def test_config_names_bad_fields(tmp_path):
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("k: 8\nlabl_seeds: 3\n", "labl_seeds"),
+        ("k: 0\n", "'k' = 0"),
+        ("world: nowhere\n", "'world' = 'nowhere': unknown world 'nowhere'"),
+        ("push: 'yes'\n", "'push' = 'yes', expected true or false"),
+    ],
+)
+def test_config_names_bad_fields(tmp_path, text, needle):
     p = tmp_path / "c.yaml"
-    p.write_text("k: 8\nlabl_seeds: 3\n")
-    with pytest.raises(ValueError, match="labl_seeds"):
-        ProposalConfig.load(p)
-    p.write_text("k: 0\n")
-    with pytest.raises(ValueError, match="'k' = 0"):
+    p.write_text(text)
+    with pytest.raises(ValueError, match=needle):
         ProposalConfig.load(p)
 
 
@@ -125,16 +131,6 @@ def test_a_living_run_ships_a_live_camera_policy_with_the_push_fallback(tmp_path
     assert "Trained in the world `living`" in card and "pushes the cladodes in the way aside" in card
     assert "| decisions | wall [min] | none | partial | heavy | enclosed | all |" in card
     assert "Reproduce: `python -m training.proposal_train --config training/configs/smoke_living.yaml" in card
-
-
-def test_config_names_a_bad_world_or_push(tmp_path):
-    p = tmp_path / "c.yaml"
-    p.write_text("world: nowhere\n")
-    with pytest.raises(ValueError, match="'world' = 'nowhere': unknown world 'nowhere'"):
-        ProposalConfig.load(p)
-    p.write_text("push: 'yes'\n")
-    with pytest.raises(ValueError, match="'push' = 'yes', expected true or false"):
-        ProposalConfig.load(p)
 
 
 def test_bad_label_settings_and_a_mix_without_blocked_scenes(tmp_path):
