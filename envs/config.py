@@ -293,3 +293,10 @@ class PickConfig:
         except yaml.YAMLError as e:
             raise ValueError(f"{path}: not valid YAML: {e}") from None
         return cls.from_dict(raw or {})
+
+
+def world_config(fields: dict[str, Any], mix: Any = None) -> PickConfig:
+    """A world's PickConfig: its fields (world_fields; a "preset" key expands) with `mix` on top (None:
+    the world's own mix, else "default"), validated. The one rule eval's env and the deployment twin
+    share, so both sides of a deployment check draw the same scene."""
+    return PickConfig.from_dict({**fields, **({} if mix is None else {"mix": mix})})

@@ -56,7 +56,7 @@ import numpy as np
 from envs.jsonable import jsonable
 from envs.task import joint_target
 from eval.records import CycleRecord, EpisodeRecord, StageRecord
-from policies.base import seed_episode, toward
+from policies.base import env_version, seed_episode, toward, world_env_version  # env versions: also eval's API
 
 SEED_STRIDE = 100003
 FAILURE_REASONS = ("collision", "unreachable", "target_lost", "timeout", "other")
@@ -68,11 +68,6 @@ STAGES = ("p1", "cut", "p2", "p3")
 def episode_seed(seed: int, index: int) -> int:
     """Environment seed of episode `index` in a run with seed `seed`."""
     return int(seed) * SEED_STRIDE + int(index)
-
-
-def env_version(policy) -> str:
-    """The env version a policy acts in: a learned policy's file records it; the baselines act in v0."""
-    return getattr(policy, "env_version", "v0")
 
 
 @dataclass(frozen=True)
@@ -118,16 +113,13 @@ def env_config(mix: Any = None, world: "World | str | None" = None):
     """The env config of a run: without a world PickConfig(mix=mix) (None: "default"), as eval always
     built it; with one, the world's fields with `mix` on top (None: the world's own mix, else
     "default"), validated (ValueError naming the world)."""
-    from envs.config import PickConfig
+    from envs.config import PickConfig, world_config
 
     if world is None:
         return PickConfig(mix="default" if mix is None else mix)
     world = resolve_world(world)
-    fields = dict(world.fields)
-    if mix is not None:
-        fields["mix"] = mix
     try:
-        return PickConfig.from_dict(fields)
+        return world_config(world.fields, mix)
     except (ValueError, TypeError) as e:
         raise ValueError(f"world {world.name}: {' '.join(str(e).split())}") from None
 
@@ -153,12 +145,6 @@ def world_record(world: "World | str", config) -> dict[str, Any]:
     """What results.json records of a world: its name and the resolved fields that differ from the
     defaults (the run's mix included)."""
     return {"name": resolve_world(world).name, "fields": config_diff(config)}
-
-
-def world_env_version(policy, config) -> str:
-    """The env version a policy runs in under `config`: v1 for a world with living options (the
-    baselines act there too), otherwise the policy's own (env_version)."""
-    return "v1" if config.living else env_version(policy)
 
 
 def check_policy_world(policy, spec: str, config, world: "World | str | None") -> None:

@@ -71,3 +71,15 @@ def toward(target: np.ndarray, q_cmd: np.ndarray, step: np.ndarray) -> np.ndarra
     delta = np.asarray(target, float) - q_cmd
     scale = np.max(np.abs(delta) / step)
     return delta / step / max(scale, 1.0)
+
+
+def env_version(policy: Any) -> str:
+    """The env version a policy acts in: a learned policy's file records it; the baselines act in v0."""
+    return getattr(policy, "env_version", "v0")
+
+
+def world_env_version(policy: Any, config: Any) -> str:
+    """The env version a policy runs in under PickConfig `config`: v1 for a world with living options
+    (the baselines act there too), otherwise the policy's own (env_version). Eval and the deployment
+    adapter both build that version's observation."""
+    return "v1" if config.living else env_version(policy)

@@ -60,22 +60,31 @@ def _episode(env, seed, act, steps, on_reset=None):
     return rec
 
 
-def digests() -> dict:
-    """What the golden file holds: 3 random-action episodes and 3 scripted ones (only public API)."""
+def _random_and_scripted(env_cls, random_seeds, rng_base: int) -> tuple[dict, object]:
+    """Random-action episodes (25 steps, actions from rng_base + seed) and scripted heavy scenes 3 and
+    4 of env_cls at its defaults; also the scripted policy, for more episodes."""
     import envs  # noqa: F401
     from envs.config import PickConfig
-    from envs.picking import DragonFruitPickEnv
     from policies.registry import make_policy
 
     out = {}
-    env = DragonFruitPickEnv()
-    for seed in (0, 1, 2):
-        rng = np.random.default_rng(500 + seed)
+    env = env_cls()
+    for seed in random_seeds:
+        rng = np.random.default_rng(rng_base + seed)
         out[f"random_{seed}"] = _episode(env, seed, lambda obs, t: rng.uniform(-1.2, 1.2, 6), 25)
-    env = DragonFruitPickEnv(PickConfig(mix="heavy"))
+    env = env_cls(PickConfig(mix="heavy"))
     pol = make_policy("scripted")
     for seed in (3, 4):
         out[f"scripted_heavy_{seed}"] = _episode(env, seed, lambda obs, t: pol.act(obs), 150, on_reset=pol.reset)
+    return out, pol
+
+
+def digests() -> dict:
+    """What the golden file holds: 3 random-action episodes and 3 scripted ones (only public API)."""
+    from envs.config import PickConfig
+    from envs.picking import DragonFruitPickEnv
+
+    out, pol = _random_and_scripted(DragonFruitPickEnv, (0, 1, 2), 500)
     env = DragonFruitPickEnv(PickConfig(mix="clear"))
     out["scripted_clear_5"] = _episode(env, 5, lambda obs, t: pol.act(obs), 150, on_reset=pol.reset)
     return out
@@ -83,21 +92,9 @@ def digests() -> dict:
 
 def digests_v1() -> dict:
     """What the v1 golden file holds: 2 random-action episodes and 2 scripted heavy ones at v1's defaults."""
-    import envs  # noqa: F401
-    from envs.config import PickConfig
     from envs.picking import DragonFruitPickV1Env
-    from policies.registry import make_policy
 
-    out = {}
-    env = DragonFruitPickV1Env()
-    for seed in (0, 1):
-        rng = np.random.default_rng(700 + seed)
-        out[f"random_{seed}"] = _episode(env, seed, lambda obs, t: rng.uniform(-1.2, 1.2, 6), 25)
-    env = DragonFruitPickV1Env(PickConfig(mix="heavy"))
-    pol = make_policy("scripted")
-    for seed in (3, 4):
-        out[f"scripted_heavy_{seed}"] = _episode(env, seed, lambda obs, t: pol.act(obs), 150, on_reset=pol.reset)
-    return out
+    return _random_and_scripted(DragonFruitPickV1Env, (0, 1), 700)[0]
 
 
 def test_v1_defaults_replay_the_values_recorded_before_the_living_orchard():

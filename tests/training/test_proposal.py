@@ -67,14 +67,20 @@ def test_config_names_bad_fields(tmp_path, text, needle):
         ProposalConfig.load(p)
 
 
-def test_smoke_run_learns_and_ships_a_planner_free_policy(tmp_path):
+def _train(tmp_path, config_text: str) -> dict:
+    """A smoke run of the recipe from a YAML config's text, into tmp_path/run; its summary."""
     p = tmp_path / "c.yaml"
-    p.write_text(
+    p.write_text(config_text)
+    return train(ProposalConfig.load(p), tmp_path / "run", progress=False)
+
+
+def test_smoke_run_learns_and_ships_a_planner_free_policy(tmp_path):
+    s = _train(
+        tmp_path,
         "name: smoke\nk: 4\nworkers: 1\nlabel_seeds: 60\npretrain_epochs: 25\nppo_steps: 128\n"
         "curve_every: 128\ncurve_episodes: 1\nlabels: {uniform: 48, refine: 8}\n"
-        "ppo: {n_steps: 64, batch_size: 32, n_epochs: 2}\n"
+        "ppo: {n_steps: 64, batch_size: 32, n_epochs: 2}\n",
     )
-    s = train(ProposalConfig.load(p), tmp_path / "run", progress=False)
     losses = [e["train_loss"] for e in s["pretrain"]]
     assert losses[-1] < 0.5 * losses[0]  # the regression learns the demonstrations
     assert s["ppo_decisions"] >= 128 and s["ppo"]
@@ -99,13 +105,12 @@ def test_a_living_run_ships_a_live_camera_policy_with_the_push_fallback(tmp_path
     from eval.episodes import check_policy_world
     from policies.learned import PolicyFileError
 
-    p = tmp_path / "c.yaml"
-    p.write_text(
+    s = _train(
+        tmp_path,
         "name: smoke_living\nk: 4\nworld: living\npush: true\nworkers: 1\nlabel_seeds: 30\npretrain_epochs: 2\n"
         "ppo_steps: 64\ncurve_every: 64\ncurve_episodes: 1\nlabels: {mix: {partial: 0.3, heavy: 0.7}, uniform: 24,"
-        " refine: 4, pool: 6, labels: 2}\nppo: {n_steps: 64, batch_size: 32, n_epochs: 1}\n"
+        " refine: 4, pool: 6, labels: 2}\nppo: {n_steps: 64, batch_size: 32, n_epochs: 1}\n",
     )
-    s = train(ProposalConfig.load(p), tmp_path / "run", progress=False)
     labels = np.load(tmp_path / "run" / "labels.npz")
     assert labels["obs"].shape == (s["scenes_labelled"], 177) and s["scenes_labelled"] > 5
     assert {"success_enclosed", "success_heavy"} <= set(s["curve"][0])

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.config import PickConfig, expand_preset, world_fields
+from envs.config import PickConfig, world_config, world_fields
 from envs.robot import params as P
 from envs.scene.sampler import MIXES
 from policies.deploy import protocol as p
@@ -77,7 +77,7 @@ class EmulatorConfig:
         if self.mix is not None and self.mix not in MIXES:
             raise ValueError(f"mix = {self.mix!r}: expected None or one of {sorted(MIXES)}")
         if self.world is not None:
-            self.pick_fields()  # a bad preset, file or field is an error here
+            self.pick_config()  # a bad preset, file or field is an error here
             if self.env_version != "v1":
                 raise ValueError(
                     f"world = {self.world!r}: the living orchard is DragonFruitPick-v1's, set env_version='v1'"
@@ -128,15 +128,12 @@ class EmulatorConfig:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected {N_JOINTS} numbers > 0")
         return self
 
-    def pick_fields(self) -> dict:
-        """The PickConfig fields of the twin's world (the world's with `mix` on top where set, as
-        eval.episodes.env_config(mix, world) makes them; validated; vision aside)."""
-        fields: dict = {"mix": "default" if self.mix is None else self.mix}
-        if self.world is not None:
-            try:
-                world = expand_preset(world_fields(self.world))
-            except ValueError as e:
-                raise ValueError(f"world = {self.world!r}: {e}") from None
-            fields = {**world, **({} if self.mix is None else {"mix": self.mix})}
-        PickConfig.from_dict(fields)
-        return fields
+    def pick_config(self) -> PickConfig:
+        """The twin's world as a PickConfig (envs.config.world_config, as eval's env makes it: `mix`
+        on top where set; vision aside)."""
+        if self.world is None:
+            return world_config({}, self.mix)
+        try:
+            return world_config(world_fields(self.world), self.mix)
+        except ValueError as e:
+            raise ValueError(f"world = {self.world!r}: {e}") from None

@@ -73,7 +73,7 @@ class Emulator:
         self.cfg = cfg.validate()
         # vision "env": the environment's camera (the world's, where it sets one); "perfect": the truth
         perfect = {"vision": VisionConfig.perfect()} if cfg.vision == "perfect" else {}
-        self.pick = PickConfig.with_fields(cfg.pick_fields(), perfect)
+        self.pick = PickConfig.with_fields(cfg.pick_config(), perfect)
         # The environment's own episode world (envs.task.World): the scene and the camera's report
         # equal DragonFruitPickEnv.reset(seed=scene_seed)'s; the generator goes on as the env's
         # np_random does (the camera's jitter and dropouts each period).
@@ -179,9 +179,8 @@ class Emulator:
         makes its report and the wind moves on, as the environment does between its steps."""
         if self._next_gust is not None and self.steps >= self._next_gust:
             self.world.after_period()
-            if self.camera is not None:
-                self.camera.step()
-                self._publish()
+            self.camera.step()  # _next_gust is set only where there is a camera (start_episode)
+            self._publish()
             self.world.before_period(self.pick.control_dt)
             self._next_gust += self._ctrl_steps
 

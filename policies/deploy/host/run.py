@@ -39,7 +39,7 @@ from envs.robot.model import joint_ids
 from envs.scene.orchard import Layout, SceneHandles, load_scene_model
 from envs.target import Target
 from envs.task import at_cut_pose, joint_target_step, pose_errors_at
-from policies.base import Policy
+from policies.base import Policy, world_env_version
 from policies.deploy import protocol as p
 from policies.deploy.camera_report import TargetError, target_to_dict
 from policies.deploy.host.clock import McuClock
@@ -133,7 +133,7 @@ class Adapter:
     def version(self) -> str:
         """The observation version: the policy's env_version (v0 for the baselines), v1 in a world with
         living-orchard options (PickConfig.living), as eval runs every policy there."""
-        return "v1" if self.pick.living else getattr(self.policy, "env_version", "v0")
+        return world_env_version(self.policy, self.pick)
 
     @property
     def live(self) -> bool:

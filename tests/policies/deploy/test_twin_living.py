@@ -43,7 +43,7 @@ def test_the_twin_sways_as_the_env_does(seed: int) -> None:
 def test_a_still_twin_is_unchanged_and_a_bad_world_is_refused() -> None:
     em = Emulator(EmulatorConfig(scene_seed=1, mix="clear"))
     try:
-        assert em._next_gust is None and em.pick.branches == "rigid"
+        assert em.camera is None and em.reports.latest() is None and em.pick.branches == "rigid"
     finally:
         em.stop()
     with pytest.raises(ValueError, match="env_version='v1'"):
@@ -70,10 +70,9 @@ def test_the_twin_holds_the_envs_scene_for_any_mix() -> None:
 
     for mix in (None, "default", "heavy"):
         pick = env_config(mix, "living")
-        fields = EmulatorConfig(world="living", mix=pick.mix, env_version="v1").validate().pick_fields()
-        assert PickConfig.from_dict(fields) == pick, mix
-        assert EmulatorConfig(world="living", mix=mix, env_version="v1").pick_fields()["mix"] == pick.mix, mix
-    assert EmulatorConfig().pick_fields() == {"mix": "default"}
+        assert EmulatorConfig(world="living", mix=pick.mix, env_version="v1").validate().pick_config() == pick, mix
+        assert EmulatorConfig(world="living", mix=mix, env_version="v1").pick_config().mix == pick.mix, mix
+    assert EmulatorConfig().pick_config() == PickConfig()
     with pytest.raises(ValueError, match="mix = 'nowhere'"):
         EmulatorConfig(mix="nowhere").validate()
     pick = env_config("default", "living")
