@@ -7,13 +7,35 @@ sub-environments runs at once. The sub-environments are DragonFruitPickEnv thems
 exactly the episodes the single environment gives for the same seed. Autoreset follows Gymnasium
 1.x (`autoreset_mode`, next-step by default); `gym.make_vec("DragonFruitPick-v0", num_envs=N,
 vectorization_mode="vector_entry_point")` builds one.
+
+Threads alone gave x1.01 with 2 threads against 1: ~57 % of a step is Python holding the GIL (and
+a rollout's return waits for it). `workers=W` (W > 1) splits the sub-environments into W contiguous
+chunks: chunk 0 stays in this process and each other chunk lives in a worker process ("spawn": the
+env uses numba and threads, so no fork) that steps its whole chunk, physics on 1 thread, per message:
+one pipe round trip per worker per vector step, while this process steps chunk 0 (with W worker
+processes it would wait idle, and on 2 cores a third busy process only costs). This process keeps the
+autoreset logic and checks every action before anything is sent, so the semantics are the same;
+there is then no list of env objects (`envs` raises; `call`, `get_attr`, `set_attr` reach them). An
+error in a chunk comes back naming the sub-environment and leaves the vector env unusable; close()
+(or garbage collection, or the interpreter's exit) stops the workers. As with any "spawn" process, a
+script that makes one runs its code under `if __name__ == "__main__":` (each worker imports the main
+module).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import multiprocessing
 import os
+import pickle
+import signal
 import threading
+import time
+import traceback
+import weakref
 from collections import deque
+from collections.abc import Sequence
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
@@ -149,6 +171,287 @@ def _stack_infos(infos: list[dict[str, Any] | None]) -> dict[str, Any]:
     return out
 
 
+# -- worker processes (workers > 1) -------------------------------------------------------------------
+class _Chunk:
+    """A worker process's sub-environments, global indices `first`, first + 1, ...; `at` is the one
+    being worked on (an error names it). Each method is one message's work (_serve)."""
+
+    def __init__(
+        self, env_class: type[DragonFruitPickEnv], config: PickConfig, render_mode: str | None, first: int, count: int
+    ):
+        self.first, self.at = first, first
+        self.envs: list[DragonFruitPickEnv] = []
+        for k in range(count):
+            self.at = first + k
+            self.envs.append(env_class(config, render_mode=render_mode))
+
+    def spaces(self) -> tuple:
+        return self.envs[0].observation_space, self.envs[0].action_space
+
+    def reset(self, todo: list[tuple[int, int | None]], options: dict[str, Any] | None) -> list[tuple]:
+        """Reset local sub-environments k with their seeds: each one's (obs, info)."""
+        out = []
+        for k, seed in todo:
+            self.at = self.first + k
+            out.append(self.envs[k].reset(seed=seed, options=options))
+        return out
+
+    def step(
+        self, resets: list[int], steps: list[int], actions: np.ndarray, reset_done: bool, keys: tuple[str, ...] | None
+    ) -> tuple:
+        """Reset (seedless) `resets`, step `steps` (one action row each), then reset those of them
+        that ended if `reset_done`: (the resets' (obs, info), obs [float32 rows], rewards,
+        terminated, truncated, infos (cut to `keys` unless None), {row: (obs, info) after its reset})."""
+        reset_out = []
+        for k in resets:
+            self.at = self.first + k
+            reset_out.append(self.envs[k].reset())
+        m = len(steps)
+        obs = np.empty((m, *self.envs[0].observation_space.shape), np.float32)
+        rewards, terminated, truncated = np.empty(m), np.empty(m, bool), np.empty(m, bool)
+        infos, after = [], {}
+        for j, (k, a) in enumerate(zip(steps, actions)):
+            self.at = self.first + k
+            env = self.envs[k]
+            obs[j], rewards[j], terminated[j], truncated[j], info = env.step(a)
+            infos.append(info if keys is None else {key: info[key] for key in keys if key in info})
+            if reset_done and (terminated[j] or truncated[j]):
+                after[j] = env.reset()
+        return reset_out, obs, rewards, terminated, truncated, infos, after
+
+    def call(self, locals_: list[int], name: str, args: tuple, kwargs: dict) -> list[Any]:
+        out = []
+        for k in locals_:
+            self.at = self.first + k
+            out.append(getattr(self.envs[k], name)(*args, **kwargs))
+        return out
+
+    def get_attr(self, locals_: list[int], name: str) -> list[Any]:
+        out = []
+        for k in locals_:
+            self.at = self.first + k
+            out.append(getattr(self.envs[k], name))
+        return out
+
+    def set_attr(self, locals_: list[int], name: str, value: Any) -> None:
+        for k in locals_:
+            self.at = self.first + k
+            setattr(self.envs[k], name, value)
+
+    def render(self) -> list[Any]:
+        return self.call(list(range(len(self.envs))), "render", (), {})
+
+    def close(self) -> None:
+        for k, env in enumerate(self.envs):
+            self.at = self.first + k
+            env.close()
+
+
+def _error_reply(at: int, e: BaseException) -> tuple:
+    """("error", sub-environment, "Type: text", the worker's traceback, the exception if it pickles)."""
+    try:
+        exc: BaseException | None = pickle.loads(pickle.dumps(e))
+    except Exception:  # noqa: BLE001 -- an exception that does not travel: its text does
+        exc = None
+    return "error", at, f"{type(e).__name__}: {e}", traceback.format_exc(), exc
+
+
+def _serve(
+    conn: Connection, env_class: type, config: PickConfig, render_mode: str | None, first: int, count: int
+) -> None:
+    """A worker process's loop: build the chunk, then answer (op, args) messages with ("ok", result)
+    or an error reply, until "close" or the parent goes away. Ctrl-C is the parent's to handle."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        chunk = _Chunk(env_class, config, render_mode, first, count)
+    except BaseException as e:  # noqa: BLE001 -- sent to the parent
+        conn.send(_error_reply(first, e))
+        return
+    conn.send(("ok", chunk.spaces()))
+    while True:
+        try:
+            op, args = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        try:
+            reply: tuple = ("ok", getattr(chunk, op)(*args))
+        except Exception as e:  # noqa: BLE001 -- sent to the parent
+            reply = _error_reply(chunk.at, e)
+            if op == "get_attr":  # an attribute read changed nothing: the caller's error, as in-process
+                reply = ("raise", *reply[1:])
+        except BaseException as e:  # noqa: BLE001 -- sent to the parent
+            reply = _error_reply(chunk.at, e)
+        try:
+            conn.send(reply)
+        except BaseException as e:  # noqa: BLE001 -- a result that does not pickle
+            conn.send(_error_reply(chunk.at, e))
+        if op == "close":
+            return
+
+
+def _stop(procs: list, conns: list[Connection], local: list) -> None:
+    """Stop worker processes ("close" to each, then terminate and kill any still alive after 5 s) and
+    close the chunk held in this process (`local`: empty, or that one chunk)."""
+    for conn in conns:
+        try:
+            conn.send(("close", ()))
+        except Exception:  # noqa: BLE001, S110 -- a worker already gone
+            pass
+    for chunk in local:
+        chunk.close()
+    local.clear()
+    deadline = time.monotonic() + 5.0
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+            p.join(1.0)
+        if p.is_alive():
+            p.kill()
+            p.join()
+    for conn in conns:
+        conn.close()
+
+
+class WorkerError(RuntimeError):
+    """An exception in a worker process, raised in the parent: `index` is the sub-environment it
+    named, `remote_traceback` the worker's traceback."""
+
+    def __init__(self, message: str, index: int | None, remote_traceback: str = ""):
+        super().__init__(message)
+        self.index, self.remote_traceback = index, remote_traceback
+
+
+class _Workers:
+    """`workers` contiguous chunks of the sub-environments: chunk 0 in this process, each other chunk k
+    in worker process k (procs[k - 1]). exchange() sends each worker concerned its message, does chunk
+    0's work here meanwhile (so that this process's core works too), then collects every reply."""
+
+    def __init__(self, env_class: type, config: PickConfig, render_mode: str | None, num_envs: int, workers: int):
+        ctx = multiprocessing.get_context("spawn")
+        sizes = [num_envs // workers + (k < num_envs % workers) for k in range(workers)]
+        starts = np.cumsum([0, *sizes[:-1]]).tolist()
+        self.chunks = [range(s, s + n) for s, n in zip(starts, sizes)]
+        self.procs: list = []
+        self.conns: list[Connection] = []
+        self._local: list[_Chunk] = []  # chunk 0, once built
+        #: why the workers are unusable (an error in one, or an exchange cut short), else None
+        self.broken: str | None = None
+        self._finalizer = weakref.finalize(self, _stop, self.procs, self.conns, self._local)
+        # chunk 0 first: a bad config raises here, as in-process, before any worker starts
+        self._local.append(_Chunk(env_class, config, render_mode, 0, len(self.chunks[0])))
+        try:
+            for k, chunk in enumerate(self.chunks[1:], start=1):
+                mine, theirs = ctx.Pipe()
+                p = ctx.Process(
+                    target=_serve,
+                    args=(theirs, env_class, config, render_mode, chunk.start, len(chunk)),
+                    name=f"dragonpick-worker-{k}",
+                    daemon=True,
+                )
+                p.start()
+                theirs.close()
+                self.procs.append(p)
+                self.conns.append(mine)
+            self.spaces = self.exchange({0: ("spaces", ()), **dict.fromkeys(range(1, workers))}, building=True)[0]
+        except BaseException:
+            self.close()
+            raise
+
+    def worker_of(self, i: int) -> int:
+        """The chunk holding sub-environment i."""
+        return next(k for k, c in enumerate(self.chunks) if i in c)
+
+    def exchange(self, messages: dict[int, tuple | None], building: bool = False) -> dict[int, Any]:
+        """Send each worker k its message (None: only receive), do chunk 0's here, then wait for every
+        reply: {k: result}. An error in any chunk (after all replies are in) raises WorkerError and
+        marks them broken."""
+        if self.broken is not None:
+            raise RuntimeError(self.broken)
+        out: dict[int, Any] = {}
+        errors: list[tuple] = []
+        raised: tuple | None = None
+        try:
+            sent = []
+            for k, msg in messages.items():
+                if k == 0:
+                    continue
+                if msg is not None:
+                    try:
+                        self.conns[k - 1].send(msg)
+                    except OSError:
+                        errors.append((k, *self._died(k)[1:]))
+                        continue
+                sent.append(k)
+            replies = [(0, self._here(*messages[0]))] if messages.get(0) is not None else []
+            replies += [(k, self._receive(k)) for k in sent]
+            for k, reply in replies:
+                if reply[0] == "ok":
+                    out[k] = reply[1]
+                elif reply[0] == "raise":
+                    raised = raised or reply
+                else:
+                    errors.append((k, *reply[1:]))
+        except BaseException:
+            self.broken = (
+                "DragonFruitPickVectorEnv: interrupted while its workers were busy: it is unusable, close() it"
+            )
+            raise
+        if errors:
+            k, at, text, tb, exc = errors[0]
+            where = "this process" if k == 0 else f"worker process {k}"
+            if at is None:
+                message = f"{where} {text}"
+            else:
+                message = f"sub-environment {at} raised {text} ({'building it ' if building else ''}in {where})"
+            self.broken = (
+                f"DragonFruitPickVectorEnv is unusable after an error in a worker process: {message}; close() it"
+            )
+            err = WorkerError(f"{message}; the vector env is unusable now: close() it", at, tb)
+            if building and isinstance(exc, Exception):  # the constructor's own error, as in-process
+                raise exc from err
+            raise err
+        if raised is not None:
+            _, at, text, tb, exc = raised
+            if isinstance(exc, Exception):
+                raise exc from WorkerError(f"sub-environment {at} raised {text}", at, tb)
+            raise RuntimeError(f"sub-environment {at} raised {text}")
+        return out
+
+    def _here(self, op: str, args: tuple) -> tuple:
+        """Chunk 0's work, answered as a worker answers (_serve)."""
+        chunk = self._local[0]
+        try:
+            return "ok", getattr(chunk, op)(*args)
+        except Exception as e:  # noqa: BLE001 -- reported as a worker's error is
+            reply = _error_reply(chunk.at, e)
+            return ("raise", *reply[1:]) if op == "get_attr" else reply
+
+    def _receive(self, k: int) -> tuple:
+        """Worker k's reply, or a "died" error if its process ended without one."""
+        conn, proc = self.conns[k - 1], self.procs[k - 1]
+        try:
+            while not conn.poll(0.5):
+                if not proc.is_alive():
+                    return self._died(k)
+            return conn.recv()
+        except (EOFError, OSError):
+            return self._died(k)
+
+    def _died(self, k: int) -> tuple:
+        """The error reply for worker k's process ending without a reply."""
+        proc, chunk = self.procs[k - 1], self.chunks[k]
+        proc.join(1.0)
+        text = f"(sub-environments {list(chunk)}) ended without a reply, exit code {proc.exitcode}"
+        return "error", None, text, "", None
+
+    def close(self) -> None:
+        """Stop the worker processes and close chunk 0 (idempotent)."""
+        self.broken = self.broken or "DragonFruitPickVectorEnv is closed"
+        self._finalizer()
+
+
 class DragonFruitPickVectorEnv(VectorEnv):
     """`num_envs` DragonFruitPickEnv stepped in one call, their physics on `num_threads` threads.
 
@@ -157,6 +460,9 @@ class DragonFruitPickVectorEnv(VectorEnv):
     spec's (which gym.make_vec passes when none is given) sets `max_steps`; a third value of
     `max_steps` beside it is a ValueError.
     `num_threads`: threads for the physics (default: the machine's cores, at most num_envs).
+    `workers`: 1 (default) steps every sub-environment in this process; W > 1 splits them into W
+    contiguous chunks, the first stepped here and each other in a worker process, on 1 physics thread
+    each (the module docstring: the Python part then runs in parallel); num_threads must then be unset or 1.
     `autoreset_mode`: Gymnasium's AutoresetMode (or its value): NEXT_STEP (default) resets a done
     sub-environment on the following step; SAME_STEP resets it at once and puts its last observation
     and info in `infos["final_obs"]`, `infos["final_info"]`; DISABLED leaves resets to the caller
@@ -175,6 +481,7 @@ class DragonFruitPickVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
+        workers: int = 1,
         **fields: Any,
     ):
         config = PickConfig.with_fields(config, fields)
@@ -195,27 +502,62 @@ class DragonFruitPickVectorEnv(VectorEnv):
             raise ValueError(
                 f"autoreset_mode = {autoreset_mode!r}, expected one of {[m.value for m in AutoresetMode]}"
             ) from None
+        if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or not 1 <= workers <= num_envs:
+            raise ValueError(
+                f"workers = {workers!r}, expected an integer from 1 (in this process) to num_envs = {num_envs} "
+                "(chunks of the sub-environments, this process stepping one and a worker process each other)"
+            )
+        if workers > 1 and num_threads not in (None, 1):
+            raise ValueError(
+                f"num_threads = {num_threads!r} with workers = {workers}: each chunk's physics runs on 1 "
+                "thread (one core each): leave num_threads unset or 1"
+            )
         if num_threads is None:
-            num_threads = min(int(num_envs), os.cpu_count() or 1)
+            num_threads = 1 if workers > 1 else min(int(num_envs), os.cpu_count() or 1)
         if not isinstance(num_threads, (int, np.integer)) or isinstance(num_threads, bool) or num_threads < 1:
             raise ValueError(f"num_threads = {num_threads!r}, expected an integer >= 1")
         self.num_envs = int(num_envs)
-        self.envs = [self.env_class(config, render_mode=render_mode) for _ in range(self.num_envs)]
+        #: chunks of the sub-environments, each on its own core: this process and workers - 1 worker
+        #: processes (1: all in this process, `envs`)
+        self.workers = int(workers)
+        self._config = config
+        self._envs: list[DragonFruitPickEnv] | None = None
+        self._workers: _Workers | None = None
+        self._threads: PhysicsThreads | None = None
+        if self.workers == 1:
+            self._envs = [self.env_class(config, render_mode=render_mode) for _ in range(self.num_envs)]
+            self.single_observation_space = self._envs[0].observation_space
+            self.single_action_space = self._envs[0].action_space
+        else:
+            self._workers = _Workers(self.env_class, config, render_mode, self.num_envs, self.workers)
+            self.single_observation_space, self.single_action_space = self._workers.spaces
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
-        self.single_observation_space = self.envs[0].observation_space
-        self.single_action_space = self.envs[0].action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
+        #: physics threads (of each chunk where workers > 1: then 1)
         self.num_threads = int(num_threads)
-        self._threads = PhysicsThreads(self.num_threads)
+        if self.workers == 1:
+            self._threads = PhysicsThreads(self.num_threads)
         self._obs = np.zeros((self.num_envs, *self.single_observation_space.shape), np.float32)
         self._rewards = np.zeros(self.num_envs)
         self._terminated = np.zeros(self.num_envs, bool)
         self._truncated = np.zeros(self.num_envs, bool)
         self._autoreset = np.zeros(self.num_envs, bool)
+        self._ever_reset = np.zeros(self.num_envs, bool)  # per sub-environment (step_envs' check)
         self._was_reset = False
+
+    @property
+    def envs(self) -> list[DragonFruitPickEnv]:
+        """The sub-environments themselves: in this process with workers = 1 only (RuntimeError else)."""
+        if self._envs is None:
+            raise RuntimeError(
+                f"DragonFruitPickVectorEnv(workers={self.workers}): the sub-environments are split over "
+                f"{self.workers - 1} worker process(es) and this one, with no list of env objects; use call(), "
+                "get_attr() and set_attr(), or workers=1 for code that needs the env objects (eval.batch, the residual)"
+            )
+        return self._envs
 
     # -- Gymnasium API ------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -235,8 +577,17 @@ class DragonFruitPickVectorEnv(VectorEnv):
             if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
                 raise ValueError(f"reset_mask {mask!r}, expected a boolean array of shape ({n},) with a True")
         infos: list[dict[str, Any] | None] = [None] * n
-        for i in np.flatnonzero(mask):
-            self._obs[i], infos[i] = self.envs[i].reset(seed=seeds[i], options=options or None)
+        if self._workers is None:
+            for i in np.flatnonzero(mask):
+                self._obs[i], infos[i] = self.envs[i].reset(seed=seeds[i], options=options or None)
+        else:
+            chunks = self._workers.chunks
+            todo = [[(i - c.start, seeds[i]) for i in c if mask[i]] for c in chunks]
+            replies = self._workers.exchange({k: ("reset", (t, options or None)) for k, t in enumerate(todo) if t})
+            for k, results in replies.items():
+                for (j, _), (obs, info) in zip(todo[k], results):
+                    self._obs[chunks[k].start + j], infos[chunks[k].start + j] = obs, info
+        self._ever_reset |= mask
         self._terminated[mask] = self._truncated[mask] = self._autoreset[mask] = False
         self._was_reset = True
         return self._obs.copy(), _stack_infos(infos)
@@ -252,10 +603,22 @@ class DragonFruitPickVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
             i = int(np.flatnonzero(self._autoreset)[0])
             raise RuntimeError(f"sub-environment {i} ended: reset it (options={{'reset_mask': ...}}) before step()")
-        stepping = [int(i) for i in np.flatnonzero(~resetting)]
-        results = dict(zip(stepping, self._step_some(stepping, actions[stepping])))
         infos: list[dict[str, Any]] = [{}] * n
         finals: list[dict[str, Any] | None] = [None] * n
+        if self._workers is None:
+            self._step_here(actions, resetting, infos, finals)
+        else:
+            self._step_workers(actions, resetting, infos, finals)
+        self._autoreset = self._terminated | self._truncated
+        out = _stack_infos(infos)
+        if any(f is not None for f in finals):
+            out.update(_stack_infos(finals))
+        return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), out
+
+    def _step_here(self, actions: np.ndarray, resetting: np.ndarray, infos: list, finals: list) -> None:
+        """step() in this process: the sub-environments' results and resets into the arrays, infos, finals."""
+        stepping = [int(i) for i in np.flatnonzero(~resetting)]
+        results = dict(zip(stepping, self._step_some(stepping, actions[stepping])))
         for i, env in enumerate(self.envs):
             if resetting[i]:
                 self._obs[i], infos[i] = env.reset()
@@ -267,16 +630,39 @@ class DragonFruitPickVectorEnv(VectorEnv):
                 finals[i] = {"final_obs": obs, "final_info": info}
                 obs, info = env.reset()
             self._obs[i], infos[i] = obs, info
-        self._autoreset = self._terminated | self._truncated
-        out = _stack_infos(infos)
-        if any(f is not None for f in finals):
-            out.update(_stack_infos(finals))
-        return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), out
 
-    def step_envs(self, indices: list[int], actions: np.ndarray) -> list[tuple]:
+    def _step_workers(self, actions: np.ndarray, resetting: np.ndarray, infos: list, finals: list) -> None:
+        """step() in the worker processes, one message each: a worker resets its `resetting`
+        sub-environments, steps the others, and (SAME_STEP) resets those that ended."""
+        chunks = self._workers.chunks
+        same = self.autoreset_mode == AutoresetMode.SAME_STEP
+        plans = [([i for i in c if resetting[i]], [i for i in c if not resetting[i]]) for c in chunks]
+        replies = self._workers.exchange(
+            {
+                k: ("step", ([i - c.start for i in rs], [i - c.start for i in st], actions[st], same, None))
+                for k, (c, (rs, st)) in enumerate(zip(chunks, plans))
+            }
+        )
+        for k, (rs, st) in enumerate(plans):
+            reset_out, obs, rewards, terminated, truncated, step_infos, after = replies[k]
+            for i, (o, info) in zip(rs, reset_out):
+                self._obs[i], infos[i] = o, info
+                self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
+            for m, i in enumerate(st):
+                self._rewards[i], self._terminated[i], self._truncated[i] = rewards[m], terminated[m], truncated[m]
+                o, info = obs[m], step_infos[m]
+                if m in after:
+                    finals[i] = {"final_obs": o, "final_info": info}
+                    o, info = after[m]
+                self._obs[i], infos[i] = o, info
+
+    def step_envs(
+        self, indices: Sequence[int], actions: np.ndarray, info_keys: Sequence[str] | None = None
+    ) -> list[tuple]:
         """Step only the sub-environments `indices` (one action row each), with no autoreset: each
-        one's (obs, reward, terminated, truncated, info) as its own step() returns them. For callers
-        that run their own episodes per sub-environment (the evaluation's batch, eval/batch.py)."""
+        one's (obs, reward, terminated, truncated, info) as its own step() returns them, the info cut
+        to `info_keys` unless None (less to pickle from the workers). For callers that run their own
+        episodes per sub-environment (the evaluation's batch, eval/batch.py; training.sb3_vec)."""
         self._check_open()
         idx = [int(i) for i in indices]
         if len(set(idx)) != len(idx) or any(not 0 <= i < self.num_envs for i in idx):
@@ -284,10 +670,39 @@ class DragonFruitPickVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=float)
         if a.shape != (len(idx), P.N_JOINTS) or not np.isfinite(a).all():
             raise ValueError(f"actions {a.shape}, expected ({len(idx)}, {P.N_JOINTS}) finite values")
-        not_reset = [i for i in idx if self.envs[i]._episode is None]
+        if self._workers is None:
+            not_reset = [i for i in idx if self.envs[i]._episode is None]
+        else:
+            not_reset = [i for i in idx if not self._ever_reset[i]]
         if not_reset:
             raise RuntimeError(f"sub-environments {not_reset} were never reset: reset them before step_envs()")
-        return self._step_some(idx, a)
+        if self._workers is not None:
+            return self._step_envs_workers(idx, a, info_keys)
+        out = self._step_some(idx, a)
+        if info_keys is not None:
+            keys = tuple(info_keys)
+            out = [(o, r, te, tr, {k: info[k] for k in keys if k in info}) for o, r, te, tr, info in out]
+        return out
+
+    def _step_envs_workers(self, idx: list[int], actions: np.ndarray, info_keys: Sequence[str] | None) -> list[tuple]:
+        """step_envs() in the worker processes, one message to each worker concerned."""
+        keys = None if info_keys is None else tuple(info_keys)
+        chunks = self._workers.chunks
+        rows: list[list[int]] = [[] for _ in chunks]  # positions in idx, per worker
+        for pos, i in enumerate(idx):
+            rows[self._workers.worker_of(i)].append(pos)
+        replies = self._workers.exchange(
+            {
+                k: ("step", ([], [idx[p] - chunks[k].start for p in r], actions[r], False, keys))
+                for k, r in enumerate(rows)
+                if r
+            }
+        )
+        out: list[tuple | None] = [None] * len(idx)
+        for k, (_, obs, rewards, terminated, truncated, infos, _) in replies.items():
+            for m, pos in enumerate(rows[k]):
+                out[pos] = (obs[m], float(rewards[m]), bool(terminated[m]), bool(truncated[m]), infos[m])
+        return out  # type: ignore[return-value]
 
     def _step_some(self, indices: list[int], actions: np.ndarray) -> list[tuple]:
         """Step sub-environments `indices` (actions checked): each one's Python part in turn on this
@@ -315,10 +730,17 @@ class DragonFruitPickVectorEnv(VectorEnv):
         """Every sub-environment's frame (rgb_array)."""
         if self.render_mode is None:
             return None
+        if self._workers is not None:
+            self._check_open()
+            replies = self._workers.exchange(dict.fromkeys(range(self.workers), ("render", ())))
+            return tuple(frame for k in range(self.workers) for frame in replies[k])
         return tuple(env.render() for env in self.envs)
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Stop the physics threads and close the sub-environments."""
+        """Stop the physics threads and close the sub-environments (stop the worker processes)."""
+        if self._workers is not None:
+            self._workers.close()
+            return
         self._threads.close()
         for env in self.envs:
             env.close()
@@ -326,12 +748,63 @@ class DragonFruitPickVectorEnv(VectorEnv):
     # -- helpers ------------------------------------------------------------------------------------
     def set_mix(self, mix: dict[str, float] | str) -> None:
         """Change every sub-environment's occlusion mix for its future resets (a curriculum)."""
+        if self._workers is not None:
+            self._check_open()
+            dataclasses.replace(self._config, mix=mix).validate()  # a bad mix: ValueError here, nothing sent
+            self._on_envs(None, "call", "set_mix", (mix,), {})
+            return
         for env in self.envs:
             env.set_mix(mix)
+
+    def call(self, name: str, *args: Any, indices: Sequence[int] | None = None, **kwargs: Any) -> tuple:
+        """Each sub-environment's method `name` called with the arguments (indices: those only), its
+        results; with workers > 1 the arguments and results travel pickled."""
+        return self._on_envs(indices, "call", name, args, kwargs)
+
+    def get_attr(self, name: str, indices: Sequence[int] | None = None) -> tuple:
+        """Each sub-environment's attribute `name` (indices: those only); AttributeError if missing."""
+        return self._on_envs(indices, "get_attr", name)
+
+    def set_attr(self, name: str, value: Any, indices: Sequence[int] | None = None) -> None:
+        """Set attribute `name` to `value` on each sub-environment (indices: those only)."""
+        self._on_envs(indices, "set_attr", name, value)
+
+    def _on_envs(self, indices: Sequence[int] | None, op: str, name: str, *rest: Any) -> tuple:
+        """call / get_attr / set_attr on the sub-environments `indices` (None: all), in order."""
+        self._check_open()
+        idx = list(range(self.num_envs)) if indices is None else [int(i) for i in indices]
+        if any(not 0 <= i < self.num_envs for i in idx):
+            raise ValueError(f"indices {idx}: expected sub-environments in 0..{self.num_envs - 1}")
+        if self._workers is None:
+            envs = self.envs
+            if op == "call":
+                args, kwargs = rest
+                return tuple(getattr(envs[i], name)(*args, **kwargs) for i in idx)
+            if op == "get_attr":
+                return tuple(getattr(envs[i], name) for i in idx)
+            for i in idx:
+                setattr(envs[i], name, rest[0])
+            return ()
+        chunks = self._workers.chunks
+        rows: list[list[int]] = [[] for _ in chunks]
+        for pos, i in enumerate(idx):
+            rows[self._workers.worker_of(i)].append(pos)
+        replies = self._workers.exchange(
+            {k: (op, ([idx[p] - chunks[k].start for p in r], name, *rest)) for k, r in enumerate(rows) if r}
+        )
+        if op == "set_attr":
+            return ()
+        out: list[Any] = [None] * len(idx)
+        for k, values in replies.items():
+            for pos, v in zip(rows[k], values):
+                out[pos] = v
+        return tuple(out)
 
     def _check_open(self) -> None:
         if self.closed:
             raise RuntimeError("DragonFruitPickVectorEnv is closed")
+        if self._workers is not None and self._workers.broken is not None:
+            raise RuntimeError(self._workers.broken)
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         """All actions checked before any sub-environment moves: shape (num_envs, 6), finite."""

@@ -91,12 +91,15 @@ class TrainConfig:
     total_steps: int = 600_000  # env steps of the whole run (rounded up to whole rollouts, said at the start)
     seed: int = 0  # every random choice of the run flows from it (env seeds, network init, PPO's sampling)
     n_envs: int = 2  # sub-environments stepped together
-    #: "batched": training.sb3_vec over envs.vector (one process, the physics on `threads` threads);
+    #: "batched": training.sb3_vec over envs.vector (the physics on `threads` threads, or `workers` processes);
     #: "dummy" / "subproc": SB3's DummyVecEnv / SubprocVecEnv of single envs (eval.benchmarks.vecenv
     #: measures the three). A batched and a dummy run with the same seed train the same policy.
     vec_env: str = "batched"
     #: physics threads of the batched env (null: the machine's cores, at most n_envs)
     threads: int | None = None
+    #: worker processes of the batched env, each stepping a chunk of the sub-envs on one core (1: in
+    #: the training process); > 1 needs residual: false (the planner reads the env objects) and threads null or 1
+    workers: int = 1
     #: the env version trained on (envs.ENV_IDS: v0, or v1 with the camera's detections); the policy
     #: file records it. The residual composes over v0's observation only.
     env_version: str = "v0"
@@ -137,6 +140,19 @@ class TrainConfig:
             raise ValueError(f"training config field 'vec_env' = {self.vec_env!r}, expected one of {list(VEC_ENVS)}")
         if self.threads is not None:
             _num("threads", self.threads, 1, 64, True)
+        _num("workers", self.workers, 1, 64, True)
+        if self.workers > 1:
+            why = None
+            if self.vec_env != "batched":
+                why = f"worker processes are the batched env's (vec_env is {self.vec_env!r})"
+            elif self.workers > self.n_envs:
+                why = f"expected at most n_envs = {self.n_envs}"
+            elif self.residual:
+                why = "the residual's planner reads the env objects, which live in the workers: set residual: false"
+            elif self.threads not in (None, 1):
+                why = f"each worker steps its chunk on 1 thread: set threads to null or 1 (it is {self.threads})"
+            if why is not None:
+                raise ValueError(f"training config field 'workers' = {self.workers}: {why}")
         if self.env_version not in ("v0", "v1"):
             raise ValueError(f"training config field 'env_version' = {self.env_version!r}, expected v0 or v1")
         if self.env_version != "v0" and self.residual:

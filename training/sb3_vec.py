@@ -19,6 +19,11 @@ step). Infos are cut to `info_keys` (default INFO_KEYS: is_success, occlusion_bu
 what VecMonitor's info keywords, SB3's success buffer and training.callbacks read) plus the two
 keys above; `info_keys=None` keeps every key, the residual's reward_terms then with its path
 shaping and penalty. ResidualWrapper's extra `planned` key is not given: training does not read it.
+
+`workers=W` (W > 1) runs the sub-environments in W worker processes (envs.vector: the Python part
+of a step then runs in parallel, which threads cannot do under the GIL); the infos are cut to
+`info_keys` in the workers. The residual needs the env objects in this process (its planner reads
+them), so it takes workers = 1; get_attr, set_attr and env_method reach the workers' envs.
 """
 
 from __future__ import annotations
@@ -64,7 +69,8 @@ class BatchedVecEnv(VecEnv):
     `seeds`: one per sub-environment; each is reset once with its seed at construction, as
     training.wrappers.make_env does, and seeds its residual planner. `residual`, `path_shaping`,
     `penalty`: ResidualStep's. `info_keys`: the info keys kept (None: all). `num_threads`,
-    `render_mode`: the vector env's; `version`: the env version (envs.vector.VECTOR_CLASSES).
+    `render_mode`, `workers`: the vector env's (workers > 1 without a residual: module docstring);
+    `version`: the env version (envs.vector.VECTOR_CLASSES).
     """
 
     def __init__(
@@ -79,13 +85,23 @@ class BatchedVecEnv(VecEnv):
         info_keys: Sequence[str] | None = INFO_KEYS,
         render_mode: str | None = None,
         version: str = "v0",
+        workers: int = 1,
     ):
         if seeds is not None and len(seeds) != num_envs:
             raise ValueError(f"{len(seeds)} seeds for {num_envs} sub-environments")
+        if residual is not None and workers != 1:
+            raise ValueError(
+                f"residual with workers = {workers!r}: the residual's planner reads the env objects, which "
+                "live in worker processes with workers > 1: use workers=1 (threads) for a residual run"
+            )
         self.vec = VECTOR_CLASSES[version](
-            num_envs, config, num_threads, autoreset_mode=AutoresetMode.DISABLED, render_mode=render_mode
+            num_envs,
+            config,
+            num_threads,
+            autoreset_mode=AutoresetMode.DISABLED,
+            render_mode=render_mode,
+            workers=workers,
         )
-        self.envs = self.vec.envs
         self.residual = (
             None
             if residual is None
@@ -105,6 +121,11 @@ class BatchedVecEnv(VecEnv):
         if seeds is not None:
             self._reset([int(s) for s in seeds], [{}] * num_envs)
             self.action_space.seed(int(seeds[0]))
+
+    @property
+    def envs(self) -> list:
+        """The sub-environments themselves (the vector env's `envs`: workers = 1 only)."""
+        return self.vec.envs
 
     # -- SB3 VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -140,7 +161,8 @@ class BatchedVecEnv(VecEnv):
         actions, res = self._actions, self.residual
         if res is not None:
             actions = np.stack([r.action(a) for r, a in zip(res, actions)])
-        steps = self.vec.step_envs(self._all, actions)  # per-env results: no vector infos to stack and split
+        # per-env results: no vector infos to stack and split; the residual's reward reads reward_terms
+        steps = self.vec.step_envs(self._all, actions, info_keys=self.info_keys if res is None else None)
         rewards = np.array([st[1] for st in steps])
         terminated = np.array([st[2] for st in steps])
         truncated = np.array([st[3] for st in steps])
@@ -170,7 +192,7 @@ class BatchedVecEnv(VecEnv):
         return self._obs.copy(), rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        """Stop the physics threads and close the sub-environments."""
+        """Stop the physics threads (or the worker processes) and close the sub-environments."""
         self.vec.close()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
@@ -187,15 +209,23 @@ class BatchedVecEnv(VecEnv):
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The attribute of each chosen sub-environment."""
+        if self.residual is None:
+            return list(self.vec.get_attr(attr_name, indices=list(self._get_indices(indices))))
         return [getattr(self._target(i, attr_name), attr_name) for i in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """Set the attribute on each chosen sub-environment."""
+        if self.residual is None:
+            self.vec.set_attr(attr_name, value, indices=list(self._get_indices(indices)))
+            return
         for i in self._get_indices(indices):
             setattr(self._target(i, attr_name), attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         """Call the method of each chosen sub-environment (e.g. set_mix, a curriculum)."""
+        if self.residual is None:
+            idx = list(self._get_indices(indices))
+            return list(self.vec.call(method_name, *method_args, indices=idx, **method_kwargs))
         return [
             getattr(self._target(i, method_name), method_name)(*method_args, **method_kwargs)
             for i in self._get_indices(indices)

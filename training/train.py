@@ -57,6 +57,7 @@ def make_vec_env(cfg: TrainConfig) -> VecEnv:
             cfg.n_envs,
             cfg.env_config(),
             num_threads=cfg.threads,
+            workers=int(cfg.workers),
             residual=cfg.residual_spec() if cfg.residual else None,
             seeds=[cfg.seed * 1000 + i for i in range(cfg.n_envs)],
             path_shaping=cfg.path_shaping,

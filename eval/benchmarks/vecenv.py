@@ -1,6 +1,7 @@
 """PPO throughput on this machine, in one run beside SB3 PPO on Reacher-v5 as the reference: plain
-PPO (training/configs/ppo_plain.yaml) on the batched env and on DummyVecEnv, the residual ppo_best4
-on both, and the batched vector env alone with 1 and 2 physics threads.
+PPO (training/configs/ppo_plain.yaml) on the batched env (its threads, and 2 worker processes) and on
+DummyVecEnv, the residual ppo_best4 on both, and the batched vector env alone with 1 and 2 physics
+threads and with 2 worker processes (the issue's "2 against 1": workers against 1 thread).
 `python -m eval.benchmarks.vecenv [--steps N]`
 
 Every PPO is built as training builds it (training.train.make_vec_env, VecNormalize, the config's
@@ -52,9 +53,10 @@ def ppo_steps_per_s(cfg: TrainConfig, vec: VecEnv, steps: int) -> float:
         model.env.close()
 
 
-def vector_steps_per_s(n_envs: int, threads: int, actions: np.ndarray) -> float:
-    """DragonFruitPickVectorEnv alone (same-step autoreset), the same seeded actions: env steps/s."""
-    vec = DragonFruitPickVectorEnv(n_envs, num_threads=threads, autoreset_mode=AutoresetMode.SAME_STEP)
+def vector_steps_per_s(n_envs: int, threads: int | None, actions: np.ndarray, workers: int = 1) -> float:
+    """DragonFruitPickVectorEnv alone (same-step autoreset), the same seeded actions: env steps/s
+    (the worker processes, if any, are started before the timing)."""
+    vec = DragonFruitPickVectorEnv(n_envs, num_threads=threads, autoreset_mode=AutoresetMode.SAME_STEP, workers=workers)
     try:
         vec.reset(seed=0)
         for a in actions[:20]:  # warm-up
@@ -84,7 +86,7 @@ def singles_steps_per_s(n_envs: int, actions: np.ndarray) -> float:
 
 def measure(steps: int = 8192, repeats: int = 3) -> dict[str, float]:
     """Every throughput [env steps/s] and the ratios (module docstring); the vector env alone is
-    timed `repeats` times alternating 1 and 2 threads, the median kept."""
+    timed `repeats` times alternating 1 thread, 2 threads and 2 workers, the median kept."""
     torch.set_num_threads(1)
     plain = TrainConfig.from_yaml(CONFIGS / "ppo_plain.yaml")
     best4 = TrainConfig.from_yaml(CONFIGS / "ppo_best4.yaml")
@@ -94,18 +96,20 @@ def measure(steps: int = 8192, repeats: int = 3) -> dict[str, float]:
     reacher.seed(plain.seed)
     out["reacher"] = ppo_steps_per_s(plain, reacher, steps)
     out["plain_batched"] = ppo_steps_per_s(plain, make_vec_env(plain), steps)
+    workers = dataclasses.replace(plain, workers=2, threads=None)
+    out["plain_workers"] = ppo_steps_per_s(workers, make_vec_env(workers), steps)
     dummy = dataclasses.replace(plain, vec_env="dummy")
     out["plain_dummy"] = ppo_steps_per_s(dummy, make_vec_env(dummy), steps)
     for vec_env in ("batched", "dummy"):
         cfg = dataclasses.replace(best4, vec_env=vec_env)
         out[f"best4_{vec_env}"] = ppo_steps_per_s(cfg, make_vec_env(cfg), steps)
     actions = np.random.default_rng(0).uniform(-1, 1, (max(steps // n, 50), n, 6))
-    runs: dict[int, list[float]] = {1: [], 2: []}
+    setups = {"vector_1_thread": (1, 1), "vector_2_threads": (2, 1), "vector_2_workers": (None, 2)}
+    runs: dict[str, list[float]] = {key: [] for key in setups}
     for _ in range(repeats):
-        for threads in (1, 2):
-            runs[threads].append(vector_steps_per_s(n, threads, actions))
-    out["vector_1_thread"] = float(np.median(runs[1]))
-    out["vector_2_threads"] = float(np.median(runs[2]))
+        for key, (threads, w) in setups.items():
+            runs[key].append(vector_steps_per_s(n, threads, actions, workers=w))
+    out.update({key: float(np.median(v)) for key, v in runs.items()})
     out["singles_in_turn"] = singles_steps_per_s(n, actions)
     return out
 
@@ -122,6 +126,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     rows = [
         ("reacher", f"SB3 PPO, Reacher-v5, DummyVecEnv x{plain.n_envs} (ppo_plain's PPO settings)"),
         ("plain_batched", f"ppo_plain, batched x{plain.n_envs}, {plain.threads} threads"),
+        ("plain_workers", f"ppo_plain, batched x{plain.n_envs}, 2 worker processes"),
         ("plain_dummy", f"ppo_plain, DummyVecEnv x{plain.n_envs}"),
         ("best4_batched", f"ppo_best4 (residual), batched x{best4.n_envs}"),
         ("best4_dummy", f"ppo_best4 (residual), DummyVecEnv x{best4.n_envs}"),
@@ -135,6 +140,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"DragonFruitPickVectorEnv x{plain.n_envs} alone, same actions (median of 3): 1 thread {one:.0f} "
           f"steps/s, 2 threads {two:.0f} steps/s, ratio 2/1 x{two / one:.2f}; "
           f"{plain.n_envs} single envs in turn {r['singles_in_turn']:.0f} steps/s")  # fmt: skip
+    w2 = r["vector_2_workers"]
+    print(f"DragonFruitPickVectorEnv x{plain.n_envs} alone, same actions (median of 3): 2 worker processes "
+          f"(1 thread each) {w2:.0f} steps/s, ratio 2 workers / 1 thread x{w2 / one:.2f}")  # fmt: skip
     return r
 
 

@@ -1,6 +1,10 @@
 """The batched DragonFruitPickVectorEnv: Gymnasium 1.x semantics, and each sub-environment gives
 exactly the single environment's episodes for the same seed."""
 
+import gc
+import os
+import signal
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -8,7 +12,7 @@ from gymnasium.vector import AutoresetMode
 
 import envs  # noqa: F401  (registers the ids)
 from envs.picking import DragonFruitPickEnv
-from envs.vector import DragonFruitPickVectorEnv
+from envs.vector import DragonFruitPickVectorEnv, WorkerError
 
 N, STEPS, SEED = 3, 170, 40
 
@@ -39,10 +43,10 @@ def _single(i: int, actions: np.ndarray, same_step: bool):
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-@pytest.mark.parametrize("threads", [1, 2])
-def test_sub_envs_give_the_single_env_episodes(mode, threads):
+@pytest.mark.parametrize("threads, workers", [(1, 1), (2, 1), (None, 2)])  # workers 2: chunks [0, 1], [2]
+def test_sub_envs_give_the_single_env_episodes(mode, threads, workers):
     actions = _actions()
-    vec = DragonFruitPickVectorEnv(N, num_threads=threads, autoreset_mode=mode)
+    vec = DragonFruitPickVectorEnv(N, num_threads=threads, autoreset_mode=mode, workers=workers)
     obs, info = vec.reset(seed=SEED)
     assert obs.shape == (N, 55) and info["_occlusion_bucket"].all()
     got = [[] for _ in range(N)]
@@ -118,6 +122,13 @@ def test_reset_mask_and_disabled_autoreset():
         ({"num_envs": 2, "num_threads": 0}, "num_threads = 0"),
         ({"num_envs": 2, "autoreset_mode": "later"}, "autoreset_mode = 'later'"),
         ({"num_envs": 2, "config": {"max_steps": -1}}, "max_steps"),
+        ({"num_envs": 2, "workers": 0}, r"workers = 0, expected an integer from 1 .* to num_envs = 2"),
+        ({"num_envs": 2, "workers": -1}, "workers = -1, expected an integer"),
+        ({"num_envs": 2, "workers": True}, "workers = True, expected an integer"),
+        ({"num_envs": 2, "workers": 1.5}, "workers = 1.5, expected an integer"),
+        ({"num_envs": 2, "workers": "2"}, "workers = '2', expected an integer"),
+        ({"num_envs": 2, "workers": 3}, "workers = 3, expected an integer from 1 .* to num_envs = 2"),
+        ({"num_envs": 2, "workers": 2, "num_threads": 2}, "num_threads = 2 with workers = 2: each chunk"),
     ],
 )
 def test_bad_arguments_are_named(kwargs, match):
@@ -150,3 +161,105 @@ def test_step_envs_refuses_repeated_or_unknown_indices_and_unreset_envs():
     single.reset(seed=1)
     assert np.array_equal(out[0][0], single.step(np.zeros(6))[0])
     vec.close()
+
+
+def _alive(procs) -> list[int]:
+    return [p.pid for p in procs if p.is_alive()]
+
+
+def test_workers_through_make_vec_step_envs_attributes_and_close():
+    vec = gym.make_vec("DragonFruitPick-v0", num_envs=3, vectorization_mode="vector_entry_point", workers=2)
+    assert isinstance(vec, DragonFruitPickVectorEnv) and vec.workers == 2 and vec.num_threads == 1
+    procs = list(vec._workers.procs)  # chunk [0, 1] in this process, [2] in worker process 1
+    assert len(procs) == 1 and len(_alive(procs)) == 1 and all(p.pid != os.getpid() for p in procs)
+    with pytest.raises(RuntimeError, match=r"workers=2.*1 worker process\(es\) and this one.*workers=1"):
+        vec.envs
+    with pytest.raises(RuntimeError, match=r"sub-environments \[2\] were never reset"):
+        vec.step_envs([2], np.zeros((1, 6)))
+    vec.reset(seed=0, options={"reset_mask": np.array([True, False, True])})
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-1, 1, (2, 6))
+    out = vec.step_envs([2, 0], a, info_keys=("is_success", "reward_terms"))  # across both workers
+    for (obs, r, te, tr, info), i, ai in zip(out, [2, 0], a):
+        single = DragonFruitPickEnv()
+        single.reset(seed=i)
+        o, r1, te1, tr1, info1 = single.step(ai)
+        assert np.array_equal(obs, o) and (r, te, tr) == (r1, te1, tr1) and type(r) is float and type(te) is bool
+        assert info == {"is_success": info1["is_success"], "reward_terms": info1["reward_terms"]}
+    assert vec.get_attr("steps", indices=[0, 2]) == (1, 1) and vec.get_attr("steps", indices=[2]) == (1,)
+    vec.set_mix("heavy")
+    with pytest.raises(ValueError, match="mix"):  # checked here: the workers stay usable
+        vec.set_mix("sideways")
+    vec.set_attr("render_mode", None, indices=[1])
+    with pytest.raises(AttributeError, match="no_such_thing"):  # the caller's error, nothing broken
+        vec.get_attr("no_such_thing")
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before reading steps"):  # sub-env 1 was not reset
+        vec.get_attr("steps")
+    _, info = vec.reset(seed=5)
+    assert list(info["occlusion_bucket"]) == ["heavy"] * 3
+    vec.close()
+    assert _alive(procs) == [] and vec.render() is None
+    with pytest.raises(RuntimeError, match="closed"):
+        vec.reset()
+
+
+def test_workers_refuse_bad_actions_before_any_worker_steps():
+    vec = DragonFruitPickVectorEnv(3, workers=2)
+    vec.reset(seed=0)
+    before = vec.get_attr("q_cmd")
+    bad = np.zeros((3, 6))
+    bad[2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"actions\[2, 3\] \(sub-environment 2, j4\) is nan.*no sub-environment"):
+        vec.step(bad)
+    with pytest.raises(ValueError, match="finite values"):
+        vec.step_envs([0, 2], bad[1:])
+    assert vec.get_attr("steps") == (0, 0, 0)  # no worker stepped
+    assert all(np.array_equal(b, q) for b, q in zip(before, vec.get_attr("q_cmd")))
+    vec.step(np.zeros((3, 6)))
+    assert vec.get_attr("steps") == (1, 1, 1)
+    vec.close()
+
+
+@pytest.mark.parametrize("bad, where", [(2, "worker process 1"), (1, "this process")])  # chunks [0, 1], [2]
+def test_worker_error_names_the_sub_env_and_leaves_the_vec_env_unusable(bad, where):
+    vec = DragonFruitPickVectorEnv(3, workers=2, autoreset_mode="Disabled")
+    procs = list(vec._workers.procs)
+    vec.reset(seed=0)
+    mask = np.arange(3) == bad
+    with pytest.raises(WorkerError, match=rf"sub-environment {bad} raised ValueError: reset option 'detect_all' = "
+                       rf"'yes'.*in {where}.*unusable") as err:  # fmt: skip
+        vec.reset(options={"detect_all": "yes", "reset_mask": mask})
+    assert err.value.index == bad and "Traceback" in err.value.remote_traceback
+    for call in (lambda: vec.step(np.zeros((3, 6))), lambda: vec.get_attr("steps"), lambda: vec.set_mix("heavy")):
+        with pytest.raises(RuntimeError, match=rf"unusable after an error in a worker process: sub-environment {bad}"):
+            call()
+    vec.close()
+    assert _alive(procs) == []
+
+
+def test_a_dead_worker_is_an_error_and_the_constructor_error_comes_back():
+    vec = DragonFruitPickVectorEnv(4, workers=2)
+    procs = list(vec._workers.procs)
+    vec.reset(seed=0)
+    os.kill(procs[0].pid, signal.SIGKILL)  # worker process 1, holding chunk 1
+    procs[0].join(10)
+    with pytest.raises(WorkerError, match=r"worker process 1 \(sub-environments \[2, 3\]\) ended without a reply"):
+        vec.step(np.zeros((4, 6)))
+    vec.close()
+    assert _alive(procs) == []
+    # the env's own construction error, as in-process (v0 refuses living-orchard options); no worker left
+    with pytest.raises(ValueError, match="living-orchard options") as err:
+        DragonFruitPickVectorEnv(2, workers=2, branches="compliant")
+    assert err.value.__cause__ is None  # raised here by chunk 0, before any worker started
+    import multiprocessing
+
+    assert [p for p in multiprocessing.active_children() if p.name.startswith("dragonpick-worker")] == []
+
+
+def test_garbage_collection_stops_the_workers():
+    vec = DragonFruitPickVectorEnv(2, workers=2)
+    procs = list(vec._workers.procs)
+    assert len(_alive(procs)) == 1
+    del vec
+    gc.collect()
+    assert _alive(procs) == []

@@ -15,7 +15,7 @@ from policies.learned import load_policy
 from policies.residual import ResidualSpec
 from training.config import TrainConfig
 from training.sb3_vec import BatchedVecEnv
-from training.train import main, train
+from training.train import main, make_vec_env, train
 from training.wrappers import make_env
 
 CONFIGS = Path(__file__).resolve().parents[2] / "training" / "configs"
@@ -116,6 +116,65 @@ def test_residual_composes_like_dummy_vec_env_of_residual_wrappers():
     ends = np.sum([x for x in got if x.dtype == bool], axis=0)  # episodes ended per sub-env
     assert ends.min() >= 2 and plans == list(1 + ends)  # planning once per episode: the reset and one per end
     vec.close()
+
+
+def _same_info(a: dict, b: dict) -> bool:
+    """Equal infos but VecMonitor's episode wall time."""
+    a, b = dict(a), dict(b)
+    for info in (a, b):
+        if "episode" in info:
+            info["episode"] = {k: v for k, v in info["episode"].items() if k != "t"}
+    return a.keys() == b.keys() and all(
+        np.array_equal(a[k], b[k]) if isinstance(a[k], np.ndarray) else a[k] == b[k] for k in a
+    )
+
+
+def test_workers_give_the_same_steps_as_in_process():
+    # both through training's make_vec_env (VecMonitor over BatchedVecEnv): the config's workers reach it
+    vecs = [
+        make_vec_env(TrainConfig(n_envs=3, residual=False, threads=1, workers=w, seed=2, env=QUICK)) for w in (1, 2)
+    ]
+    assert vecs[1].venv.vec.workers == 2 and vecs[0].venv.vec.workers == 1
+    assert vecs[1].get_attr("render_mode") == [None] * 3
+    runs = []
+    for vec in vecs:
+        vec.seed(5)
+        out = [(vec.reset(), [dict(info) for info in vec.reset_infos])]
+        rng = np.random.default_rng(1)
+        for t in range(300):
+            if t == 100:
+                vec.env_method("set_mix", "clear")  # the curriculum's call
+            out.append(vec.step(rng.uniform(-1, 1, (3, 6)).astype(np.float32)))
+        runs.append(out)
+        vec.close()
+    (obs1, rinfos1), (obs2, rinfos2) = runs[0][0], runs[1][0]
+    assert np.array_equal(obs1, obs2) and all(_same_info(a, b) for a, b in zip(rinfos1, rinfos2))
+    ends = 0
+    for (o1, r1, d1, i1), (o2, r2, d2, i2) in zip(runs[0][1:], runs[1][1:]):
+        assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and r2.dtype == np.float32
+        assert np.array_equal(d1, d2) and all(_same_info(a, b) for a, b in zip(i1, i2))
+        ends += d1.sum()
+    assert ends >= 10 and {"is_success", "collision", "episode"} <= set().union(*(i.keys() for i in i2))
+
+
+def test_residual_and_bad_workers_are_refused():
+    spec = ResidualSpec.with_corners("checked", 0.3, 0.006, True, 0.03, 1)
+    with pytest.raises(ValueError, match=r"residual with workers = 2: the residual's planner reads the env objects"):
+        BatchedVecEnv(2, QUICK, residual=spec, workers=2)
+    vec = BatchedVecEnv(2, QUICK, workers=2)
+    with pytest.raises(RuntimeError, match="workers=2"):  # no env objects here for code that needs them
+        vec.envs
+    vec.close()
+    for kw, match in [
+        ({"residual": True, "workers": 2}, "'workers' = 2: the residual's planner"),
+        ({"vec_env": "dummy", "workers": 2}, "'workers' = 2: worker processes are the batched env's"),
+        ({"n_envs": 2, "workers": 3}, "'workers' = 3: expected at most n_envs = 2"),
+        ({"threads": 2, "workers": 2}, "'workers' = 2: each worker steps its chunk on 1 thread"),
+        ({"workers": 0}, r"'workers' = 0, expected an integer in \[1, 64\]"),
+        ({"workers": True}, "'workers' = True"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            TrainConfig(**{"residual": False, **kw}).validate()
 
 
 SHORT = {
