@@ -12,6 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from policies.proposals import uniform_proposals
+from policies.seen_scene import MARGIN
 from policies.via_decision import decode, encode
 from training.proposal_env import BlockedScene, SceneSource
 
@@ -21,7 +22,10 @@ class LabelSettings:
     """uniform: random candidates per scene; refine: local steps around the best, of std sigma;
     labels: the clear candidates kept per scene, fastest first, each at least `spread` (largest via
     coordinate, output units) from those kept before it, so that the K outputs learn distinct ways
-    round; pool: the fastest clear uniform candidates the labels are picked from."""
+    round; pool: the fastest clear uniform candidates the labels are picked from; margin: the clearance
+    [m] a label keeps from everything seen (None: the decision's), wider than the decision's so that a
+    network's imitation error stays inside it; a scene where no candidate keeps it gets labels at the
+    decision's margin."""
 
     mix: str | dict = "obstructed"
     uniform: int = 128
@@ -30,6 +34,7 @@ class LabelSettings:
     labels: int = 4
     spread: float = 0.1
     pool: int = 16
+    margin: float | None = None
 
     def validate(self) -> None:
         """ValueError naming the first bad setting."""
@@ -43,6 +48,12 @@ class LabelSettings:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 <= v <= 2:
                 raise ValueError(f"proposal config field 'labels.{name}' = {v!r}, expected a number in [0, 2]")
+        m = self.margin
+        if m is not None and (not isinstance(m, (int, float)) or isinstance(m, bool) or not MARGIN <= m <= 0.1):
+            raise ValueError(
+                f"proposal config field 'labels.margin' = {m!r}, expected null or a clearance in [{MARGIN}, 0.1] m "
+                "(at least the decision's margin)"
+            )
 
 
 def diverse(codes: np.ndarray, steps: np.ndarray, n: int, spread: float) -> np.ndarray:
@@ -63,22 +74,25 @@ def label_scene(
     """(labels (n, 7), predicted steps (n,)), fastest first, n <= s.labels (0: nothing clear found);
     the scene must be the one the source loaded last."""
     c, start, goal = src.checker, scene.start, scene.goal
-    codes, steps = [], []
     vias, sw = uniform_proposals(None, start, goal, s.uniform, rng)
-    best, _ = c.ranked(start, goal, vias, sw, scene.zones, max(s.pool, s.labels))
-    codes += [encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0] for i, _ in best]
-    steps += [n for _, n in best]
-    if best and s.refine:
-        a = np.clip(codes[0] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
-        vias, sw = decode(a, start, goal)
-        best, _ = c.ranked(start, goal, vias, sw, scene.zones, s.labels)
+    preds = c.predict(start, goal, vias, sw)
+    zones = [scene.zones] if s.margin is None else [c.zones(start, goal, s.margin), scene.zones]
+    for z in zones:  # the labels' margin, else the decision's
+        codes, steps = [], []
+        best, _ = c.ranked(start, goal, vias, sw, z, max(s.pool, s.labels), preds)
         codes += [encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0] for i, _ in best]
         steps += [n for _, n in best]
-    if not codes:
-        return np.zeros((0, 7)), np.zeros(0, int)
-    codes_a, steps_a = np.array(codes), np.array(steps, int)
-    keep = diverse(codes_a, steps_a, s.labels, s.spread)
-    return codes_a[keep], steps_a[keep]
+        if best and s.refine:
+            a = np.clip(codes[0] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
+            rv, rs = decode(a, start, goal)
+            best, _ = c.ranked(start, goal, rv, rs, z, s.labels)
+            codes += [encode(rv[i : i + 1], rs[i : i + 1], start, goal)[0] for i, _ in best]
+            steps += [n for _, n in best]
+        if codes:
+            codes_a, steps_a = np.array(codes), np.array(steps, int)
+            keep = diverse(codes_a, steps_a, s.labels, s.spread)
+            return codes_a[keep], steps_a[keep]
+    return np.zeros((0, 7)), np.zeros(0, int)
 
 
 def _collect(args: tuple[list[int], LabelSettings, dict | None]) -> list[tuple]:

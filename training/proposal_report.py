@@ -15,6 +15,7 @@ from pathlib import Path
 import yaml
 
 from envs.scene.occlusion import BUCKETS
+from training.proposal_train import kept_epoch
 from training.report import _eval_rows, curve_table, plot_curve, plt, read_curve
 
 #: The Makefile's (training, reports) targets of the shipped proposal runs, by run name.
@@ -32,7 +33,7 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
     """The proposal policy's model card in Markdown."""
     name, k = summary["name"], summary["k"]
     lab, ppo = config["labels"], config["ppo"]
-    pre = summary["pretrain"][-1] if summary["pretrain"] else {}
+    pre = kept_epoch(summary["pretrain"], bool(config.get("pretrain_best"))) or {}
     roll = summary["ppo"]
     src = f"training/configs/{name}.yaml"
     run = f"runs/{name}"
@@ -75,8 +76,14 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
         f"{lab['uniform']} uniform candidates and {lab['refine']} local steps, up to {lab['labels']} distinct "
         f"labels per scene |",
         f"| regression | {config['pretrain_epochs']} epochs, set loss (each label to its nearest output + "
-        f"{config['precision_weight']} x each output to its nearest label), final held-out loss "
-        f"{pre.get('val_loss', float('nan')):.3f} |",
+        f"{config['precision_weight']} x each output to its nearest label)"
+        + (f", AdamW weight decay {config['pretrain_weight_decay']}" if config.get("pretrain_weight_decay") else "")
+        + (
+            f", held-out loss {pre.get('val_loss', float('nan')):.3f} at the kept epoch {pre.get('epoch')} (its least)"
+            if config.get("pretrain_best")
+            else f", final held-out loss {pre.get('val_loss', float('nan')):.3f}"
+        )
+        + " |",
         f"| PPO | {summary['ppo_decisions']:,} one-step decisions, n_steps {ppo['n_steps']} x {config['workers']}, "
         f"batch {ppo['batch_size']}, epochs {ppo['n_epochs']}, lr {ppo['learning_rate']}, log_std_init "
         f"{ppo['log_std_init']}; reward 0 without a clear candidate, else 1 + {config['time_weight']} x "

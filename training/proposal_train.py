@@ -64,6 +64,9 @@ class ProposalConfig:
     pretrain_epochs: int = 40
     pretrain_lr: float = 1e-3
     pretrain_batch: int = 256
+    #: keep the epoch of least held-out loss rather than the last (the regression overfits its labels)
+    pretrain_best: bool = False
+    pretrain_weight_decay: float = 0.0  # AdamW's decoupled weight decay; 0: Adam, as before
     precision_weight: float = 0.1  # pulls every output toward its nearest label (set loss, see _set_loss)
     ppo_steps: int = 60000  # one-step decisions
     time_weight: float = 1.0
@@ -90,13 +93,14 @@ class ProposalConfig:
                 or v < (0 if name in ("ppo_steps", "pretrain_epochs") else 1)
             ):
                 raise ValueError(f"proposal config field {name!r} = {v!r}, expected a positive integer")
-        for name in ("pretrain_lr", "precision_weight", "time_weight"):
+        for name in ("pretrain_lr", "pretrain_weight_decay", "precision_weight", "time_weight"):
             v = getattr(cfg, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v < 1e3:
                 raise ValueError(f"proposal config field {name!r} = {v!r}, expected a number >= 0")
         cfg.labels.validate()
-        if not isinstance(cfg.push, bool):
-            raise ValueError(f"proposal config field 'push' = {cfg.push!r}, expected true or false")
+        for name in ("push", "pretrain_best"):
+            if not isinstance(getattr(cfg, name), bool):
+                raise ValueError(f"proposal config field {name!r} = {getattr(cfg, name)!r}, expected true or false")
         if cfg.world is not None:
             if not isinstance(cfg.world, str):
                 raise ValueError(
@@ -133,7 +137,8 @@ def _actor(model: PPO, x: torch.Tensor) -> torch.Tensor:
 
 
 def pretrain(model: PPO, vecnorm: VecNormalize, data: dict, cfg: ProposalConfig, log: list) -> None:
-    """Regress the actor onto the demonstrations with the set loss (a loop of our own; 10 % held out)."""
+    """Regress the actor onto the demonstrations with the set loss (a loop of our own; 10 % held out).
+    With cfg.pretrain_best the actor ends with the weights of its least held-out loss."""
     torch.manual_seed(cfg.seed)
     obs = torch.as_tensor(vecnorm.normalize_obs(data["obs"]), dtype=torch.float32)
     labels, mask = torch.as_tensor(data["labels"]), torch.as_tensor(data["mask"])
@@ -142,8 +147,12 @@ def pretrain(model: PPO, vecnorm: VecNormalize, data: dict, cfg: ProposalConfig,
     n_val = max(1, n // 10)
     val, tr = perm[:n_val], perm[n_val:]
     params = list(model.policy.mlp_extractor.policy_net.parameters()) + list(model.policy.action_net.parameters())
-    opt = torch.optim.Adam(params, lr=cfg.pretrain_lr)
+    if cfg.pretrain_weight_decay:
+        opt = torch.optim.AdamW(params, lr=cfg.pretrain_lr, weight_decay=cfg.pretrain_weight_decay)
+    else:
+        opt = torch.optim.Adam(params, lr=cfg.pretrain_lr)
     k = cfg.k
+    best, best_params = float("inf"), None
     for epoch in range(cfg.pretrain_epochs):
         order = tr[torch.randperm(len(tr))]
         total = 0.0
@@ -157,6 +166,19 @@ def pretrain(model: PPO, vecnorm: VecNormalize, data: dict, cfg: ProposalConfig,
         with torch.no_grad():
             v = float(_set_loss(_actor(model, obs[val]).view(-1, k, 7), labels[val], mask[val], cfg.precision_weight))
         log.append({"epoch": epoch + 1, "train_loss": total / len(tr), "val_loss": v})
+        if cfg.pretrain_best and v < best:
+            best, best_params = v, [q.detach().clone() for q in params]
+    if best_params is not None:
+        with torch.no_grad():
+            for q, b in zip(params, best_params):
+                q.copy_(b)
+
+
+def kept_epoch(log: list[dict], best: bool) -> dict | None:
+    """The regression's epoch whose weights the actor keeps: the least held-out loss, or the last."""
+    if not log:
+        return None
+    return min(log, key=lambda r: r["val_loss"]) if best else log[-1]
 
 
 class _TorchNet:
@@ -299,9 +321,10 @@ def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
     pre_log: list = []
     pretrain(model, vecnorm, data, cfg, pre_log)
     t_pre = time.perf_counter() - t0 - t_labels
+    kept = kept_epoch(pre_log, cfg.pretrain_best)
     print(
-        f"pretrain: val loss {pre_log[-1]['val_loss']:.4f} after {cfg.pretrain_epochs} epochs, {t_pre:.0f} s"
-        if pre_log
+        f"pretrain: val loss {kept['val_loss']:.4f} at epoch {kept['epoch']} of {cfg.pretrain_epochs}, {t_pre:.0f} s"
+        if kept
         else "pretrain: none"
     )
 

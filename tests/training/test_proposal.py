@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from policies.registry import make_policy
+from policies.via_decision import decode
 from training.proposal_env import T_REF, ProposalEnv, SceneSource
 from training.proposal_labels import LabelSettings, collect, label_scene
-from training.proposal_train import ProposalConfig, train
+from training.proposal_train import ProposalConfig, kept_epoch, train
 
 
 def test_labels_are_clear_decisions_fastest_first():
@@ -32,6 +33,57 @@ def test_labels_are_clear_decisions_fastest_first():
     d = collect(list(range(10_000_000, 10_000_012)), s, workers=1, progress=False)
     assert d["obs"].shape[0] == d["labels"].shape[0] == found and d["obs"].shape[1] == 171
     assert int(d["tried"]) == 12 and d["mask"][:, 0].all()
+
+
+def test_labels_keep_their_wider_margin_where_one_does():
+    """labels.margin: each label keeps it from everything seen; where no candidate does, the labels are
+    the decision's (its 12 mm); the default draws exactly the labels it drew before the setting."""
+    src = SceneSource()
+    base = LabelSettings(uniform=64, refine=16, labels=4, pool=12)
+    wide = LabelSettings(uniform=64, refine=16, labels=4, pool=12, margin=0.03)
+    kept = fell_back = 0
+    for seed in range(10_000_000, 10_000_016):
+        scene = src.blocked(seed)
+        if scene is None:
+            continue
+        plain, _ = label_scene(src, scene, base, np.random.default_rng(seed))
+        labels, _ = label_scene(src, scene, wide, np.random.default_rng(seed))
+        c = src.checker
+        z = c.zones(scene.start, scene.goal, 0.03)
+        vias, sw = decode(labels, scene.start, scene.goal) if len(labels) else (labels, labels)
+        keeps = [c.clear(c.motion.predict(scene.start, v, scene.goal, int(k))[0], z) for v, k in zip(vias, sw)]
+        if keeps and all(keeps):
+            kept += 1
+        elif len(labels):  # none kept 30 mm: the decision's labels, the same as without the setting
+            assert np.array_equal(labels, plain)
+            fell_back += 1
+    assert kept >= 2 and fell_back >= 1
+
+
+def test_kept_epoch_is_the_least_held_out_loss(tmp_path):
+    log = [{"epoch": 1, "val_loss": 0.5}, {"epoch": 2, "val_loss": 0.3}, {"epoch": 3, "val_loss": 0.4}]
+    assert kept_epoch(log, True)["epoch"] == 2 and kept_epoch(log, False)["epoch"] == 3 and kept_epoch([], True) is None
+    s = _train(
+        tmp_path,
+        "name: smoke_best\nk: 4\nworkers: 1\nlabel_seeds: 40\npretrain_epochs: 12\npretrain_best: true\n"
+        "pretrain_lr: 0.01\nppo_steps: 0\ncurve_episodes: 1\nlabels: {uniform: 48, refine: 8}\n",
+    )
+    best = kept_epoch(s["pretrain"], True)
+    assert best["epoch"] < 12 and best["val_loss"] < s["pretrain"][-1]["val_loss"]  # it overfits, and is kept early
+    # the exported regression is the kept epoch's: its held-out loss, recomputed from the file's numpy
+    # network on the same split (pretrain: torch.manual_seed(seed), then randperm), is the best one
+    import torch
+
+    from training.proposal_train import _set_loss
+
+    pol = make_policy(str(tmp_path / "run" / "policy_pretrain.npz"))
+    data = np.load(tmp_path / "run" / "labels.npz")
+    n = len(data["obs"])
+    torch.manual_seed(0)
+    val = torch.randperm(n)[: max(1, n // 10)].numpy()
+    pred = torch.as_tensor(np.array([pol.mlp(o) for o in data["obs"][val]]), dtype=torch.float32).view(-1, 4, 7)
+    loss = float(_set_loss(pred, torch.as_tensor(data["labels"][val]), torch.as_tensor(data["mask"][val]), 0.1))
+    assert loss == pytest.approx(best["val_loss"], rel=1e-4)
 
 
 def test_proposal_env_rewards_and_bad_action():
@@ -58,6 +110,9 @@ def test_proposal_env_rewards_and_bad_action():
         ("k: 0\n", "'k' = 0"),
         ("world: nowhere\n", "'world' = 'nowhere': unknown world 'nowhere'"),
         ("push: 'yes'\n", "'push' = 'yes', expected true or false"),
+        ("pretrain_best: 1\n", "'pretrain_best' = 1, expected true or false"),
+        ("pretrain_weight_decay: -0.1\n", "'pretrain_weight_decay' = -0.1, expected a number >= 0"),
+        ("labels: {margin: 0.005}\n", r"'labels.margin' = 0.005, expected null or a clearance in \[0.012, 0.1\]"),
     ],
 )
 def test_config_names_bad_fields(tmp_path, text, needle):
