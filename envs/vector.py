@@ -24,6 +24,7 @@ module).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing
 import os
@@ -34,7 +35,7 @@ import time
 import traceback
 import weakref
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -171,7 +172,68 @@ def _stack_infos(infos: list[dict[str, Any] | None]) -> dict[str, Any]:
     return out
 
 
+def _assemble(envs: list, resetting: Sequence[bool], results: list, same_step: bool, mark=None) -> list[tuple]:
+    """Each sub-environment's (obs, reward, terminated, truncated, info, final) after a vector step: a
+    resetting one is reset (reward 0), a stepped one has its step's results (None for a resetting one),
+    and under SAME_STEP one that ended is reset at once, its last obs and info in final. `mark(k)` is
+    called before sub-environment k's reset (a chunk names the one that raises)."""
+    out = []
+    for k, (env, rs, res) in enumerate(zip(envs, resetting, results)):
+        if mark is not None:
+            mark(k)
+        if rs:
+            obs, info = env.reset()
+            out.append((obs, 0.0, False, False, info, None))
+            continue
+        obs, r, te, tr, info = res
+        final = None
+        if same_step and (te or tr):
+            final = {"final_obs": obs, "final_info": info}
+            obs, info = env.reset()
+        out.append((obs, r, te, tr, info, final))
+    return out
+
+
+def _merge_stacked(parts: list[tuple[int, dict[str, Any] | None]]) -> dict[str, Any]:
+    """What _stack_infos gives for the sub-environments of consecutive chunks, from each chunk's own:
+    (its size, its _stack_infos, or None where none of its sub-environments has the info)."""
+    # _stack_infos writes each key, then its mask: the keys are every other one, in first-seen order
+    keys = dict.fromkeys(k for _, d in parts if d for k in list(d)[::2])
+    out: dict[str, Any] = {}
+    for key in keys:
+        have = [(m, d if d is not None and key in d else None) for m, d in parts]
+        like = next(d[key] for _, d in have if d is not None)
+        if isinstance(like, dict):
+            out[key] = _merge_stacked([(m, None if d is None else d[key]) for m, d in have])
+        else:
+            out[key] = np.concatenate([_blank(like, m) if d is None else d[key] for m, d in have])
+        out[f"_{key}"] = np.concatenate([np.zeros(m, bool) if d is None else d[f"_{key}"] for m, d in have])
+    return out
+
+
+def _blank(like: np.ndarray, m: int) -> np.ndarray:
+    """What _stack_infos puts for m sub-environments without a key whose stacked values are like `like`."""
+    return np.full(m, None, object) if like.dtype == object else np.zeros((m, *like.shape[1:]), like.dtype)
+
+
 # -- worker processes (workers > 1) -------------------------------------------------------------------
+@contextlib.contextmanager
+def single_threaded_children() -> Iterator[None]:
+    """Spawned workers start with one BLAS / OpenMP thread each (they are already one per core)."""
+    keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class _Chunk:
     """A worker process's sub-environments, global indices `first`, first + 1, ...; `at` is the one
     being worked on (an error names it). Each method is one message's work (_serve)."""
@@ -180,6 +242,7 @@ class _Chunk:
         self, env_class: type[DragonFruitPickEnv], config: PickConfig, render_mode: str | None, first: int, count: int
     ):
         self.first, self.at = first, first
+        self.untouched = False  # the op running has changed nothing yet (call's lookups)
         self.envs: list[DragonFruitPickEnv] = []
         for k in range(count):
             self.at = first + k
@@ -196,37 +259,52 @@ class _Chunk:
             out.append(self.envs[k].reset(seed=seed, options=options))
         return out
 
-    def step(
-        self, resets: list[int], steps: list[int], actions: np.ndarray, reset_done: bool, keys: tuple[str, ...] | None
-    ) -> tuple:
-        """Reset (seedless) `resets`, step `steps` (one action row each), then reset those of them
-        that ended if `reset_done`: (the resets' (obs, info), obs [float32 rows], rewards,
-        terminated, truncated, infos (cut to `keys` unless None), {row: (obs, info) after its reset})."""
-        reset_out = []
-        for k in resets:
+    def step_all(self, resetting: list[bool], actions: np.ndarray, same_step: bool) -> tuple:
+        """One vector step of the whole chunk (DragonFruitPickVectorEnv.step's rule, _assemble): obs
+        [float32 rows], rewards, terminated, truncated, the infos stacked (_stack_infos: less to
+        pickle, and this process stacks them, not the parent) and the finals stacked, or None."""
+        results = []
+        for k, (env, rs, a) in enumerate(zip(self.envs, resetting, actions)):
             self.at = self.first + k
-            reset_out.append(self.envs[k].reset())
+            results.append(None if rs else env.step(a))
+        rows = _assemble(self.envs, resetting, results, same_step, lambda k: setattr(self, "at", self.first + k))
+        obs = np.array([r[0] for r in rows], np.float32)
+        rewards = np.array([float(r[1]) for r in rows])
+        terminated, truncated = np.array([bool(r[2]) for r in rows]), np.array([bool(r[3]) for r in rows])
+        finals = [r[5] for r in rows]
+        stacked_finals = _stack_infos(finals) if any(f is not None for f in finals) else None
+        return obs, rewards, terminated, truncated, _stack_infos([r[4] for r in rows]), stacked_finals
+
+    def step(self, steps: list[int], actions: np.ndarray, keys: tuple[str, ...] | None) -> tuple:
+        """Step `steps` (local indices, one action row each), no reset: obs [float32 rows], rewards,
+        terminated, truncated, infos (cut to `keys` unless None)."""
         m = len(steps)
         obs = np.empty((m, *self.envs[0].observation_space.shape), np.float32)
         rewards, terminated, truncated = np.empty(m), np.empty(m, bool), np.empty(m, bool)
-        infos, after = [], {}
+        infos = []
         for j, (k, a) in enumerate(zip(steps, actions)):
             self.at = self.first + k
-            env = self.envs[k]
-            obs[j], rewards[j], terminated[j], truncated[j], info = env.step(a)
+            obs[j], rewards[j], terminated[j], truncated[j], info = self.envs[k].step(a)
             infos.append(info if keys is None else {key: info[key] for key in keys if key in info})
-            if reset_done and (terminated[j] or truncated[j]):
-                after[j] = env.reset()
-        return reset_out, obs, rewards, terminated, truncated, infos, after
+        return obs, rewards, terminated, truncated, infos
 
     def call(self, locals_: list[int], name: str, args: tuple, kwargs: dict) -> list[Any]:
-        out = []
+        """Method `name` of the local sub-environments `locals_`, their results; all looked up first, so
+        that a missing one changes nothing (`untouched`: the caller's error, not the chunk's)."""
+        methods = []
+        self.untouched = True
         for k in locals_:
             self.at = self.first + k
-            out.append(getattr(self.envs[k], name)(*args, **kwargs))
+            methods.append(getattr(self.envs[k], name))
+        self.untouched = False
+        out = []
+        for k, method in zip(locals_, methods):
+            self.at = self.first + k
+            out.append(method(*args, **kwargs))
         return out
 
     def get_attr(self, locals_: list[int], name: str) -> list[Any]:
+        """Attribute `name` of the local sub-environments `locals_`."""
         out = []
         for k in locals_:
             self.at = self.first + k
@@ -234,14 +312,17 @@ class _Chunk:
         return out
 
     def set_attr(self, locals_: list[int], name: str, value: Any) -> None:
+        """Set attribute `name` of the local sub-environments `locals_` to `value`."""
         for k in locals_:
             self.at = self.first + k
             setattr(self.envs[k], name, value)
 
     def render(self) -> list[Any]:
+        """Every local sub-environment's frame."""
         return self.call(list(range(len(self.envs))), "render", (), {})
 
     def close(self) -> None:
+        """Close the local sub-environments."""
         for k, env in enumerate(self.envs):
             self.at = self.first + k
             env.close()
@@ -254,6 +335,25 @@ def _error_reply(at: int, e: BaseException) -> tuple:
     except Exception:  # noqa: BLE001 -- an exception that does not travel: its text does
         exc = None
     return "error", at, f"{type(e).__name__}: {e}", traceback.format_exc(), exc
+
+
+def _classified(chunk: _Chunk, op: str, reply: tuple) -> tuple:
+    """An error reply as "raise" (the caller's error, the chunk usable) where the op changed nothing:
+    an attribute read, or a call whose method lookup failed; else as it is (the chunk unusable)."""
+    return ("raise", *reply[1:]) if op == "get_attr" or (op == "call" and chunk.untouched) else reply
+
+
+def _answer(chunk: _Chunk, op: str, args: tuple, interrupts: bool = True) -> tuple:
+    """The reply to message (op, args): ("ok", result), or an error reply (_error_reply, _classified);
+    `interrupts`: a KeyboardInterrupt or SystemExit is answered too (in a worker), else raised."""
+    try:
+        return "ok", getattr(chunk, op)(*args)
+    except Exception as e:  # noqa: BLE001 -- sent to the parent
+        return _classified(chunk, op, _error_reply(chunk.at, e))
+    except BaseException as e:
+        if not interrupts:
+            raise
+        return _error_reply(chunk.at, e)
 
 
 def _serve(
@@ -273,18 +373,14 @@ def _serve(
             op, args = conn.recv()
         except (EOFError, OSError):  # the parent is gone
             return
-        try:
-            reply: tuple = ("ok", getattr(chunk, op)(*args))
-        except Exception as e:  # noqa: BLE001 -- sent to the parent
-            reply = _error_reply(chunk.at, e)
-            if op == "get_attr":  # an attribute read changed nothing: the caller's error, as in-process
-                reply = ("raise", *reply[1:])
-        except BaseException as e:  # noqa: BLE001 -- sent to the parent
-            reply = _error_reply(chunk.at, e)
+        reply = _answer(chunk, op, args)
         try:
             conn.send(reply)
-        except BaseException as e:  # noqa: BLE001 -- a result that does not pickle
-            conn.send(_error_reply(chunk.at, e))
+        except Exception as e:  # noqa: BLE001 -- a result that does not pickle
+            try:
+                conn.send(_classified(chunk, op, _error_reply(chunk.at, e)))
+            except OSError:  # the parent is gone
+                return
         if op == "close":
             return
 
@@ -350,7 +446,8 @@ class _Workers:
                     name=f"dragonpick-worker-{k}",
                     daemon=True,
                 )
-                p.start()
+                with single_threaded_children():
+                    p.start()
                 theirs.close()
                 self.procs.append(p)
                 self.conns.append(mine)
@@ -359,9 +456,12 @@ class _Workers:
             self.close()
             raise
 
-    def worker_of(self, i: int) -> int:
-        """The chunk holding sub-environment i."""
-        return next(k for k, c in enumerate(self.chunks) if i in c)
+    def split(self, idx: list[int]) -> list[list[int]]:
+        """The positions in `idx` of each chunk's sub-environments, chunk by chunk."""
+        rows: list[list[int]] = [[] for _ in self.chunks]
+        for pos, i in enumerate(idx):
+            rows[next(k for k, c in enumerate(self.chunks) if i in c)].append(pos)
+        return rows
 
     def exchange(self, messages: dict[int, tuple | None], building: bool = False) -> dict[int, Any]:
         """Send each worker k its message (None: only receive), do chunk 0's here, then wait for every
@@ -406,12 +506,14 @@ class _Workers:
             else:
                 message = f"sub-environment {at} raised {text} ({'building it ' if building else ''}in {where})"
             self.broken = (
-                f"DragonFruitPickVectorEnv is unusable after an error in a worker process: {message}; close() it"
+                f"DragonFruitPickVectorEnv is unusable after an error in one of its chunks: {message}; close() it"
             )
             err = WorkerError(f"{message}; the vector env is unusable now: close() it", at, tb)
             if building and isinstance(exc, Exception):  # the constructor's own error, as in-process
                 raise exc from err
-            raise err
+            if len(errors) > 1:
+                err.add_note(f"{len(errors) - 1} more chunk(s) raised too")
+            raise err from exc
         if raised is not None:
             _, at, text, tb, exc = raised
             if isinstance(exc, Exception):
@@ -420,13 +522,8 @@ class _Workers:
         return out
 
     def _here(self, op: str, args: tuple) -> tuple:
-        """Chunk 0's work, answered as a worker answers (_serve)."""
-        chunk = self._local[0]
-        try:
-            return "ok", getattr(chunk, op)(*args)
-        except Exception as e:  # noqa: BLE001 -- reported as a worker's error is
-            reply = _error_reply(chunk.at, e)
-            return ("raise", *reply[1:]) if op == "get_attr" else reply
+        """Chunk 0's work, answered as a worker answers (_serve); Ctrl-C raises here."""
+        return _answer(self._local[0], op, args, interrupts=False)
 
     def _receive(self, k: int) -> tuple:
         """Worker k's reply, or a "died" error if its process ended without one."""
@@ -603,58 +700,47 @@ class DragonFruitPickVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
             i = int(np.flatnonzero(self._autoreset)[0])
             raise RuntimeError(f"sub-environment {i} ended: reset it (options={{'reset_mask': ...}}) before step()")
-        infos: list[dict[str, Any]] = [{}] * n
-        finals: list[dict[str, Any] | None] = [None] * n
+        same = self.autoreset_mode == AutoresetMode.SAME_STEP
         if self._workers is None:
-            self._step_here(actions, resetting, infos, finals)
+            infos, finals = self._step_here(actions, resetting, same)
         else:
-            self._step_workers(actions, resetting, infos, finals)
+            infos, finals = self._step_workers(actions, resetting, same)
         self._autoreset = self._terminated | self._truncated
-        out = _stack_infos(infos)
-        if any(f is not None for f in finals):
-            out.update(_stack_infos(finals))
-        return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), out
+        if finals is not None:
+            infos.update(finals)
+        return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), infos
 
-    def _step_here(self, actions: np.ndarray, resetting: np.ndarray, infos: list, finals: list) -> None:
-        """step() in this process: the sub-environments' results and resets into the arrays, infos, finals."""
+    def _step_here(self, actions: np.ndarray, resetting: np.ndarray, same: bool) -> tuple[dict, dict | None]:
+        """step() in this process: the results into the arrays; (the infos, the finals or None) stacked."""
         stepping = [int(i) for i in np.flatnonzero(~resetting)]
         results = dict(zip(stepping, self._step_some(stepping, actions[stepping])))
-        for i, env in enumerate(self.envs):
-            if resetting[i]:
-                self._obs[i], infos[i] = env.reset()
-                self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
-                continue
-            obs, r, te, tr, info = results[i]
-            self._rewards[i], self._terminated[i], self._truncated[i] = r, te, tr
-            if self.autoreset_mode == AutoresetMode.SAME_STEP and (te or tr):
-                finals[i] = {"final_obs": obs, "final_info": info}
-                obs, info = env.reset()
-            self._obs[i], infos[i] = obs, info
+        rows = _assemble(self.envs, resetting, [results.get(i) for i in range(self.num_envs)], same)
+        for i, (obs, r, te, tr, _, _) in enumerate(rows):
+            self._obs[i], self._rewards[i], self._terminated[i], self._truncated[i] = obs, r, te, tr
+        finals = [row[5] for row in rows]
+        stacked = _stack_infos(finals) if any(f is not None for f in finals) else None
+        return _stack_infos([row[4] for row in rows]), stacked
 
-    def _step_workers(self, actions: np.ndarray, resetting: np.ndarray, infos: list, finals: list) -> None:
-        """step() in the worker processes, one message each: a worker resets its `resetting`
-        sub-environments, steps the others, and (SAME_STEP) resets those that ended."""
+    def _step_workers(self, actions: np.ndarray, resetting: np.ndarray, same: bool) -> tuple[dict, dict | None]:
+        """step() on the chunks, one message each (_Chunk.step_all: each resets, steps and stacks its
+        own); their stacked infos and finals merged."""
         chunks = self._workers.chunks
-        same = self.autoreset_mode == AutoresetMode.SAME_STEP
-        plans = [([i for i in c if resetting[i]], [i for i in c if not resetting[i]]) for c in chunks]
         replies = self._workers.exchange(
             {
-                k: ("step", ([i - c.start for i in rs], [i - c.start for i in st], actions[st], same, None))
-                for k, (c, (rs, st)) in enumerate(zip(chunks, plans))
+                k: ("step_all", (list(resetting[c.start : c.stop]), actions[c.start : c.stop], same))
+                for k, c in enumerate(chunks)
             }
         )
-        for k, (rs, st) in enumerate(plans):
-            reset_out, obs, rewards, terminated, truncated, step_infos, after = replies[k]
-            for i, (o, info) in zip(rs, reset_out):
-                self._obs[i], infos[i] = o, info
-                self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
-            for m, i in enumerate(st):
-                self._rewards[i], self._terminated[i], self._truncated[i] = rewards[m], terminated[m], truncated[m]
-                o, info = obs[m], step_infos[m]
-                if m in after:
-                    finals[i] = {"final_obs": o, "final_info": info}
-                    o, info = after[m]
-                self._obs[i], infos[i] = o, info
+        parts, finals = [], []
+        for k, c in enumerate(chunks):
+            obs, rewards, terminated, truncated, infos, fin = replies[k]
+            sl = slice(c.start, c.stop)
+            self._obs[sl], self._rewards[sl] = obs, rewards
+            self._terminated[sl], self._truncated[sl] = terminated, truncated
+            parts.append((len(c), infos))
+            finals.append((len(c), fin))
+        merged = _merge_stacked(finals) if any(f is not None for _, f in finals) else None
+        return _merge_stacked(parts), merged
 
     def step_envs(
         self, indices: Sequence[int], actions: np.ndarray, info_keys: Sequence[str] | None = None
@@ -688,18 +774,12 @@ class DragonFruitPickVectorEnv(VectorEnv):
         """step_envs() in the worker processes, one message to each worker concerned."""
         keys = None if info_keys is None else tuple(info_keys)
         chunks = self._workers.chunks
-        rows: list[list[int]] = [[] for _ in chunks]  # positions in idx, per worker
-        for pos, i in enumerate(idx):
-            rows[self._workers.worker_of(i)].append(pos)
+        rows = self._workers.split(idx)
         replies = self._workers.exchange(
-            {
-                k: ("step", ([], [idx[p] - chunks[k].start for p in r], actions[r], False, keys))
-                for k, r in enumerate(rows)
-                if r
-            }
+            {k: ("step", ([idx[p] - chunks[k].start for p in r], actions[r], keys)) for k, r in enumerate(rows) if r}
         )
         out: list[tuple | None] = [None] * len(idx)
-        for k, (_, obs, rewards, terminated, truncated, infos, _) in replies.items():
+        for k, (obs, rewards, terminated, truncated, infos) in replies.items():
             for m, pos in enumerate(rows[k]):
                 out[pos] = (obs[m], float(rewards[m]), bool(terminated[m]), bool(truncated[m]), infos[m])
         return out  # type: ignore[return-value]
@@ -786,12 +866,12 @@ class DragonFruitPickVectorEnv(VectorEnv):
                 setattr(envs[i], name, rest[0])
             return ()
         chunks = self._workers.chunks
-        rows: list[list[int]] = [[] for _ in chunks]
-        for pos, i in enumerate(idx):
-            rows[self._workers.worker_of(i)].append(pos)
+        rows = self._workers.split(idx)
         replies = self._workers.exchange(
             {k: (op, ([idx[p] - chunks[k].start for p in r], name, *rest)) for k, r in enumerate(rows) if r}
         )
+        if op == "call" and name == "reset":  # step_envs' check: these were reset
+            self._ever_reset[idx] = True
         if op == "set_attr":
             return ()
         out: list[Any] = [None] * len(idx)

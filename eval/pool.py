@@ -5,12 +5,11 @@ batch 1: one by one); the records do not depend on how many workers ran them or 
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing as mp
 import os
 import sys
-from collections.abc import Iterator
 
+from envs.vector import single_threaded_children
 from eval.batch import DEFAULT_BATCH, BatchRunner
 from eval.episodes import EpisodeRunner, episode_seed
 from eval.records import EpisodeRecord
@@ -51,23 +50,6 @@ def _run(runner: EpisodeRunner | BatchRunner, tasks: list[tuple], done=None) -> 
         if done is not None:
             done(out[-1])
     return out
-
-
-@contextlib.contextmanager
-def _single_threaded_children() -> Iterator[None]:
-    """Spawned workers start with one BLAS / OpenMP thread each (they are already one per core)."""
-    keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-    old = {k: os.environ.get(k) for k in keys}
-    for k in keys:
-        os.environ.setdefault(k, "1")
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def run_episodes(
@@ -142,7 +124,7 @@ def run_tasks(
             ctx = mp.get_context("spawn")
             per = batch * max(1, min(4, len(tasks) // (workers * batch * 4)))  # episodes per task of a worker
             chunks = [tasks[i : i + per] for i in range(0, len(tasks), per)]
-            with _single_threaded_children():
+            with single_threaded_children():
                 pool = ctx.Pool(workers, initializer=_init_worker, initargs=(spec, mix, cycle, batch, world))
             with pool:
                 for recs in pool.imap(_work, chunks):  # chunks in task order

@@ -97,8 +97,9 @@ class TrainConfig:
     vec_env: str = "batched"
     #: physics threads of the batched env (null: the machine's cores, at most n_envs)
     threads: int | None = None
-    #: worker processes of the batched env, each stepping a chunk of the sub-envs on one core (1: in
-    #: the training process); > 1 needs residual: false (the planner reads the env objects) and threads null or 1
+    #: chunks of the batched env's sub-envs, each on its own core: the training process and workers - 1
+    #: worker processes (1: all in the training process); > 1 needs residual: false (the planner reads
+    #: the env objects) and threads null or 1
     workers: int = 1
     #: the env version trained on (envs.ENV_IDS: v0, or v1 with the camera's detections); the policy
     #: file records it. The residual composes over v0's observation only.

@@ -20,9 +20,9 @@ what VecMonitor's info keywords, SB3's success buffer and training.callbacks rea
 keys above; `info_keys=None` keeps every key, the residual's reward_terms then with its path
 shaping and penalty. ResidualWrapper's extra `planned` key is not given: training does not read it.
 
-`workers=W` (W > 1) runs the sub-environments in W worker processes (envs.vector: the Python part
-of a step then runs in parallel, which threads cannot do under the GIL); the infos are cut to
-`info_keys` in the workers. The residual needs the env objects in this process (its planner reads
+`workers=W` (W > 1) steps the sub-environments in W chunks, this process and W - 1 worker processes
+(envs.vector: the Python part of a step then runs in parallel, which threads cannot do under the GIL);
+the infos are cut to `info_keys` in each chunk. The residual needs the env objects in this process (its planner reads
 them), so it takes workers = 1; get_attr, set_attr and env_method reach the workers' envs.
 """
 
@@ -92,7 +92,7 @@ class BatchedVecEnv(VecEnv):
         if residual is not None and workers != 1:
             raise ValueError(
                 f"residual with workers = {workers!r}: the residual's planner reads the env objects, which "
-                "live in worker processes with workers > 1: use workers=1 (threads) for a residual run"
+                "are split over worker processes with workers > 1: use workers=1 (threads) for a residual run"
             )
         self.vec = VECTOR_CLASSES[version](
             num_envs,

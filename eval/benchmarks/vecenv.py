@@ -1,7 +1,8 @@
 """PPO throughput on this machine, in one run beside SB3 PPO on Reacher-v5 as the reference: plain
-PPO (training/configs/ppo_plain.yaml) on the batched env (its threads, and 2 worker processes) and on
+PPO (training/configs/ppo_plain.yaml) on the batched env (its threads, and workers=2) and on
 DummyVecEnv, the residual ppo_best4 on both, and the batched vector env alone with 1 and 2 physics
-threads and with 2 worker processes (the issue's "2 against 1": workers against 1 thread).
+threads and with workers=2: two chunks, this process and one worker process (the issue's "2 against 1":
+2 chunks against 1 thread).
 `python -m eval.benchmarks.vecenv [--steps N]`
 
 Every PPO is built as training builds it (training.train.make_vec_env, VecNormalize, the config's
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     rows = [
         ("reacher", f"SB3 PPO, Reacher-v5, DummyVecEnv x{plain.n_envs} (ppo_plain's PPO settings)"),
         ("plain_batched", f"ppo_plain, batched x{plain.n_envs}, {plain.threads} threads"),
-        ("plain_workers", f"ppo_plain, batched x{plain.n_envs}, 2 worker processes"),
+        ("plain_workers", f"ppo_plain, batched x{plain.n_envs}, workers=2"),
         ("plain_dummy", f"ppo_plain, DummyVecEnv x{plain.n_envs}"),
         ("best4_batched", f"ppo_best4 (residual), batched x{best4.n_envs}"),
         ("best4_dummy", f"ppo_best4 (residual), DummyVecEnv x{best4.n_envs}"),
@@ -141,8 +142,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
           f"steps/s, 2 threads {two:.0f} steps/s, ratio 2/1 x{two / one:.2f}; "
           f"{plain.n_envs} single envs in turn {r['singles_in_turn']:.0f} steps/s")  # fmt: skip
     w2 = r["vector_2_workers"]
-    print(f"DragonFruitPickVectorEnv x{plain.n_envs} alone, same actions (median of 3): 2 worker processes "
-          f"(1 thread each) {w2:.0f} steps/s, ratio 2 workers / 1 thread x{w2 / one:.2f}")  # fmt: skip
+    print(f"DragonFruitPickVectorEnv x{plain.n_envs} alone, same actions (median of 3): workers=2 "
+          f"(2 chunks, 1 thread each) {w2:.0f} steps/s, ratio workers=2 / 1 thread x{w2 / one:.2f}")  # fmt: skip
     return r
 
 

@@ -71,6 +71,41 @@ def test_sub_envs_give_the_single_env_episodes(mode, threads, workers):
     assert ended >= N  # every sub-environment ended an episode: autoreset was exercised
 
 
+def _same_vector_info(a: dict, b: dict) -> bool:
+    """Equal Gymnasium vector infos: the same keys in the same order, each array of the same dtype and values."""
+    if list(a) != list(b):
+        return False
+    for k in a:
+        if isinstance(a[k], dict):
+            if not (isinstance(b[k], dict) and _same_vector_info(a[k], b[k])):
+                return False
+        elif a[k].dtype != b[k].dtype or a[k].shape != b[k].shape or not (a[k] == b[k]).all():
+            return False
+    return True
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_workers_give_the_same_vector_infos(mode):
+    """With workers each chunk stacks its own infos (and finals) and this process merges them: the same
+    infos, key for key and dtype for dtype, as stacking them all in one process."""
+    actions = _actions(1)
+    runs, dones = [], []
+    for workers in (1, 2):
+        vec = DragonFruitPickVectorEnv(N, num_threads=1, autoreset_mode=mode, workers=workers)
+        out = [vec.reset(seed=SEED)[1]]
+        for a in actions:
+            _, _, te, tr, info = vec.step(a)
+            out.append(info)
+            dones.append(te | tr)
+        vec.close()
+        runs.append(out)
+    assert all(_same_vector_info(a, b) for a, b in zip(*runs))
+    # some step ended (SAME_STEP) or reset (NEXT_STEP, the step after) one chunk's episode and not the
+    # other's ([0, 1] here, [2] in the worker): the merge met a key missing from one chunk
+    assert any(d[:2].any() != d[2:].any() for d in dones)
+    assert any("final_info" in i for i in runs[1]) == (mode == AutoresetMode.SAME_STEP)
+
+
 def test_make_vec_builds_the_batched_env():
     vec = gym.make_vec("DragonFruitPick-v0", num_envs=2, vectorization_mode="vector_entry_point", num_threads=2)
     assert isinstance(vec, DragonFruitPickVectorEnv)
@@ -193,8 +228,12 @@ def test_workers_through_make_vec_step_envs_attributes_and_close():
     vec.set_attr("render_mode", None, indices=[1])
     with pytest.raises(AttributeError, match="no_such_thing"):  # the caller's error, nothing broken
         vec.get_attr("no_such_thing")
+    with pytest.raises(AttributeError, match="no_such_method"):  # a method looked up before any is called
+        vec.call("no_such_method", indices=[0, 2])
     with pytest.raises(RuntimeError, match=r"call reset\(\) before reading steps"):  # sub-env 1 was not reset
         vec.get_attr("steps")
+    vec.call("reset", seed=3, indices=[1])  # reset through call: step_envs may step it
+    assert vec.step_envs([1], np.zeros((1, 6)))[0][0].shape == (55,)
     _, info = vec.reset(seed=5)
     assert list(info["occlusion_bucket"]) == ["heavy"] * 3
     vec.close()
@@ -230,8 +269,9 @@ def test_worker_error_names_the_sub_env_and_leaves_the_vec_env_unusable(bad, whe
                        rf"'yes'.*in {where}.*unusable") as err:  # fmt: skip
         vec.reset(options={"detect_all": "yes", "reset_mask": mask})
     assert err.value.index == bad and "Traceback" in err.value.remote_traceback
+    assert isinstance(err.value.__cause__, ValueError)  # the env's own exception, chained
     for call in (lambda: vec.step(np.zeros((3, 6))), lambda: vec.get_attr("steps"), lambda: vec.set_mix("heavy")):
-        with pytest.raises(RuntimeError, match=rf"unusable after an error in a worker process: sub-environment {bad}"):
+        with pytest.raises(RuntimeError, match=rf"unusable after an error in one of its chunks: sub-environment {bad}"):
             call()
     vec.close()
     assert _alive(procs) == []
