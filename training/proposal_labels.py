@@ -68,24 +68,39 @@ def diverse(codes: np.ndarray, steps: np.ndarray, n: int, spread: float) -> np.n
     return np.array(picked, int)
 
 
+def fastest_clear(c, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray, zones: list, n: int):
+    """[(candidate index, steps), ...]: the n fastest candidates whose predicted motion keeps every one
+    of `zones` (ViaChecker.ranked, with more than one)."""
+    if len(zones) == 1:
+        return c.ranked(start, goal, vias, switches, zones[0], n)[0]
+    preds = c.predict(start, goal, vias, switches)
+    out = []
+    for i, t in c.ranked(start, goal, vias, switches, zones[0], len(vias), preds)[0]:
+        if all(c.clear(preds[i][0], z) for z in zones[1:]):
+            out.append((i, t))
+            if len(out) == n:
+                break
+    return out
+
+
 def label_scene(
     src: SceneSource, scene: BlockedScene, s: LabelSettings, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """(labels (n, 7), predicted steps (n,)), fastest first, n <= s.labels (0: nothing clear found);
-    the scene must be the one the source loaded last."""
+    the scene must be the one the source loaded last. With s.margin each label keeps that margin as
+    well as the decision's zones, where some candidate does (else the decision's zones alone)."""
     c, start, goal = src.checker, scene.start, scene.goal
     vias, sw = uniform_proposals(None, start, goal, s.uniform, rng)
-    preds = c.predict(start, goal, vias, sw)
-    zones = [scene.zones] if s.margin is None else [c.zones(start, goal, s.margin), scene.zones]
-    for z in zones:  # the labels' margin, else the decision's
+    passes = [[scene.zones]] if s.margin is None else [[scene.zones, c.zones(start, goal, s.margin)], [scene.zones]]
+    for zones in passes:
         codes, steps = [], []
-        best, _ = c.ranked(start, goal, vias, sw, z, max(s.pool, s.labels), preds)
+        best = fastest_clear(c, start, goal, vias, sw, zones, max(s.pool, s.labels))
         codes += [encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0] for i, _ in best]
         steps += [n for _, n in best]
         if best and s.refine:
             a = np.clip(codes[0] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
             rv, rs = decode(a, start, goal)
-            best, _ = c.ranked(start, goal, rv, rs, z, s.labels)
+            best = fastest_clear(c, start, goal, rv, rs, zones, s.labels)
             codes += [encode(rv[i : i + 1], rs[i : i + 1], start, goal)[0] for i, _ in best]
             steps += [n for _, n in best]
         if codes:

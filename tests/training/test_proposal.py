@@ -2,6 +2,7 @@
 PPO env, a config that names its bad fields, and a smoke run whose regression learns and whose file
 runs as a planner-free policy."""
 
+import hashlib
 import json
 
 import numpy as np
@@ -36,28 +37,39 @@ def test_labels_are_clear_decisions_fastest_first():
 
 
 def test_labels_keep_their_wider_margin_where_one_does():
-    """labels.margin: each label keeps it from everything seen; where no candidate does, the labels are
-    the decision's (its 12 mm); the default draws exactly the labels it drew before the setting."""
+    """labels.margin: each label keeps it and the decision's own zones (a label the decision would
+    refuse is no label); where no candidate does, the labels are the decision's; the default draws
+    exactly the labels it drew before the setting (their digest at commit 68fefb2)."""
     src = SceneSource()
     base = LabelSettings(uniform=64, refine=16, labels=4, pool=12)
     wide = LabelSettings(uniform=64, refine=16, labels=4, pool=12, margin=0.03)
     kept = fell_back = 0
+    digest = hashlib.sha256()
     for seed in range(10_000_000, 10_000_016):
         scene = src.blocked(seed)
         if scene is None:
             continue
-        plain, _ = label_scene(src, scene, base, np.random.default_rng(seed))
+        plain, steps = label_scene(src, scene, base, np.random.default_rng(seed))
+        if seed < 10_000_012:
+            digest.update(np.ascontiguousarray(plain, np.float64).tobytes() + np.asarray(steps, np.int64).tobytes())
         labels, _ = label_scene(src, scene, wide, np.random.default_rng(seed))
         c = src.checker
-        z = c.zones(scene.start, scene.goal, 0.03)
-        vias, sw = decode(labels, scene.start, scene.goal) if len(labels) else (labels, labels)
-        keeps = [c.clear(c.motion.predict(scene.start, v, scene.goal, int(k))[0], z) for v, k in zip(vias, sw)]
-        if keeps and all(keeps):
+        paths = (
+            [
+                c.motion.predict(scene.start, v, scene.goal, int(k))[0]
+                for v, k in zip(*decode(labels, scene.start, scene.goal))
+            ]
+            if len(labels)
+            else []
+        )
+        assert all(c.clear(p, scene.zones) for p in paths)  # the decision accepts every label
+        if paths and all(c.clear(p, c.zones(scene.start, scene.goal, 0.03)) for p in paths):
             kept += 1
         elif len(labels):  # none kept 30 mm: the decision's labels, the same as without the setting
             assert np.array_equal(labels, plain)
             fell_back += 1
     assert kept >= 2 and fell_back >= 1
+    assert digest.hexdigest()[:16] == "f92d0764b1974395"
 
 
 def test_kept_epoch_is_the_least_held_out_loss(tmp_path):
@@ -222,3 +234,28 @@ def test_cli_refuses_an_empty_config_and_a_used_run_directory(tmp_path, capsys):
     assert main(["--config", str(cfg), "--out", str(run)]) == 2
     assert "already holds a run (policy.npz): --force" in capsys.readouterr().err
     assert (run / "policy.npz").read_bytes() == b"x"  # nothing lost
+
+
+def test_weight_decay_regresses_with_adamw(monkeypatch):
+    """pretrain_weight_decay > 0: the regression's optimizer is AdamW with that decay (0: Adam)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from training.proposal_train import pretrain
+
+    made = []
+    for name in ("Adam", "AdamW"):
+        real = getattr(torch.optim, name)
+        monkeypatch.setattr(torch.optim, name, lambda *a, _r=real, _n=name, **kw: made.append((_n, kw)) or _r(*a, **kw))
+    vec = VecNormalize(DummyVecEnv([lambda: ProposalEnv(k=4)]), norm_reward=False)
+    model = PPO("MlpPolicy", vec, n_steps=64, batch_size=32, seed=0, device="cpu")
+    rng = np.random.default_rng(0)
+    data = {
+        "obs": rng.normal(size=(20, 171)).astype(np.float32),
+        "labels": rng.uniform(-1, 1, (20, 2, 7)).astype(np.float32),
+        "mask": np.ones((20, 2), bool),
+    }
+    for decay in (0.0, 0.01):
+        pretrain(model, vec, data, ProposalConfig(k=4, pretrain_epochs=1, pretrain_weight_decay=decay), [])
+    assert [n for n, _ in made] == ["Adam", "AdamW"] and made[1][1]["weight_decay"] == 0.01
