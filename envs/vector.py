@@ -13,8 +13,9 @@ a rollout's return waits for it). `workers=W` (W > 1) splits the sub-environment
 chunks: chunk 0 stays in this process and each other chunk lives in a worker process ("spawn": the
 env uses numba and threads, so no fork) that steps its whole chunk, physics on 1 thread, per message:
 one pipe round trip per worker per vector step, while this process steps chunk 0 (with W worker
-processes it would wait idle, and on 2 cores a third busy process only costs). This process keeps the
-autoreset logic and checks every action before anything is sent, so the semantics are the same;
+processes it would wait idle, and on 2 cores a third busy process only costs). Each chunk applies the
+autoreset rule to its own sub-environments and stacks their infos; this process keeps the reset state,
+checks every action before anything is sent and merges the chunks' infos, so the semantics are the same;
 there is then no list of env objects (`envs` raises; `call`, `get_attr`, `set_attr` reach them). An
 error in a chunk comes back naming the sub-environment and leaves the vector env unusable; close()
 (or garbage collection, or the interpreter's exit) stops the workers. As with any "spawn" process, a
@@ -196,7 +197,9 @@ def _assemble(envs: list, resetting: Sequence[bool], results: list, same_step: b
 
 def _merge_stacked(parts: list[tuple[int, dict[str, Any] | None]]) -> dict[str, Any]:
     """What _stack_infos gives for the sub-environments of consecutive chunks, from each chunk's own:
-    (its size, its _stack_infos, or None where none of its sub-environments has the info)."""
+    (its size, its _stack_infos, or None where none of its sub-environments has the info). Exact for
+    this env's infos (Python bool, int, float, str, float64 arrays, dicts of them; no key starting with
+    "_"); numpy scalars of other widths, a key both bool and int, or tuple values could differ."""
     # _stack_infos writes each key, then its mask: the keys are every other one, in first-seen order
     keys = dict.fromkeys(k for _, d in parts if d for k in list(d)[::2])
     out: dict[str, Any] = {}
@@ -235,8 +238,9 @@ def single_threaded_children() -> Iterator[None]:
 
 
 class _Chunk:
-    """A worker process's sub-environments, global indices `first`, first + 1, ...; `at` is the one
-    being worked on (an error names it). Each method is one message's work (_serve)."""
+    """A chunk's sub-environments (in a worker process, or chunk 0 in this one), global indices `first`,
+    first + 1, ...; `at` is the one being worked on (an error names it). Each method is one message's work
+    (_serve, _Workers._here)."""
 
     def __init__(
         self, env_class: type[DragonFruitPickEnv], config: PickConfig, render_mode: str | None, first: int, count: int
@@ -411,8 +415,8 @@ def _stop(procs: list, conns: list[Connection], local: list) -> None:
 
 
 class WorkerError(RuntimeError):
-    """An exception in a worker process, raised in the parent: `index` is the sub-environment it
-    named, `remote_traceback` the worker's traceback."""
+    """An exception in a chunk (a worker process, or chunk 0 here), raised in this process: `index` is the
+    sub-environment it named, `remote_traceback` the chunk's traceback."""
 
     def __init__(self, message: str, index: int | None, remote_traceback: str = ""):
         super().__init__(message)
@@ -771,7 +775,7 @@ class DragonFruitPickVectorEnv(VectorEnv):
         return out
 
     def _step_envs_workers(self, idx: list[int], actions: np.ndarray, info_keys: Sequence[str] | None) -> list[tuple]:
-        """step_envs() in the worker processes, one message to each worker concerned."""
+        """step_envs() on the chunks, one message to each chunk concerned."""
         keys = None if info_keys is None else tuple(info_keys)
         chunks = self._workers.chunks
         rows = self._workers.split(idx)

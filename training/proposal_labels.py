@@ -22,10 +22,10 @@ class LabelSettings:
     """uniform: random candidates per scene; refine: local steps around the best, of std sigma;
     labels: the clear candidates kept per scene, fastest first, each at least `spread` (largest via
     coordinate, output units) from those kept before it, so that the K outputs learn distinct ways
-    round; pool: the fastest clear uniform candidates the labels are picked from; margin: the clearance
-    [m] a label keeps from everything seen (None: the decision's), wider than the decision's so that a
-    network's imitation error stays inside it; a scene where no candidate keeps it gets labels at the
-    decision's margin."""
+    round; pool: the fastest clear uniform candidates the labels are picked from; margin: a clearance
+    [m] a label keeps from everything seen as well as the decision's own zones (None: those alone),
+    wider than the decision's so that a network's imitation error stays inside it; a scene where no
+    uniform candidate keeps both gets the decision's labels."""
 
     mix: str | dict = "obstructed"
     uniform: int = 128
