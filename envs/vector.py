@@ -195,6 +195,17 @@ def _assemble(envs: list, resetting: Sequence[bool], results: list, same_step: b
     return out
 
 
+def _stack_rows(rows: list[tuple]) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """The infos of _assemble's rows stacked, and their finals stacked (None where no row has one)."""
+    finals = [row[5] for row in rows]
+    return _stack_infos([row[4] for row in rows]), _stack_infos(finals) if any(f is not None for f in finals) else None
+
+
+def _cut(info: dict[str, Any], keys: tuple[str, ...] | None) -> dict[str, Any]:
+    """`info` with `keys` only (None: all of it)."""
+    return info if keys is None else {k: info[k] for k in keys if k in info}
+
+
 def _merge_stacked(parts: list[tuple[int, dict[str, Any] | None]]) -> dict[str, Any]:
     """What _stack_infos gives for the sub-environments of consecutive chunks, from each chunk's own:
     (its size, its _stack_infos, or None where none of its sub-environments has the info). Exact for
@@ -275,9 +286,7 @@ class _Chunk:
         obs = np.array([r[0] for r in rows], np.float32)
         rewards = np.array([float(r[1]) for r in rows])
         terminated, truncated = np.array([bool(r[2]) for r in rows]), np.array([bool(r[3]) for r in rows])
-        finals = [r[5] for r in rows]
-        stacked_finals = _stack_infos(finals) if any(f is not None for f in finals) else None
-        return obs, rewards, terminated, truncated, _stack_infos([r[4] for r in rows]), stacked_finals
+        return obs, rewards, terminated, truncated, *_stack_rows(rows)
 
     def step(self, steps: list[int], actions: np.ndarray, keys: tuple[str, ...] | None) -> tuple:
         """Step `steps` (local indices, one action row each), no reset: obs [float32 rows], rewards,
@@ -289,7 +298,7 @@ class _Chunk:
         for j, (k, a) in enumerate(zip(steps, actions)):
             self.at = self.first + k
             obs[j], rewards[j], terminated[j], truncated[j], info = self.envs[k].step(a)
-            infos.append(info if keys is None else {key: info[key] for key in keys if key in info})
+            infos.append(_cut(info, keys))
         return obs, rewards, terminated, truncated, infos
 
     def call(self, locals_: list[int], name: str, args: tuple, kwargs: dict) -> list[Any]:
@@ -332,10 +341,11 @@ class _Chunk:
             env.close()
 
 
-def _error_reply(at: int, e: BaseException) -> tuple:
-    """("error", sub-environment, "Type: text", the worker's traceback, the exception if it pickles)."""
+def _error_reply(at: int, e: BaseException, local: bool = False) -> tuple:
+    """("error", sub-environment, "Type: text", the chunk's traceback, the exception: itself in this
+    process (`local`), else a copy if it pickles)."""
     try:
-        exc: BaseException | None = pickle.loads(pickle.dumps(e))
+        exc: BaseException | None = e if local else pickle.loads(pickle.dumps(e))
     except Exception:  # noqa: BLE001 -- an exception that does not travel: its text does
         exc = None
     return "error", at, f"{type(e).__name__}: {e}", traceback.format_exc(), exc
@@ -347,15 +357,16 @@ def _classified(chunk: _Chunk, op: str, reply: tuple) -> tuple:
     return ("raise", *reply[1:]) if op == "get_attr" or (op == "call" and chunk.untouched) else reply
 
 
-def _answer(chunk: _Chunk, op: str, args: tuple, interrupts: bool = True) -> tuple:
-    """The reply to message (op, args): ("ok", result), or an error reply (_error_reply, _classified);
-    `interrupts`: a KeyboardInterrupt or SystemExit is answered too (in a worker), else raised."""
+def _answer(chunk: _Chunk, op: str, args: tuple, local: bool = False) -> tuple:
+    """The reply to message (op, args): ("ok", result), or an error reply (_error_reply, _classified).
+    In a worker a KeyboardInterrupt or SystemExit is answered too; in this process (`local`, chunk 0)
+    it is raised, and an exception is kept as it is."""
     try:
         return "ok", getattr(chunk, op)(*args)
     except Exception as e:  # noqa: BLE001 -- sent to the parent
-        return _classified(chunk, op, _error_reply(chunk.at, e))
+        return _classified(chunk, op, _error_reply(chunk.at, e, local))
     except BaseException as e:
-        if not interrupts:
+        if local:
             raise
         return _error_reply(chunk.at, e)
 
@@ -527,7 +538,7 @@ class _Workers:
 
     def _here(self, op: str, args: tuple) -> tuple:
         """Chunk 0's work, answered as a worker answers (_serve); Ctrl-C raises here."""
-        return _answer(self._local[0], op, args, interrupts=False)
+        return _answer(self._local[0], op, args, local=True)
 
     def _receive(self, k: int) -> tuple:
         """Worker k's reply, or a "died" error if its process ended without one."""
@@ -721,9 +732,7 @@ class DragonFruitPickVectorEnv(VectorEnv):
         rows = _assemble(self.envs, resetting, [results.get(i) for i in range(self.num_envs)], same)
         for i, (obs, r, te, tr, _, _) in enumerate(rows):
             self._obs[i], self._rewards[i], self._terminated[i], self._truncated[i] = obs, r, te, tr
-        finals = [row[5] for row in rows]
-        stacked = _stack_infos(finals) if any(f is not None for f in finals) else None
-        return _stack_infos([row[4] for row in rows]), stacked
+        return _stack_rows(rows)
 
     def _step_workers(self, actions: np.ndarray, resetting: np.ndarray, same: bool) -> tuple[dict, dict | None]:
         """step() on the chunks, one message each (_Chunk.step_all: each resets, steps and stacks its
@@ -768,11 +777,8 @@ class DragonFruitPickVectorEnv(VectorEnv):
             raise RuntimeError(f"sub-environments {not_reset} were never reset: reset them before step_envs()")
         if self._workers is not None:
             return self._step_envs_workers(idx, a, info_keys)
-        out = self._step_some(idx, a)
-        if info_keys is not None:
-            keys = tuple(info_keys)
-            out = [(o, r, te, tr, {k: info[k] for k in keys if k in info}) for o, r, te, tr, info in out]
-        return out
+        keys = None if info_keys is None else tuple(info_keys)
+        return [(o, r, te, tr, _cut(info, keys)) for o, r, te, tr, info in self._step_some(idx, a)]
 
     def _step_envs_workers(self, idx: list[int], actions: np.ndarray, info_keys: Sequence[str] | None) -> list[tuple]:
         """step_envs() on the chunks, one message to each chunk concerned."""

@@ -67,7 +67,15 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
     emulator is handed the env config's very mix, so that both sides hold the same scene."""
     from eval.episodes import env_config, world_env_version
     from policies.deploy.emulator import Emulator, EmulatorConfig
-    from policies.deploy.host import Adapter, AdapterConfig, AdapterError, DictTarget, LiveTarget, TargetError
+    from policies.deploy.host import (
+        Adapter,
+        AdapterConfig,
+        AdapterError,
+        CameraRefused,
+        DictTarget,
+        LiveTarget,
+        TargetError,
+    )
     from policies.deploy.link import Link, LinkError
     from policies.registry import make_policy
 
@@ -89,7 +97,7 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
         )
     )
     error = None
-    camera_error = target_error = False
+    refused = False  # a camera report or target the host refused: an error of the run, never a stall
     summary: dict[str, Any] = {}
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # emulator and host share this process's GIL
@@ -113,11 +121,10 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
                 return em.reached_at is not None or em.hard_contact_at is not None or (el is not None and el > limit)
 
             summary = adapter.run(until=done)
-        except TargetError as e:
-            error, target_error = str(e), True
+        except (TargetError, CameraRefused) as e:
+            error, refused = str(e), True
         except (LinkError, AdapterError) as e:
             error = str(e)
-            camera_error = error.startswith("camera report refused")
         finally:
             link.close()
     finally:
@@ -132,9 +139,6 @@ def run_deployed(spec: str, mix: str | None, seed: int, *, world: str | None = N
     watchdog = rep["faults"]["seen"].get("WATCHDOG", 0)
     # A host that stalled (this machine's load, not the stack) shows as a watchdog trip, a STOP of the
     # link's staleness guard or a long gap between segments; such a run is flagged "disturbed".
-    # A camera report the host refused or a target it could not use is an error of the run, not a stall:
-    # it is reported as such, never rerun away.
-    refused = error is not None and (camera_error or target_error)
     disturbed = bool(watchdog or ev.get("link_stop", 0) or gap > 3 * pick.control_dt or (error and not refused))
     return {
         "success": bool(em.success(limit)),

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from policies.proposals import uniform_proposals
 from policies.seen_scene import MARGIN
-from policies.via_decision import decode, encode
+from policies.via_decision import ViaChecker, decode, encode
 from training.proposal_env import BlockedScene, SceneSource
 
 
@@ -68,7 +68,9 @@ def diverse(codes: np.ndarray, steps: np.ndarray, n: int, spread: float) -> np.n
     return np.array(picked, int)
 
 
-def fastest_clear(c, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray, zones: list, n: int):
+def fastest_clear(
+    c: ViaChecker, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray, zones: list, n: int
+) -> list[tuple[int, int]]:
     """[(candidate index, steps), ...]: the n fastest candidates whose predicted motion keeps every one
     of `zones` (ViaChecker.ranked, with more than one)."""
     if len(zones) == 1:

@@ -15,7 +15,6 @@ from pathlib import Path
 import yaml
 
 from envs.scene.occlusion import BUCKETS
-from training.proposal_train import kept_epoch
 from training.report import _eval_rows, curve_table, plot_curve, plt, read_curve
 
 #: The Makefile's (training, reports) targets of the shipped proposal runs, by run name.
@@ -33,7 +32,8 @@ def model_card(summary: dict, config: dict, curve: list[dict], eval_dirs: list[P
     """The proposal policy's model card in Markdown."""
     name, k = summary["name"], summary["k"]
     lab, ppo = config["labels"], config["ppo"]
-    pre = kept_epoch(summary["pretrain"], bool(config.get("pretrain_best"))) or {}
+    # the epoch the regression kept; a run from before that was recorded kept its last
+    pre = summary.get("pretrain_kept") or (summary["pretrain"][-1] if summary["pretrain"] else {})
     roll = summary["ppo"]
     src = f"training/configs/{name}.yaml"
     run = f"runs/{name}"

@@ -356,6 +356,7 @@ def train(cfg: ProposalConfig, out: Path, progress: bool = True) -> dict:
         "scenes_labelled": len(data["obs"]),
         "ppo_decisions": int(model.num_timesteps),
         "pretrain": pre_log,
+        "pretrain_kept": kept,  # the epoch whose weights the regression kept (kept_epoch), None without one
         "ppo": ppo_log,
         "curve": curve.rows,
     }

@@ -81,6 +81,7 @@ def test_kept_epoch_is_the_least_held_out_loss(tmp_path):
         "pretrain_lr: 0.01\nppo_steps: 0\ncurve_episodes: 1\nlabels: {uniform: 48, refine: 8}\n",
     )
     best = kept_epoch(s["pretrain"], True)
+    assert s["pretrain_kept"] == best  # recorded for the model card, which does not import the trainer
     assert best["epoch"] < 12 and best["val_loss"] < s["pretrain"][-1]["val_loss"]  # it overfits, and is kept early
     # the exported regression is the kept epoch's: its held-out loss, recomputed from the file's numpy
     # network on the same split (pretrain: torch.manual_seed(seed), then randperm), is the best one

@@ -11,12 +11,13 @@ from policies.deploy.host.clock import McuClock
 from policies.deploy.host.config import AdapterConfig
 from policies.deploy.host.gate import Gate
 from policies.deploy.host.live import LiveFileTarget, LiveTarget
-from policies.deploy.host.run import Adapter, AdapterError
+from policies.deploy.host.run import Adapter, AdapterError, CameraRefused
 from policies.deploy.host.sent import SentTargets
 from policies.deploy.host.targets import DictTarget, FileTarget, PoseTarget, TargetInfo, TargetSource
 from policies.deploy.host.telemetry_log import read_log, replay
 
 __all__ = [
-    "Adapter", "AdapterConfig", "AdapterError", "DictTarget", "FileTarget", "Gate", "LiveFileTarget", "LiveTarget",
-    "McuClock", "PoseTarget", "SentTargets", "TargetError", "TargetInfo", "TargetSource", "read_log", "replay",
+    "Adapter", "AdapterConfig", "AdapterError", "CameraRefused", "DictTarget", "FileTarget", "Gate",
+    "LiveFileTarget", "LiveTarget", "McuClock", "PoseTarget", "SentTargets", "TargetError", "TargetInfo",
+    "TargetSource", "read_log", "replay",
 ]  # fmt: skip

@@ -61,6 +61,10 @@ class AdapterError(RuntimeError):
     """The deployment cannot go on (policy failure, MCU fault, e-stop, no telemetry)."""
 
 
+class CameraRefused(AdapterError):
+    """A live camera report the host would not act on (bad, gone back, stale): the arm was stopped."""
+
+
 @contextlib.contextmanager
 def frozen_heap() -> Iterator[None]:
     """The objects alive now (and those gc.freeze() adds inside the block) left out of the garbage
@@ -483,7 +487,7 @@ class Adapter:
             self._setup_observer(info)
         except TargetError as e:
             self._event("camera_error", error=str(e))
-            raise AdapterError(f"camera report refused, arm stopped: {e}") from None
+            raise CameraRefused(f"camera report refused, arm stopped: {e}") from None
         self.info = info
 
     def _recover(self, s: TelemetrySample) -> bool:

@@ -109,6 +109,14 @@ def _layout(d: dict, key: str, source: str, cache: dict | None) -> Layout:
     return lay
 
 
+def _read_once(raw: object, what: str, reader: str) -> None:
+    """TargetError if `raw` is a live camera's report (it carries `frame`, rewritten each control
+    period): a source read once must not act on it; the message starts with `what` and names `reader`,
+    the source that reads those."""
+    if isinstance(raw, dict) and "frame" in raw:
+        raise TargetError(f"{what} a live camera's report (it carries 'frame'): read it with {reader}, not once")
+
+
 class FileTarget:
     """A target JSON file, the emulator's twin file (--target-out) or one written by hand:
 
@@ -131,11 +139,7 @@ class FileTarget:
             raise TargetError(f"target file not found: {self.path}") from None
         except (OSError, json.JSONDecodeError) as e:
             raise TargetError(f"target file {self.path}: {e}") from None
-        if isinstance(raw, dict) and "frame" in raw:
-            raise TargetError(
-                f"target file {self.path} is a live camera's report (it carries 'frame'), rewritten each control "
-                "period: read it with --live (host.LiveFileTarget), not once"
-            )
+        _read_once(raw, f"target file {self.path} is", "--live (host.LiveFileTarget)")
         return target_info(raw, q_ref, str(self.path))
 
 
@@ -147,10 +151,7 @@ class DictTarget:
 
     def get(self, q_ref: np.ndarray) -> TargetInfo:
         """The report held; a live camera's (one with a `frame`) is refused: host.LiveTarget reads those."""
-        if isinstance(self.data, dict) and "frame" in self.data:
-            raise TargetError(
-                f"{self.source}: a live camera's report (it carries 'frame'): read it with host.LiveTarget, not once"
-            )
+        _read_once(self.data, f"{self.source}:", "host.LiveTarget")
         return target_info(self.data, q_ref, self.source)
 
 

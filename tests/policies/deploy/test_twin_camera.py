@@ -21,7 +21,7 @@ from envs.observation import CLEARANCE_GEOMS, CLEARANCE_MAX, OBS_DIM_LIVE, OBS_L
 from eval.episodes import env_config
 from policies.deploy import protocol as p
 from policies.deploy.emulator import Emulator, EmulatorConfig
-from policies.deploy.host import Adapter, AdapterConfig, AdapterError, LiveFileTarget, LiveTarget
+from policies.deploy.host import Adapter, AdapterConfig, AdapterError, CameraRefused, LiveFileTarget, LiveTarget
 from policies.deploy.link import Link, TelemetrySample
 from policies.deploy.live_report import ReportBox
 from policies.registry import make_policy
@@ -230,6 +230,7 @@ def test_a_bad_or_stale_live_report_file_stops_the_arm(fault: str, tmp_path: Pat
         em.stop()
     msg = str(err.value)
     assert msg.startswith("camera report refused, arm stopped:") and str(path) in msg, msg
+    assert isinstance(err.value, CameraRefused)  # the type deploy_check reads: an error of the run, not a stall
     if fault == "torn":
         assert "not JSON" in msg and ad.steps == 8, msg
     else:  # the file's last frame (7, or 8 if it came before the camera stopped), then 3 periods more

@@ -1,6 +1,6 @@
 # Issue 15 experiment (docs/reports/training.md, "What did not move it"): issue 15's demonstrations
-# (the same 14,000 seeds as proposal_ppo8), each label keeping 20 mm from what the camera sees instead
-# of the decision's 12 mm, and the regression alone (no PPO), kept at its least held-out loss.
+# (the same 14,000 seeds as proposal_ppo8), each label keeping 20 mm from what the camera sees as well
+# as the decision's own zones (12 mm), and the regression alone (no PPO), kept at its least held-out loss.
 # python -m training.proposal_train --config training/configs/experiments/proposal_labels_m20.yaml --out runs/labels_m20
 name: proposal_labels_m20
 k: 8
