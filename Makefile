@@ -104,7 +104,7 @@ VIA := via_random8,via_random32,via_random2048
 # the planner-free proposal policy on v1 (issue 15), its network before PPO, and uniform proposals at
 # the same K and larger: the network's and PPO's shares, same seeds, same decision
 PROPOSAL := proposal_ppo8
-PLANNER_FREE := blend_random8,blend_random32,blend_random2048,$(PROPOSAL)_pretrain,$(PROPOSAL)
+PLANNER_FREE := blend_random8,blend_random32,blend_random2048,$(PROPOSAL)_pretrain,$(PROPOSAL),blend_random8+refine,$(PROPOSAL)+refine
 report: $(STAMP)
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix default --seed 1 --out docs/reports/eval_default
 	$(BIN)/python -m eval --compare $(COMPARED) --episodes 500 --mix heavy --seed 2 --out docs/reports/eval_heavy
@@ -123,11 +123,14 @@ report: $(STAMP)
 report-proposal: $(STAMP)
 	$(BIN)/python -m eval --compare $(PLANNER_FREE) --episodes 500 --mix default --seed 1 --out docs/reports/proposal_default
 	$(BIN)/python -m eval --compare $(PLANNER_FREE) --episodes 500 --mix heavy --seed 2 --out docs/reports/proposal_heavy
-	$(BIN)/python -m eval --compare blend_random8,$(PROPOSAL) --episodes 500 --mix default --seed 5 --out docs/reports/proposal_holdout
+	$(BIN)/python -m eval --compare blend_random8,$(PROPOSAL),blend_random8+refine,$(PROPOSAL)+refine --episodes 500 --mix default --seed 5 --out docs/reports/proposal_holdout
 	$(BIN)/python -m eval.failures docs/reports/proposal_default/$(PROPOSAL) --draws 0
 	$(BIN)/python -m eval.failures docs/reports/proposal_heavy/$(PROPOSAL) --draws 0
+	$(BIN)/python -m eval.failures docs/reports/proposal_default/$(PROPOSAL)_refine --draws 0
+	$(BIN)/python -m eval.failures docs/reports/proposal_heavy/$(PROPOSAL)_refine --draws 0
 	$(BIN)/python -m eval --policy $(PROPOSAL) --episodes 500 --cycle --seed 3 --out docs/reports/cycle_proposal
 	$(BIN)/python -m eval.deploy_check --policy $(PROPOSAL) --scenes 50 --noisy 20 --out docs/reports/deploy_check_proposal
+	$(BIN)/python -m eval.deploy_check --policy $(PROPOSAL)+refine --scenes 50 --noisy 20 --out docs/reports/deploy_check_proposal_refine
 	$(BIN)/python -m training.proposal_report --run runs/$(PROPOSAL) --eval docs/reports/proposal_default docs/reports/proposal_heavy docs/reports/proposal_holdout --beside docs/reports/plain_ppo_v1/learning_curve.csv --note-file docs/reports/proposal_note.md
 
 # The living orchard (issue 16, docs/living.md): the wind presets' sway, the baselines (the planner on

@@ -154,7 +154,8 @@ def summarize(
         "collision_failures_unseen": sum(r.failure == "collision" and r.contact_unseen for r in records),
         "success_vs_occlusion": occlusion_curve(records),
     }
-    for key in ("planning_time", "decision_time"):  # a planner's search, a planner-free decision [s]
+    # a planner's search, a planner-free decision, the slowest of its later rounds (policies.via_refine) [s]
+    for key in ("planning_time", "decision_time", "refine_time"):
         ts = [t for r in records if isinstance(t := r.policy_stats.get(key), (int, float))]
         if ts:
             res[key] = describe(ts)
@@ -184,7 +185,7 @@ def compare_summary(
 
     def row(res: dict) -> dict:
         d = {k: res[k] for k in COMPARED_KEYS}
-        for key in ("planning_time", "decision_time"):
+        for key in ("planning_time", "decision_time", "refine_time"):
             if key in res:
                 d[key] = res[key]
         if "cycle" in res and res["cycle"].get("episodes"):

@@ -96,6 +96,12 @@ def summary_markdown(res: dict) -> str:
     if res.get("decision_time"):
         p = res["decision_time"]
         L.append(f"| decision time mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / {_ms(p['max'])} ms |")
+    if res.get("refine_time"):
+        p = res["refine_time"]
+        L.append(
+            f"| slowest later round per episode, mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / "
+            f"{_ms(p['max'])} ms |"
+        )
     if "gentle" in res:
         L += _gentle_markdown(res["gentle"])
     L += [
@@ -184,17 +190,17 @@ def compare_markdown(cmp: dict) -> str:
     if any("planning_time" in ov[lab] for lab in labs):
         pt = "planning_time"
         L.append(line("planning time mean", [f"{ov[lab][pt]['mean']:.3f} s" if pt in ov[lab] else "-" for lab in labs]))
-    if any("decision_time" in ov[lab] for lab in labs):
-        dt = "decision_time"
-        L.append(
-            line(
-                "decision time mean / p95",
-                [
-                    f"{_ms(ov[lab][dt]['mean'])} / {_ms(ov[lab][dt]['p95'])} ms" if dt in ov[lab] else "-"
-                    for lab in labs
-                ],
+    for key, what in (("decision_time", "decision time"), ("refine_time", "slowest later round")):
+        if any(key in ov[lab] for lab in labs):
+            L.append(
+                line(
+                    f"{what} mean / p95",
+                    [
+                        f"{_ms(ov[lab][key]['mean'])} / {_ms(ov[lab][key]['p95'])} ms" if key in ov[lab] else "-"
+                        for lab in labs
+                    ],
+                )
             )
-        )
     if any("gentle" in ov[lab] for lab in labs):
 
         def below(g: dict | None) -> str:

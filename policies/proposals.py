@@ -7,8 +7,9 @@ uniform proposer is the reference a network must beat with the same K and the sa
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -16,8 +17,9 @@ import numpy as np
 from envs.camera import ExactIK
 from envs.robot import params as P
 from policies.base import RobotView, toward
-from policies.via_decision import Decision, ViaChecker, decode
+from policies.via_decision import Decision, ViaChecker, decode, encode
 from policies.via_motion import MAX_SWITCH
+from policies.via_refine import Plan, Refinement, polish_round, rescue_round
 
 #: Uniform candidates of a picking cycle's placement and return moves (the network proposes the approach).
 CYCLE_K = 256
@@ -29,6 +31,9 @@ GOAL_SHIFTS = tuple(
         key=lambda s: (abs(s[0]) / 0.15 + abs(s[1]) / 0.08, s),
     )
 )
+
+#: The episode seed's second stream: a refinement's variations (the first is the proposer's and the cycle's).
+REFINE_STREAM = 1
 
 #: proposer(obs, start, goal, k, rng) -> (vias (k, 6), switches (k,))
 Proposer = Callable[[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
@@ -55,10 +60,15 @@ class ProposalPolicy:
 
     env_version = "v1"
 
-    def __init__(self, proposer: Proposer, k: int, name: str, seed: int = 0):
+    def __init__(self, proposer: Proposer, k: int, name: str, seed: int = 0, refine: Refinement | None = None):
         if not isinstance(k, int) or k < 1:
             raise ValueError(f"k = {k!r}, expected an integer >= 1 (candidates per decision)")
         self.proposer, self.k, self.name = proposer, k, name
+        #: later decisions, one per control step (policies.via_refine); none: the first decision runs as taken.
+        #: Under `push`, where the view allows pushing, no rescue runs: the arm pushes at once.
+        if refine is not None and not isinstance(refine, Refinement):
+            raise ValueError(f"refine = {refine!r}, expected a policies.via_refine.Refinement or None")
+        self.refine = (refine or Refinement()).validate()
         #: where no candidate keeps clear, drive straight to the goal instead of holding, where the view's
         #: contact rule lets the arm push a cladode aside (contact_rule "gentle"; registry spec NAME+push)
         self.push = False
@@ -67,14 +77,19 @@ class ProposalPolicy:
         self.ik: ExactIK | None = None
         self.view: RobotView | None = None
         self.decision: Decision | None = None
+        self.plan: Plan | None = None
         self.goal = self.start = np.zeros(P.N_JOINTS)
-        self._step = 0
+        self._step = 0  # control steps run on the plan
+        self._held = 0  # control steps the arm held before it (no clear candidate yet)
+        self._codes = np.zeros((0, 7))  # the proposals, for rescue rounds
+        self._refine_times: list[float] = []
         self._stats: dict[str, Any] = {}
         self.set_episode_seed(seed)
 
     def set_episode_seed(self, seed: int) -> None:
-        """A randomized proposer draws from the episode's seed."""
+        """A randomized proposer, and a refinement's variations, draw from the episode's seed."""
         self._rng = np.random.default_rng(int(seed))
+        self._refine_rng = np.random.default_rng([int(seed), REFINE_STREAM])
 
     def reset(self, view: RobotView) -> None:
         """A new detection: the decision is taken at the first act(), on its observation."""
@@ -82,7 +97,8 @@ class ProposalPolicy:
             self.dt = float(view.control_dt)
             self.checker = ViaChecker(view.step_size, self.dt)
             self.ik = ExactIK(self.checker.scene.model)
-        self.view, self.decision, self._step, self._stats = view, None, 0, {}
+        self.view, self.decision, self.plan, self._step, self._held, self._stats = view, None, None, 0, 0, {}
+        self._refine_times = []
         self._pushing = self.push and getattr(view, "contact_rule", "strict") == "gentle"
 
     def decide(self, obs: np.ndarray) -> Decision:
@@ -96,6 +112,9 @@ class ProposalPolicy:
         vias, switches = self.proposer(obs, start, goal, self.k, self._rng)
         d = c.decide(start, goal, vias, switches)
         self.goal, self.start, self.decision = goal, start, d
+        if self.refine.rescue:
+            self._codes = encode(vias, switches, start, goal)
+        self._set_plan(d)
         self._stats = {
             # the cut pose has no exact IK (the goal is the nearest reachable pose), or no candidate keeps
             # clear (the arm holds): a policy that gave up (eval.episodes)
@@ -112,7 +131,56 @@ class ProposalPolicy:
             "relaxed": d.relaxed,
             "decision_time": time.perf_counter() - t0,
         }
+        if self.refine.polish or self.refine.rescue:
+            self._stats.update(rescued=False, polished=0, hold_steps=0, refine_time=0.0)
         return d
+
+    def _set_plan(self, d: Decision) -> None:
+        """The plan of a clear decision, starting now (with polish rounds to come: the zones they keep)."""
+        if d.clear:
+            zones = self.checker.zones(self.start, self.goal, d.margin) if self.refine.polish else None
+            self.plan = Plan.of(d, self._held, zones)
+
+    def _polish_step(self) -> None:
+        """This step's polish round, if one is left (the plan's step k runs round k - 1)."""
+        i = self._step - 1
+        if 0 <= i < len(self.refine.polish):
+            with self._timed():
+                n, sigma = self.refine.polish[i]
+                self._count(
+                    polish_round(self.checker, self.start, self.goal, self.plan, self._step, n, sigma, self._refine_rng)
+                )
+
+    def _rescue_step(self) -> None:
+        """This step's rescue round, if one is left (after h steps held, round h - 1); a found candidate
+        starts the plan from the rest the arm held."""
+        i = self._held - 1
+        if not 0 <= i < len(self.refine.rescue):
+            return
+        with self._timed():
+            n, sigma = self.refine.rescue[i]
+            found, checked = rescue_round(
+                self.checker, self.start, self.goal, self._codes, n, sigma, self._refine_rng, i * n
+            )
+            self._count(checked)
+            if found is not None:
+                self.decision = found
+                self._set_plan(found)
+                self._stats.update(
+                    unreachable=not self._stats["ik_exact"], straight=False, via=True, no_clear_candidate=False,
+                    switch=found.switch, margin=found.margin, relaxed=found.relaxed, rescued=True,
+                )  # fmt: skip
+
+    @contextlib.contextmanager
+    def _timed(self) -> Iterator[None]:
+        """Time a later round into refine_time (the slowest one's compute [s])."""
+        t0 = time.perf_counter()
+        yield
+        self._refine_times.append(time.perf_counter() - t0)
+        self._stats["refine_time"] = max(self._refine_times)
+
+    def _count(self, checked: int) -> None:
+        self._stats["candidates_checked"] += checked
 
     def plan_move(self, start: np.ndarray, goal: np.ndarray) -> tuple[Decision, np.ndarray]:
         """(decision, goal) of a move of the picking cycle after the cut (placement p2, return p3): the
@@ -141,14 +209,31 @@ class ProposalPolicy:
         rule straight to the goal."""
         if self.view is None:
             raise RuntimeError(f"{self.name}: call reset(view) before act()")
-        d = self.decision if self.decision is not None else self.decide(obs)
+        if self.decision is None:
+            self.decide(obs)
+        elif self.decision.clear:
+            self._polish_step()
+        elif not self._pushing:
+            self._rescue_step()
+        d = self.decision
         if not d.clear and not self._pushing:
+            self._held += 1
             return np.zeros(P.N_JOINTS)
-        target = d.via if d.clear and self._step < d.switch else self.goal
+        target = self.plan.target(self._step, self.goal) if d.clear else self.goal
         self._step += 1
         v = self.view
         return toward(target, v.q_cmd, v.step_size)
 
     def stats(self) -> dict[str, Any]:
-        """This episode's decision (decision_time in s, predicted_time in s)."""
-        return dict(self._stats)
+        """This episode's decision (decision_time in s, predicted_time in s; candidates_checked counts
+        every round's; switch is the first decision's). With a refinement also: rescued, polished
+        (rounds that found a faster path), hold_steps (steps the arm held before it moved, or the whole
+        episode's where it never did), refine_time (the slowest later round [s]); predicted_time is
+        then the hold and the final plan's."""
+        out = dict(self._stats)
+        if out and (self.refine.polish or self.refine.rescue):
+            p = self.plan
+            out["hold_steps"] = p.t0 if p is not None else self._held
+            if p is not None:
+                out.update(predicted_time=(p.t0 + p.steps) * self.dt, polished=p.polished)
+        return out

@@ -14,6 +14,9 @@
                                               candidates keeps clear, pushes straight through where
                                               the contact rule allows it (the living orchard's
                                               gentle rule) instead of holding
+    make_policy("proposal_ppo8+refine")       the same with later decisions, one per control step
+                                              (policies.via_refine): shorter paths, and variations of
+                                              the proposals where none kept clear
 
 The planner and the loader are imported only when asked for, so that the registry (and the scripted
 baseline) works on a machine without OMPL or torch.
@@ -167,36 +170,52 @@ def resolve(spec: str) -> tuple[str, Path | None]:
 #: (where the view's contact rule is the living orchard's gentle one; under the strict rule it holds) instead
 #: of giving up.
 PUSH_SUFFIX = "+push"
+#: A spec ending so is the planner-free proposal policy it names with later decisions, one per control
+#: step (policies.via_refine.REFINE): polish rounds shorten the running via-point path, rescue rounds try
+#: variations of the proposals where none kept clear (with PUSH_SUFFIX, where the view allows pushing, it
+#: pushes at once instead of rescuing).
+REFINE_SUFFIX = "+refine"
+SUFFIXES = (PUSH_SUFFIX, REFINE_SUFFIX)
 
 
-def _base_spec(spec: str) -> tuple[str, bool]:
+def _base_spec(spec: str) -> tuple[str, list[str]]:
+    """(the spec without its suffixes, the suffixes in SUFFIXES' order, whatever the order written)."""
     spec = spec.strip() if isinstance(spec, str) else spec
-    if isinstance(spec, str) and spec.endswith(PUSH_SUFFIX):
-        return spec[: -len(PUSH_SUFFIX)], True
-    return spec, False
+    found: list[str] = []
+    while isinstance(spec, str) and (end := next((x for x in SUFFIXES if spec.endswith(x)), None)):
+        if end in found:
+            raise ValueError(f"policy spec {spec + ''.join(found)!r} repeats {end!r}")
+        spec, found = spec[: -len(end)], [end] + found
+    return spec, sorted(found, key=SUFFIXES.index)
 
 
 def make_policy(spec: str) -> Policy:
     """A fresh policy for `spec`: a built-in name, a zoo name or a path to a .npz file, optionally with
-    PUSH_SUFFIX (see module doc)."""
-    base, push = _base_spec(spec)
+    PUSH_SUFFIX and REFINE_SUFFIX (see module doc)."""
+    base, suffixes = _base_spec(spec)
     kind, path = resolve(base)
     policy = BUILTINS[base.strip()]() if kind == "builtin" else _load_file(path)
-    if push:
-        proposal = getattr(policy, "via", None) or policy  # a learned via policy holds its ProposalPolicy
+    proposal = getattr(policy, "via", None) or policy  # a learned via policy holds its ProposalPolicy
+    for suffix in suffixes:
         if not hasattr(proposal, "push"):
-            raise ValueError(f"{spec!r}: {PUSH_SUFFIX} needs a planner-free proposal policy, {base!r} is not one")
-        proposal.push = True
-        policy.name = f"{policy.name}_push"
+            raise ValueError(f"{spec!r}: {suffix} needs a planner-free proposal policy, {base!r} is not one")
+        if suffix == PUSH_SUFFIX:
+            proposal.push = True
+            policy.name = f"{policy.name}_push"
+        else:
+            from policies.via_refine import REFINE
+
+            proposal.refine = REFINE
+            policy.name = f"{policy.name}_refine"
     return policy
 
 
 def policy_label(spec: str) -> str:
     """A short, file-name-safe label for a spec: the name itself, a zoo entry's name, a file's stem
     (the directory's name for a `.../<name>/policy.npz`)."""
-    spec, push = _base_spec(spec)
-    if push:
-        return policy_label(spec) + "_push"
+    spec, suffixes = _base_spec(spec)
+    if suffixes:
+        return policy_label(spec) + "".join("_" + x[1:] for x in suffixes)
     if spec in BUILTINS or (ZOO_DIR / spec / ZOO_FILE).is_file() and "/" not in spec:
         label = spec
     else:

@@ -158,21 +158,40 @@ class ViaChecker:
         same at FALLBACK_MARGIN; else the straight line (it meets a branch)."""
         start, goal = np.asarray(start, float), np.asarray(goal, float)
         line, steps = self.motion.predict(start, goal, goal, 0)
+        d, checked, zones = self.fastest(start, goal, vias, switches, line=(line, steps))
+        return d or Decision(goal, 0, steps, True, False, zones.margin, zones.relaxed, checked)
+
+    @property
+    def margins(self) -> tuple[float, ...]:
+        """The margins a decision tries, largest first: the full one, then FALLBACK_MARGIN (one if equal)."""
+        return tuple(dict.fromkeys((self.margin, min(self.margin, FALLBACK_MARGIN))))
+
+    def fastest(
+        self,
+        start: np.ndarray,
+        goal: np.ndarray,
+        vias: np.ndarray,
+        switches: np.ndarray,
+        line: tuple[np.ndarray, int] | None = None,
+    ) -> tuple[Decision | None, int, "Zones"]:
+        """(the clear Decision, candidates checked, the zones of the last margin tried): at each of
+        `margins` in turn, the straight line if `line` (its predicted setpoints and steps) is given and
+        keeps it, else the fastest candidate that does; None where nothing keeps even the last margin."""
         preds, checked = None, 0
-        for margin in dict.fromkeys((self.margin, min(self.margin, FALLBACK_MARGIN))):  # one pass if equal
+        for margin in self.margins:
             zones = self.zones(start, goal, margin)
-            checked += 1
-            if self.clear(line, zones):
-                return Decision(goal, 0, steps, True, True, margin, zones.relaxed, checked)
+            if line is not None:
+                checked += 1
+                if self.clear(line[0], zones):
+                    return Decision(goal, 0, line[1], True, True, margin, zones.relaxed, checked), checked, zones
             preds = self.predict(start, goal, vias, switches) if preds is None else preds
             best, n = self.ranked(start, goal, vias, switches, zones, preds=preds)
             checked += n
             if best:
                 i, t = best[0]
-                return Decision(
-                    np.asarray(vias[i], float), int(switches[i]), t, False, True, margin, zones.relaxed, checked
-                )
-        return Decision(goal, 0, steps, True, False, margin, zones.relaxed, checked)
+                via = np.asarray(vias[i], float)
+                return Decision(via, int(switches[i]), t, False, True, margin, zones.relaxed, checked), checked, zones
+        return None, checked, zones
 
 
 @dataclass(frozen=True)

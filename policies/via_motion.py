@@ -32,9 +32,12 @@ class MotionModel:
             raise ValueError(f"step_size = {step_size!r}, expected {P.N_JOINTS} positive joint steps")
         self.step, self.dt, self.max_steps = step, float(control_dt), int(max_steps)
 
-    def predict(self, start: np.ndarray, via: np.ndarray, goal: np.ndarray, switch: int) -> tuple[np.ndarray, int]:
+    def predict(
+        self, start: np.ndarray, via: np.ndarray, goal: np.ndarray, switch: int | np.ndarray
+    ) -> tuple[np.ndarray, int]:
         """(setpoints, steps): the setpoints the controller will follow, SAMPLES_PER_STEP per control
-        step, and the control steps until it rests on the goal (max_steps + 1 if it never does)."""
+        step, and the control steps until it rests on the goal (max_steps + 1 if it never does). A
+        chain of via-points (m, 6) takes m non-decreasing switches (envs.robot.trapezoid.walk)."""
         return walk(start, via, goal, switch, self.step, self.dt, self.max_steps, SAMPLES_PER_STEP)
 
     def steps(self, start: np.ndarray, via: np.ndarray, goal: np.ndarray, switch: int) -> int:

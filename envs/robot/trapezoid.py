@@ -462,16 +462,21 @@ def _sample_one(q0, v0, q1, T, ta, td, aa, vc, ad, t, q, qd):
 
 
 @_jit
-def _walk(start, via, goal, switch, step, lower, upper, v_max, a_max, dt, tick, max_steps, sub):
+def _walk(start, vias, goal, switches, step, lower, upper, v_max, a_max, dt, tick, max_steps, sub):
     """walk()'s compiled loop: (setpoints, steps until at rest on the goal, or max_steps + 1)."""
     n = start.shape[0]
+    last = switches[-1]
     out = np.empty((max_steps * sub, n))
     q_cmd = start.copy()
     q0 = start.copy()
     v0 = np.zeros(n)
     qd = np.zeros(n)
     for k in range(max_steps):
-        target = via if k < switch else goal
+        target = goal
+        for i in range(switches.shape[0]):
+            if k < switches[i]:
+                target = vias[i]
+                break
         # the target steps toward its goal, every joint in proportion, at most `step` (then clipped)
         scale = 1.0
         for j in range(n):
@@ -486,7 +491,7 @@ def _walk(start, via, goal, switch, step, lower, upper, v_max, a_max, dt, tick, 
         if dt >= T - 1e-12:  # the segment ends within the period: the setpoint holds its target
             q0[:] = q_cmd
             v0[:] = 0.0
-            if k >= switch and np.array_equal(q_cmd, goal):
+            if k >= last and np.array_equal(q_cmd, goal):
                 return out[: (k + 1) * sub], k + 1
         else:
             q_start = q0.copy()
@@ -500,7 +505,7 @@ def walk(
     start: np.ndarray,
     via: np.ndarray,
     goal: np.ndarray,
-    switch: int,
+    switch: int | np.ndarray,
     step: np.ndarray,
     dt: float,
     max_steps: int,
@@ -511,10 +516,19 @@ def walk(
     (every joint in proportion, clipped to the arm's range), the segment re-planned from the moving
     setpoint every period (LowerController.command). Returns (setpoints, steps): `samples` per period,
     and the periods until the setpoint rests on the goal (max_steps + 1 if it does not within them).
-    Six joints, the arm's limits (params), finite float inputs: the caller validates."""
+    A chain of via-points: `via` (m, 6) and `switch` (m,) non-decreasing, the target is via[i] while
+    the period is below switch[i] (the first such i), then the goal. Six joints, the arm's limits
+    (params); ValueError for a chain of the wrong shape; finite float inputs: the caller validates."""
     f = np.ascontiguousarray
+    vias = f(np.atleast_2d(via), float)
+    switches = f(np.atleast_1d(switch), np.int64)
+    if vias.shape != (len(switches), len(JOINT_LOWER)) or not len(switches) or np.any(np.diff(switches) < 0):
+        raise ValueError(
+            f"walk: via of shape {np.shape(via)} and switch {switch!r}, expected one (6,) via-point and a switch, "
+            "or m via-points (m, 6) and m non-decreasing switches (m >= 1)"
+        )
     return _walk(
-        f(start, float), f(via, float), f(goal, float), int(switch), f(step, float), JOINT_LOWER, JOINT_UPPER,
+        f(start, float), vias, f(goal, float), switches, f(step, float), JOINT_LOWER, JOINT_UPPER,
         V_MAX, A_MAX, float(dt), CONTROL_TICK, int(max_steps), int(samples),
     )  # fmt: skip
 

@@ -1,7 +1,8 @@
 """Cost of a planner-free decision (policies/proposals.py) on heavy DragonFruitPick-v1 scenes: the
 exact IK, the proposal network's forward pass with the numpy loader, and the whole decision (IK,
-network, predictions, checks) with the shipped network and with uniform proposals at the same K; each
-beside one env step measured in the same run, so that the ratios compare across machines.
+network, predictions, checks) with the shipped network and with uniform proposals at the same K, and
+the slowest of the later rounds of its `+refine` spec (policies.via_refine) per scene; each beside one
+env step measured in the same run, so that the ratios compare across machines.
 
     .venv/bin/python -m eval.benchmarks.decision [--scenes 100] [--policy proposal_ppo8] [--json out.json]
 """
@@ -46,7 +47,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         obs, _ = env.reset(seed=args.scenes)
         pol.reset(env)
         pol.act(obs)
-    times: dict[str, list[float]] = {"ik": [], "network": [], "decision_network": [], "decision_uniform": []}
+    refined = make_policy(args.policy + "+refine")
+    rounds = 1 + max(len(refined.via.refine.polish), len(refined.via.refine.rescue))
+    times: dict[str, list[float]] = {
+        "ik": [],
+        "network": [],
+        "decision_network": [],
+        "decision_uniform": [],
+        "refine_round_network": [],
+    }
     steps = []
     for seed in range(args.scenes):
         for name, pol in policies.items():
@@ -55,6 +64,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             pol.reset(env)
             pol.act(obs)
             times[f"decision_{name}"].append(pol.stats()["decision_time"])
+        obs, _ = env.reset(seed=seed)
+        refined.set_episode_seed(seed)
+        refined.reset(env)
+        for _ in range(rounds):  # the first decision, then one later round per step
+            obs, _, term, trunc, _ = env.step(refined.act(obs))
+            if term or trunc:
+                break
+        times["refine_round_network"].append(refined.stats().get("refine_time", 0.0))
+        obs, _ = env.reset(seed=seed)
         via, cam = net_policy.via, env.camera_target
         times["ik"].append(_time(lambda: via.ik.solve_target(cam), 5))
         times["network"].append(_time(lambda: net_policy.mlp(obs), 20))
@@ -66,7 +84,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         d = describe(ts)
         res[f"{name}_mean_s"], res[f"{name}_p95_s"] = d["mean"], d["p95"]
         print(
-            f"  {name:18s} mean {d['mean'] * 1e3:7.3f} ms  p95 {d['p95'] * 1e3:7.3f} ms  "
+            f"  {name:20s} mean {d['mean'] * 1e3:7.3f} ms  p95 {d['p95'] * 1e3:7.3f} ms  "
             f"(x{d['mean'] / step:.2f} / x{d['p95'] / step:.2f} of an env step)"
         )
     if args.json:

@@ -17,6 +17,6 @@ def test_decision_benchmark_measures_every_part(capsys):
     from eval.benchmarks import decision
 
     res = decision.main(["--scenes", "2"])
-    for part in ("ik", "network", "decision_network", "decision_uniform"):
+    for part in ("ik", "network", "decision_network", "decision_uniform", "refine_round_network"):
         assert np.isfinite(res[f"{part}_mean_s"]) and res[f"{part}_mean_s"] > 0 and res[f"{part}_p95_s"] > 0
     assert "K = 8" in capsys.readouterr().out

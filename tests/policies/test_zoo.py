@@ -52,11 +52,12 @@ def test_the_planner_free_policy_runs_without_ompl():
     code = (
         "import sys; sys.modules['ompl'] = None\n"
         "from eval.episodes import EpisodeRunner\n"
-        "rec = EpisodeRunner('proposal_ppo8', mix='heavy').run(0, 7)\n"
+        "for spec in ('proposal_ppo8', 'proposal_ppo8+refine'):\n"
+        "    rec = EpisodeRunner(spec, mix='heavy').run(0, 7)\n"
+        "    print(rec.success, rec.policy_stats['via'])\n"
         "loaded = [m for m in sys.modules if sys.modules[m] is not None]\n"
         "assert not any(m.startswith(('ompl', 'policies.planner')) for m in loaded)\n"
-        "print(rec.success, rec.policy_stats['via'])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["True", "True"], out.stdout  # a heavy scene, solved through a via-point
+    assert out.stdout.split() == ["True", "True"] * 2, out.stdout  # a heavy scene, solved through a via-point
