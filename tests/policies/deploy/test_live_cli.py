@@ -60,11 +60,20 @@ def test_the_host_cli_follows_the_emulator_clis_live_report_to_the_cut_pose(tmp_
     report = json.loads(target.read_text())
     assert report["world"] == "living" and report["scene_seed"] == SEED and report["frame"] >= s["camera_frame"]
 
-    # the emulator's verdict agrees: every segment the host sent applied, the true cut pose reached
+    # the emulator's verdict agrees: every segment the host sent applied (but one a stop overtook), the true
+    # cut pose reached
     rep = json.loads(run_json.read_text())
     assert rep["config"]["world"] == "living" and rep["scene_seed"] == SEED and rep["sessions"] == 1
-    assert rep["segments"]["applied"] == s["counters"]["segments_sent"] and rep["segments"]["rejected"] == 0
-    assert rep["target"]["reached"] is True and rep["target"]["success"] is True, rep["target"]
+    # the host's last segment and its closing STOP can reach the MCU in one burst: the stop wins, and that
+    # segment never starts (segment_superseded_by_stop)
+    superseded = rep["events"].get("segment_superseded_by_stop", 0)
+    assert superseded <= 1 and rep["segments"]["applied"] + superseded == s["counters"]["segments_sent"], (
+        rep["segments"], s["counters"], rep["events"],
+    )  # fmt: skip
+    assert rep["segments"]["rejected"] == 0
+    # reached within the episode's time (the fruit sways on: where the arm ends once the host has left
+    # depends on how long the emulator ran on)
+    assert rep["target"]["reached_at"] is not None and rep["target"]["success"] is True, rep["target"]
     assert rep["camera_frames"] >= s["camera_frame"]  # its live camera ran the whole run
     assert rep["error"] is None and not rep["internal_errors"]
-    assert "faults seen none" in last and "V-cut pose reached" in last, last
+    assert "faults seen none" in last, last  # its "V-cut pose reached" is where the arm ends, as `reached` above
