@@ -129,6 +129,7 @@ report-proposal: $(STAMP)
 	$(BIN)/python -m eval.failures docs/reports/proposal_default/$(PROPOSAL)_refine --draws 0
 	$(BIN)/python -m eval.failures docs/reports/proposal_heavy/$(PROPOSAL)_refine --draws 0
 	$(BIN)/python -m eval --policy $(PROPOSAL) --episodes 500 --cycle --seed 3 --out docs/reports/cycle_proposal
+	$(BIN)/python -m eval --policy $(PROPOSAL)+refine --episodes 500 --cycle --seed 3 --out docs/reports/cycle_proposal_refine
 	$(BIN)/python -m eval.deploy_check --policy $(PROPOSAL) --scenes 50 --noisy 20 --out docs/reports/deploy_check_proposal
 	$(BIN)/python -m eval.deploy_check --policy $(PROPOSAL)+refine --scenes 50 --noisy 20 --out docs/reports/deploy_check_proposal_refine
 	$(BIN)/python -m training.proposal_report --run runs/$(PROPOSAL) --eval docs/reports/proposal_default docs/reports/proposal_heavy docs/reports/proposal_holdout --beside docs/reports/plain_ppo_v1/learning_curve.csv --note-file docs/reports/proposal_note.md
