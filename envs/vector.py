@@ -211,8 +211,7 @@ def _merge_stacked(parts: list[tuple[int, dict[str, Any] | None]]) -> dict[str, 
     (its size, its _stack_infos, or None where none of its sub-environments has the info). Exact for
     this env's infos (Python bool, int, float, str, float64 arrays, dicts of them; no key starting with
     "_"); numpy scalars of other widths, a key both bool and int, or tuple values could differ."""
-    # _stack_infos writes each key, then its mask: the keys are every other one, in first-seen order
-    keys = dict.fromkeys(k for _, d in parts if d for k in list(d)[::2])
+    keys = dict.fromkeys(k for _, d in parts if d for k in d if k[0] != "_")  # not the masks, first seen first
     out: dict[str, Any] = {}
     for key in keys:
         have = [(m, d if d is not None and key in d else None) for m, d in parts]

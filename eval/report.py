@@ -93,15 +93,10 @@ def summary_markdown(res: dict) -> str:
     if res.get("planning_time"):
         p = res["planning_time"]
         L.append(f"| planning time mean / p95 / max | {p['mean']:.3f} / {p['p95']:.3f} / {p['max']:.3f} s |")
-    if res.get("decision_time"):
-        p = res["decision_time"]
-        L.append(f"| decision time mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / {_ms(p['max'])} ms |")
-    if res.get("refine_time"):
-        p = res["refine_time"]
-        L.append(
-            f"| slowest later round per episode, mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / "
-            f"{_ms(p['max'])} ms |"
-        )
+    for key, what in (("decision_time", "decision time"), ("refine_time", "slowest later round per episode,")):
+        if res.get(key):
+            p = res[key]
+            L.append(f"| {what} mean / p95 / max | {_ms(p['mean'])} / {_ms(p['p95'])} / {_ms(p['max'])} ms |")
     if "gentle" in res:
         L += _gentle_markdown(res["gentle"])
     L += [

@@ -131,8 +131,8 @@ class ProposalPolicy:
             "relaxed": d.relaxed,
             "decision_time": time.perf_counter() - t0,
         }
-        if self.refine.polish or self.refine.rescue:
-            self._stats.update(rescued=False, polished=0, hold_steps=0, refine_time=0.0)
+        if self.refine.rounds:
+            self._stats.update(rescued=False, refine_time=0.0)  # stats() derives hold_steps and polished
         return d
 
     def _set_plan(self, d: Decision) -> None:
@@ -231,9 +231,10 @@ class ProposalPolicy:
         episode's where it never did), refine_time (the slowest later round [s]); predicted_time is
         then the hold and the final plan's."""
         out = dict(self._stats)
-        if out and (self.refine.polish or self.refine.rescue):
+        if out and self.refine.rounds:
             p = self.plan
-            out["hold_steps"] = p.t0 if p is not None else self._held
-            if p is not None:
-                out.update(predicted_time=(p.t0 + p.steps) * self.dt, polished=p.polished)
+            if p is None:
+                out.update(hold_steps=self._held, polished=0)
+            else:
+                out.update(hold_steps=p.t0, polished=p.polished, predicted_time=(p.t0 + p.steps) * self.dt)
         return out

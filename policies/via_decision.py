@@ -7,6 +7,7 @@ their comparison measures the proposer alone."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba
@@ -134,12 +135,14 @@ class ViaChecker:
         goal: np.ndarray,
         vias: np.ndarray,
         switches: np.ndarray,
-        zones: "Zones",
+        zones: "Zones | Sequence[Zones]",
         n_best: int = 1,
         preds: list | None = None,
     ) -> tuple[list[tuple[int, int]], int]:
-        """([(candidate index, steps), ...] the n_best fastest clear candidates, fastest first; checks
-        made). preds: the candidates' predictions where the caller has them."""
+        """([(candidate index, steps), ...] the n_best fastest candidates that keep `zones` (every one
+        of them, if several), fastest first; checks made). preds: the candidates' predictions where the
+        caller has them."""
+        every = tuple(zones) if isinstance(zones, (list, tuple)) else (zones,)
         preds = self.predict(start, goal, vias, switches) if preds is None else preds
         steps = np.array([p[1] for p in preds])
         out, checked = [], 0
@@ -147,7 +150,7 @@ class ViaChecker:
             if steps[i] > self.motion.max_steps:
                 break
             checked += 1
-            if self.clear(preds[i][0], zones):
+            if all(self.clear(preds[i][0], z) for z in every):
                 out.append((int(i), int(steps[i])))
                 if len(out) == n_best:
                     break

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from policies.proposals import uniform_proposals
 from policies.seen_scene import MARGIN
-from policies.via_decision import ViaChecker, decode, encode
+from policies.via_decision import decode, encode
 from training.proposal_env import BlockedScene, SceneSource
 
 
@@ -68,23 +68,6 @@ def diverse(codes: np.ndarray, steps: np.ndarray, n: int, spread: float) -> np.n
     return np.array(picked, int)
 
 
-def fastest_clear(
-    c: ViaChecker, start: np.ndarray, goal: np.ndarray, vias: np.ndarray, switches: np.ndarray, zones: list, n: int
-) -> list[tuple[int, int]]:
-    """[(candidate index, steps), ...]: the n fastest candidates whose predicted motion keeps every one
-    of `zones` (ViaChecker.ranked, with more than one)."""
-    if len(zones) == 1:
-        return c.ranked(start, goal, vias, switches, zones[0], n)[0]
-    preds = c.predict(start, goal, vias, switches)
-    out = []
-    for i, t in c.ranked(start, goal, vias, switches, zones[0], len(vias), preds)[0]:
-        if all(c.clear(preds[i][0], z) for z in zones[1:]):
-            out.append((i, t))
-            if len(out) == n:
-                break
-    return out
-
-
 def label_scene(
     src: SceneSource, scene: BlockedScene, s: LabelSettings, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -96,13 +79,13 @@ def label_scene(
     passes = [[scene.zones]] if s.margin is None else [[scene.zones, c.zones(start, goal, s.margin)], [scene.zones]]
     for zones in passes:
         codes, steps = [], []
-        best = fastest_clear(c, start, goal, vias, sw, zones, max(s.pool, s.labels))
+        best = c.ranked(start, goal, vias, sw, zones, max(s.pool, s.labels))[0]  # clear in every zone
         codes += [encode(vias[i : i + 1], sw[i : i + 1], start, goal)[0] for i, _ in best]
         steps += [n for _, n in best]
         if best and s.refine:
             a = np.clip(codes[0] + rng.normal(0.0, s.sigma, (s.refine, 7)), -1.0, 1.0)
             rv, rs = decode(a, start, goal)
-            best = fastest_clear(c, start, goal, rv, rs, zones, s.labels)
+            best = c.ranked(start, goal, rv, rs, zones, s.labels)[0]
             codes += [encode(rv[i : i + 1], rs[i : i + 1], start, goal)[0] for i, _ in best]
             steps += [n for _, n in best]
         if codes:

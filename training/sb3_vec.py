@@ -167,7 +167,7 @@ class BatchedVecEnv(VecEnv):
         terminated = np.array([st[2] for st in steps])
         truncated = np.array([st[3] for st in steps])
         dones = terminated | truncated
-        keys = self.info_keys
+        keys = None if res is None else self.info_keys  # step_envs cut them already without a residual
         infos = [dict(st[4]) if keys is None else {k: st[4][k] for k in keys if k in st[4]} for st in steps]
         if res is None:
             for i, st in enumerate(steps):
@@ -203,7 +203,7 @@ class BatchedVecEnv(VecEnv):
     def _target(self, i: int, name: str) -> Any:
         """Where sub-environment i's attribute lives: its ResidualStep (as a ResidualWrapper would
         answer) or the environment."""
-        if self.residual is not None and hasattr(self.residual[i], name):
+        if hasattr(self.residual[i], name):  # called with a residual only (get_attr, set_attr, env_method)
             return self.residual[i]
         return self.envs[i]
 

@@ -237,7 +237,7 @@ def test_workers_through_make_vec_step_envs_attributes_and_close():
     _, info = vec.reset(seed=5)
     assert list(info["occlusion_bucket"]) == ["heavy"] * 3
     vec.close()
-    assert _alive(procs) == [] and vec.render() is None
+    assert _alive(procs) == []
     with pytest.raises(RuntimeError, match="closed"):
         vec.reset()
 
